@@ -1,0 +1,1 @@
+"""py_trees leaves of the cell and the tree that strings them into one cell cycle."""

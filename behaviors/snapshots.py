@@ -1,0 +1,143 @@
+"""Tree snapshots: statuses, feedback and blackboard changes per tick, as JSON lines."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import py_trees
+from py_trees.behaviour import Behaviour
+from py_trees.common import Status
+
+from cell.geometry import Pose
+
+SNAPSHOT_FILE = "snapshots.jsonl"
+_RECORDED_ACTIVITIES = {"INITIALISED", "WRITE", "UNSET"}
+_STATUS_SYMBOL = {"SUCCESS": "✓", "FAILURE": "✕", "RUNNING": "*", "INVALID": "-"}
+
+
+def json_value(value: Any) -> Any:
+    """A compact JSON-safe rendering of a blackboard value (poses as positions in mm)."""
+    if isinstance(value, Pose):
+        return {"position_mm": [round(float(v) * 1e3, 4) for v in value.position]}
+    if isinstance(value, np.ndarray):
+        return [json_value(v) for v in value.tolist()] if value.ndim else json_value(value.item())
+    if isinstance(value, float | np.floating):
+        f = float(value)
+        return round(f, 9) if math.isfinite(f) else str(f)
+    if isinstance(value, int | bool | str) or value is None:
+        return value
+    if isinstance(value, list | tuple):
+        return [json_value(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): json_value(v) for k, v in value.items()}
+    return repr(value)
+
+
+def _kind(node: Behaviour) -> str:
+    if isinstance(node, py_trees.composites.Sequence):
+        return "sequence"
+    if isinstance(node, py_trees.composites.Selector):
+        return "selector"
+    if isinstance(node, py_trees.composites.Parallel):
+        return "parallel"
+    if isinstance(node, py_trees.decorators.Decorator):
+        return "decorator"
+    return "leaf"
+
+
+def tree_nodes(root: Behaviour) -> list[dict[str, Any]]:
+    nodes: list[dict[str, Any]] = []
+
+    def visit(node: Behaviour, depth: int) -> None:
+        nodes.append(
+            {
+                "name": node.name,
+                "type": type(node).__name__,
+                "kind": _kind(node),
+                "depth": depth,
+                "status": node.status.value,
+                "feedback": node.feedback_message,
+            }
+        )
+        for child in node.children:
+            visit(child, depth + 1)
+
+    visit(root, 0)
+    return nodes
+
+
+class SnapshotRecorder:
+    """Call `record()` after every tick; writes one JSON line per tick when given a file."""
+
+    def __init__(self, stream: IO[str] | None = None) -> None:
+        self._stream = stream
+        py_trees.blackboard.Blackboard.enable_activity_stream(maximum_size=10000)
+        self.last: dict[str, Any] | None = None
+
+    def record(self, root: Behaviour, tick: int, cycle: int, sim_time_s: float, wall_time_s: float) -> dict[str, Any]:
+        stream = py_trees.blackboard.Blackboard.activity_stream
+        changes = []
+        if stream is not None:
+            for item in stream.data:
+                if item.activity_type in _RECORDED_ACTIVITIES:
+                    changes.append(
+                        {"key": item.key, "by": item.client_name, "activity": item.activity_type,
+                         "value": json_value(item.current_value)}
+                    )
+            stream.clear()
+        snapshot = {
+            "tick": tick,
+            "cycle": cycle,
+            "sim_time_s": round(sim_time_s, 6),
+            "wall_time_s": round(wall_time_s, 6),
+            "root_status": root.status.value,
+            "nodes": tree_nodes(root),
+            "blackboard": changes,
+        }
+        if self._stream is not None:
+            self._stream.write(json.dumps(snapshot) + "\n")
+            self._stream.flush()
+        self.last = snapshot
+        return snapshot
+
+
+def load_snapshots(run_dir: Path) -> Iterator[dict[str, Any]]:
+    path = run_dir / SNAPSHOT_FILE
+    with path.open(encoding="utf-8") as stream:
+        for line_number, line in enumerate(stream, start=1):
+            if not line.strip():
+                continue
+            try:
+                yield json.loads(line)
+            except json.JSONDecodeError:
+                # A run killed mid-write leaves at most a torn last line; say so and stop there.
+                raise ValueError(f"{path}: line {line_number} is not valid JSON (run interrupted?)") from None
+
+
+def is_failure(snapshot: dict[str, Any]) -> bool:
+    return snapshot["root_status"] == Status.FAILURE.value
+
+
+def render_snapshot(snapshot: dict[str, Any]) -> str:
+    """The tree as py_trees' unicode_tree draws it, from a recorded snapshot."""
+    header = (
+        f"tick {snapshot['tick']}  cycle {snapshot['cycle']}  sim {snapshot['sim_time_s']:.3f} s  "
+        f"wall {snapshot['wall_time_s']:.3f} s  root {snapshot['root_status']}"
+    )
+    lines = [header]
+    for node in snapshot["nodes"]:
+        marker = {"sequence": "{-}", "selector": "{o}", "parallel": "/_/", "decorator": "-^-"}.get(node["kind"], "-->")
+        line = f"{'    ' * node['depth']}{marker} {node['name']} [{_STATUS_SYMBOL.get(node['status'], '?')}]"
+        if node["feedback"]:
+            line += f" -- {node['feedback']}"
+        lines.append(line)
+    if snapshot["blackboard"]:
+        lines.append("blackboard changes:")
+        for change in snapshot["blackboard"]:
+            lines.append(f"    {change['key']} = {json.dumps(change['value'])}  ({change['by']})")
+    return "\n".join(lines)

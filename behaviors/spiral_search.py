@@ -1,0 +1,115 @@
+"""Spiral search: one guarded insertion attempt per tick at isometric-grid points."""
+
+from __future__ import annotations
+
+from concurrent.futures import Future
+from typing import Any
+
+import numpy as np
+import py_trees
+from py_trees.common import Access, Status
+
+from behaviors import keys
+from cell.backend import CellBackend, InsertionAttempt
+from cell.backend_worker import BackendWorker
+from cell.geometry import MM, Pose
+from cell.plan import CyclePlan
+from cell.recipe import SpiralSearch as SpiralParameters
+from cell.spiral import spiral_offsets
+
+
+class SpiralSearch(py_trees.behaviour.Behaviour):
+    """Attempts at start + offsets, nearest first; SUCCESS on insertion, FAILURE when exhausted."""
+
+    def __init__(self, name: str, plan: CyclePlan, parameters: SpiralParameters) -> None:
+        super().__init__(name)
+        self._plan = plan
+        self._offsets = spiral_offsets(parameters.tolerance_mm * MM, parameters.search_radius_mm * MM)
+        self._radius_mm = parameters.search_radius_mm
+        self._worker: BackendWorker | None = None
+        self._future: Future[tuple[InsertionAttempt, float]] | None = None
+        self._start: Pose | None = None
+        self._index = 0
+        self.blackboard = self.attach_blackboard_client(name=name)
+        self.blackboard.register_key(keys.SEARCH_START, access=Access.READ)
+        self.blackboard.register_key(keys.ATTEMPTS, access=Access.WRITE)
+        self.blackboard.register_key(keys.INSERTED_AT, access=Access.WRITE)
+        self.blackboard.register_key(keys.INSERTED_S, access=Access.WRITE)
+        self.blackboard.register_key(keys.FAILURE_REASON, access=Access.WRITE)
+
+    @property
+    def pattern_size(self) -> int:
+        return len(self._offsets)
+
+    def setup(self, **kwargs: Any) -> None:
+        worker = kwargs.get("worker")
+        if not isinstance(worker, BackendWorker):
+            raise RuntimeError(f"{self.name}: setup() needs worker=BackendWorker(...)")
+        self._worker = worker
+
+    def initialise(self) -> None:
+        start = self.blackboard.get(keys.SEARCH_START)
+        self._start = start if start is not None else self._plan.hover
+        self._index = 0
+        self._future = None
+        self.blackboard.set(keys.ATTEMPTS, 0)
+
+    def _point(self, index: int) -> Pose:
+        assert self._start is not None
+        offset = self._offsets[index]
+        shift = offset[0] * self._plan.basis[0] + offset[1] * self._plan.basis[1]
+        return self._start.with_position(self._start.position + shift)
+
+    def _submit(self) -> None:
+        assert self._worker is not None
+        point, plan = self._point(self._index), self._plan
+
+        def attempt(backend: CellBackend) -> tuple[InsertionAttempt, float]:
+            result = backend.attempt_insertion(
+                point, plan.direction, plan.hover_clearance_m, plan.probe_depth_m, plan.force_threshold_n
+            )
+            return result, backend.now()
+
+        self._future = self._worker.submit(attempt)
+
+    def update(self) -> Status:
+        if self._worker is None:
+            raise RuntimeError(f"{self.name}: setup() was not called")
+        if self._future is None:
+            self._submit()
+            self.feedback_message = f"attempt 1/{self.pattern_size}"
+            return Status.RUNNING
+        if not self._future.done():
+            return Status.RUNNING
+        future, self._future = self._future, None
+        try:
+            attempt, finished_s = future.result()
+        except Exception as exc:  # reported as this leaf's failure, with the reason
+            reason = f"{self.name}: {type(exc).__name__}: {exc}"
+            self.feedback_message = reason
+            self.blackboard.set(keys.FAILURE_REASON, reason)
+            return Status.FAILURE
+        self.blackboard.set(keys.ATTEMPTS, self._index + 1)
+        if attempt.inserted:
+            point = self._point(self._index)
+            distance_mm = float(np.linalg.norm(point.position - self._point(0).position)) / MM
+            self.blackboard.set(keys.INSERTED_AT, point.position)
+            self.blackboard.set(keys.INSERTED_S, finished_s)
+            self.feedback_message = f"inserted at attempt {self._index + 1}, {distance_mm:.3f} mm from the start"
+            return Status.SUCCESS
+        self._index += 1
+        if self._index >= self.pattern_size:
+            reason = f"spiral search exhausted: {self.pattern_size} attempts within {self._radius_mm} mm, no insertion"
+            self.feedback_message = reason
+            self.blackboard.set(keys.FAILURE_REASON, reason)
+            return Status.FAILURE
+        self._submit()
+        self.feedback_message = f"attempt {self._index + 1}/{self.pattern_size}: contact at the previous point"
+        return Status.RUNNING
+
+    def terminate(self, new_status: Status) -> None:
+        if new_status == Status.INVALID and self._future is not None and not self._future.done():
+            self._future.cancel()
+            if self._worker is not None:
+                self._worker.backend.stop()
+        self._future = None

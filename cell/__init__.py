@@ -1,0 +1,1 @@
+"""servocell: the cell application (CLI, configuration, backend protocol, geometry)."""

@@ -1,0 +1,92 @@
+"""What a behaviour-tree leaf may ask of the cell, independent of the robot or simulator."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cell.geometry import Pose, Vector
+
+
+@dataclass(frozen=True)
+class PixelWindow:
+    """A rectangular region of a camera's full sensor (sensor ROI readout)."""
+
+    x0: int
+    y0: int
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class Frame:
+    camera: str
+    image: NDArray[np.uint8]  # (height, width, 3) RGB
+    window: PixelWindow
+    timestamp_s: float
+
+
+@dataclass(frozen=True)
+class InsertionAttempt:
+    inserted: bool
+    contact_force_n: float
+    depth_reached_m: float
+
+
+@runtime_checkable
+class CellBackend(Protocol):
+    """One cell: arm, gripper, cameras and a clock. Calls may block; leaves run them off-tick."""
+
+    def connect(self) -> None: ...
+
+    def disconnect(self) -> None: ...
+
+    def now(self) -> float:
+        """Seconds on the cell's clock (simulated for the sim, monotonic wall time otherwise)."""
+        ...
+
+    def account_compute(self, seconds: float) -> None:
+        """Charge controller compute time to the clock; a real cell's clock runs by itself."""
+        ...
+
+    def tcp_pose(self) -> Pose: ...
+
+    def move_linear(self, target: Pose, fine: bool = False) -> None:
+        """Linear TCP move at the configured transit (or fine) speed and acceleration."""
+        ...
+
+    def attempt_insertion(
+        self, start: Pose, direction: Vector, travel_m: float, depth_m: float, force_threshold_n: float
+    ) -> InsertionAttempt:
+        """One guarded attempt: go to `start`, descend along `direction` by up to
+        `travel_m + depth_m` until the contact force exceeds the threshold. Inserted when the
+        full depth is reached; otherwise the TCP is back at `start`."""
+        ...
+
+    def zero_force_sensor(self) -> None: ...
+
+    def gripper_close(self) -> bool:
+        """Close the gripper; True when it holds a part."""
+        ...
+
+    def gripper_open(self) -> None: ...
+
+    def capture(self, windows: dict[str, PixelWindow]) -> dict[str, Frame]:
+        """Expose every named camera at once and read out the given sensor windows."""
+        ...
+
+    def stop(self) -> None:
+        """Stop any motion now (called from another thread when a leaf is preempted)."""
+        ...
+
+
+@runtime_checkable
+class SimulationTruth(Protocol):
+    """What only a simulator knows. Evaluation and summaries may use it, leaves never do."""
+
+    def true_centered_tcp(self) -> Vector | None:
+        """TCP position that centres the last grasped part's pins on their holes."""
+        ...

@@ -1,0 +1,66 @@
+"""Backend registry: name -> (config model, factory), imported lazily so vendor SDKs load on use."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import pydantic
+
+from cell.backend import CellBackend
+from cell.cell_config import CellConfig
+from cell.config_loading import validation_error_to_config_error
+from cell.errors import ConfigError
+from cell.recipe import Recipe
+
+
+class BackendFactory(Protocol):
+    def __call__(
+        self, cell: CellConfig, settings: Any, recipes: Sequence[Recipe], rng: np.random.Generator
+    ) -> CellBackend: ...
+
+
+@dataclass(frozen=True)
+class BackendEntry:
+    config_model: str  # "module:attribute"
+    factory: str
+
+
+REGISTRY: dict[str, BackendEntry] = {
+    "sim": BackendEntry("sim.config:SimBackendConfig", "sim.backend:create_sim_backend"),
+}
+
+
+def register_backend(name: str, config_model: str, factory: str) -> None:
+    REGISTRY[name] = BackendEntry(config_model, factory)
+
+
+def _resolve(reference: str) -> Any:
+    module_name, attribute = reference.split(":")
+    return getattr(importlib.import_module(module_name), attribute)
+
+
+def backend_settings(cell: CellConfig, cell_path: Path) -> pydantic.BaseModel:
+    """Validate the cell config's `backend` section with the chosen backend's own model."""
+    name = cell.backend_type
+    if name not in REGISTRY:
+        known = ", ".join(sorted(REGISTRY))
+        raise ConfigError(cell_path, "backend.type", f"unknown backend '{name}' (known: {known})")
+    model: type[pydantic.BaseModel] = _resolve(REGISTRY[name].config_model)
+    try:
+        return model.model_validate(cell.backend, context={"base_dir": cell_path.parent})
+    except pydantic.ValidationError as exc:
+        error = validation_error_to_config_error(cell_path, exc)
+        field = f"backend.{error.field}" if error.field else "backend"
+        raise ConfigError(cell_path, field, error.message) from None
+
+
+def create_backend(
+    cell: CellConfig, settings: pydantic.BaseModel, recipes: Sequence[Recipe], rng: np.random.Generator
+) -> CellBackend:
+    factory: BackendFactory = _resolve(REGISTRY[cell.backend_type].factory)
+    return factory(cell, settings, recipes, rng)

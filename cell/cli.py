@@ -1,0 +1,184 @@
+"""The `cell` command: run, check, tree, snapshots."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import py_trees
+import typer
+from rich.console import Console
+from rich.logging import RichHandler
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from cell.errors import CellError
+
+DEFAULT_CELL = Path("configs/cells/sim.yaml")
+DEFAULT_WORKSPACE = Path("workspace")
+EXIT_BAD_INPUT = 2
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="servocell: a self-configuring PCB insertion cell.")
+console = Console(stderr=True, soft_wrap=True)
+out = Console(soft_wrap=True)
+
+
+def _configure_logging(verbose: bool) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(message)s",
+        handlers=[RichHandler(console=console, show_path=False, rich_tracebacks=False)],
+        force=True,
+    )
+    logging.getLogger("py_trees").setLevel(logging.WARNING)
+
+
+def _fail(message: str) -> None:
+    console.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(EXIT_BAD_INPUT)
+
+
+RecipeArg = Annotated[Path, typer.Argument(help="component recipe YAML", show_default=False)]
+CellOpt = Annotated[Path, typer.Option("--cell", help="cell config YAML")]
+
+
+@app.command()
+def run(
+    recipe: RecipeArg,
+    cell: CellOpt = DEFAULT_CELL,
+    insertions: Annotated[int, typer.Option(min=1, help="cell cycles to run")] = 10,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+    initial_error_mm: Annotated[float, typer.Option(min=0.0, help="extra in-plane approach error, uniform in a disc")] = 0.0,
+    frames: Annotated[bool, typer.Option(help="save both camera frames after each insertion")] = False,
+    snapshots: Annotated[bool, typer.Option(help="record a tree snapshot every tick")] = True,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Run N cell cycles of one component and write RUN_DIR/summary.json."""
+    _configure_logging(verbose)
+    from cell.cell_config import load_cell_config
+    from cell.recipe import load_recipe
+    from cell.runner import CycleRunner, RunOptions
+    from cell.workspace import Workspace
+
+    try:
+        loaded_recipe = load_recipe(recipe)
+        loaded_cell = load_cell_config(cell)
+        options = RunOptions(insertions, seed, initial_error_mm, record_snapshots=snapshots, record_frames=frames)
+        progress = Progress(
+            TextColumn(f"[bold]{loaded_recipe.name}[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+            TextColumn("{task.fields[last]}"), console=console,
+        )
+        with progress:
+            task = progress.add_task("cycles", total=insertions, last="")
+
+            def on_cycle(record: dict[str, Any]) -> None:
+                if record["success"]:
+                    last = f"#{record['index']} inserted in {record['time_s']:.1f} s, {record['attempts']} attempts"
+                else:
+                    last = f"#{record['index']} FAILED: {record['failure_reason']}"
+                progress.update(task, advance=1, last=last)
+
+            runner = CycleRunner(loaded_recipe, recipe, loaded_cell, cell, Workspace(workspace), options, on_cycle)
+            result = runner.run()
+    except CellError as exc:
+        _fail(str(exc))
+        return
+    for text in result.failed_snapshots:
+        console.print(text, highlight=False)
+    summary = json.loads((result.run_dir / "summary.json").read_text())
+    agg = summary["aggregate"]
+    mean = f"{agg['mean_time_s']:.1f} s" if agg["mean_time_s"] is not None else "n/a"
+    out.print(
+        f"{loaded_recipe.name}: {agg['successes']}/{agg['insertions']} inserted, mean time {mean}, "
+        f"{agg['center_hits']} at the first point; run directory {result.run_dir}",
+        highlight=False,
+    )
+
+
+@app.command()
+def check(
+    recipes: Annotated[list[Path], typer.Argument(help="recipes to validate", show_default=False)],
+    cell: CellOpt = DEFAULT_CELL,
+) -> None:
+    """Validate recipes and the cell config; print each component's insertion tolerance."""
+    from cell.backends import backend_settings
+    from cell.cell_config import load_cell_config
+    from cell.recipe import load_recipe
+
+    try:
+        loaded_cell = load_cell_config(cell)
+        backend_settings(loaded_cell, cell)
+        out.print(f"{cell}: ok ({loaded_cell.backend_type} backend, {len(loaded_cell.cameras)} cameras)", highlight=False)
+        for path in recipes:
+            recipe = load_recipe(path)
+            out.print(
+                f"{path}: ok ({recipe.name}, {len(recipe.pins)} pins, insertion tolerance "
+                f"{recipe.insertion_tolerance_mm:.3f} mm, spiral tolerance {recipe.spiral.tolerance_mm} mm)",
+                highlight=False,
+            )
+    except CellError as exc:
+        _fail(str(exc))
+
+
+@app.command()
+def tree(recipe: RecipeArg, cell: CellOpt = DEFAULT_CELL) -> None:
+    """Print the cell-cycle tree of a component (no robot needed)."""
+    from behaviors.tree import build_cycle_tree
+    from cell.cell_config import load_cell_config
+    from cell.geometry import MM
+    from cell.plan import plan_for
+    from cell.recipe import load_recipe
+
+    try:
+        loaded_recipe, loaded_cell = load_recipe(recipe), load_cell_config(cell)
+    except CellError as exc:
+        _fail(str(exc))
+        return
+    root = build_cycle_tree(loaded_recipe, plan_for(loaded_recipe, loaded_cell), loaded_cell.safe_height_mm * MM)
+    out.print(py_trees.display.unicode_tree(root), highlight=False, markup=False)
+
+
+@app.command(name="snapshots")
+def snapshots_command(
+    run_dir: Annotated[Path, typer.Argument(help="a run directory (printed by `cell run`)", show_default=False)],
+    tick: Annotated[int | None, typer.Option(help="show the tree at this tick")] = None,
+    failures: Annotated[bool, typer.Option("--failures", help="show the tree at every failed cycle")] = False,
+    cycle: Annotated[int | None, typer.Option(help="only ticks of this cycle")] = None,
+) -> None:
+    """Show recorded tree snapshots: one tick, every failure, or the last tick of each cycle."""
+    from behaviors.snapshots import SNAPSHOT_FILE, is_failure, load_snapshots, render_snapshot
+
+    if not (run_dir / SNAPSHOT_FILE).is_file():
+        _fail(f"{run_dir}: no {SNAPSHOT_FILE} here (was the run started with --no-snapshots?)")
+    shown = 0
+    previous: dict[str, Any] | None = None
+    try:
+        for snapshot in load_snapshots(run_dir):
+            if cycle is not None and snapshot["cycle"] != cycle:
+                continue
+            if tick is not None:
+                selected = snapshot["tick"] == tick
+            elif failures:
+                selected = is_failure(snapshot)
+            else:
+                selected = snapshot["root_status"] != "RUNNING"
+            if selected:
+                out.print(render_snapshot(snapshot) + "\n", highlight=False, markup=False)
+                shown += 1
+            previous = snapshot
+    except ValueError as exc:
+        _fail(str(exc))
+    if shown == 0:
+        what = f"tick {tick}" if tick is not None else ("failure" if failures else "finished cycle")
+        last = f" (last recorded tick: {previous['tick']})" if previous else ""
+        console.print(f"no {what} in {run_dir / SNAPSHOT_FILE}{last}", highlight=False)
+
+
+def main() -> None:  # pragma: no cover
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.exit(130)

@@ -1,0 +1,65 @@
+"""Load a YAML file into a pydantic model, turning every failure into a ConfigError."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TypeVar
+
+import pydantic
+import yaml
+
+from cell.errors import ConfigError
+
+ModelT = TypeVar("ModelT", bound=pydantic.BaseModel)
+
+
+def read_yaml_mapping(path: Path) -> dict[str, object]:
+    if not path.exists():
+        raise ConfigError(path, None, "file not found")
+    if not path.is_file():
+        raise ConfigError(path, None, "not a file")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(path, None, f"invalid YAML: {where}{problem}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(path, None, "not a UTF-8 text file") from None
+    if not isinstance(data, dict):
+        raise ConfigError(path, None, "expected a mapping of fields at the top level")
+    return data
+
+
+def format_location(loc: tuple[int | str, ...]) -> str:
+    parts: list[str] = []
+    for item in loc:
+        if isinstance(item, int):
+            parts.append(f"[{item}]")
+        else:
+            parts.append(("." if parts else "") + item)
+    return "".join(parts)
+
+
+def validation_error_to_config_error(path: Path, exc: pydantic.ValidationError) -> ConfigError:
+    first = exc.errors()[0]
+    loc = tuple(item for item in first["loc"] if not (isinstance(item, str) and item.startswith("function-")))
+    message = first["msg"]
+    if first["type"] == "extra_forbidden":
+        message = "unknown field (check the spelling; see the shipped configs for the known fields)"
+    elif first["type"] == "missing":
+        message = "required field is missing"
+    message = message.removeprefix("Value error, ")
+    extra = len(exc.errors()) - 1
+    if extra:
+        message += f" (and {extra} more problem{'s' if extra > 1 else ''})"
+    return ConfigError(path, format_location(loc) or None, message)
+
+
+def load_model(path: Path, model: type[ModelT], context: dict[str, object] | None = None) -> ModelT:
+    data = read_yaml_mapping(path)
+    try:
+        return model.model_validate(data, context=context)
+    except pydantic.ValidationError as exc:
+        raise validation_error_to_config_error(path, exc) from None

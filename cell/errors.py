@@ -1,0 +1,24 @@
+"""Errors that reach the user as one clear line instead of a traceback."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class CellError(Exception):
+    """An error the CLI reports as a single line and exit code 2."""
+
+
+class ConfigError(CellError):
+    """Bad input in a configuration file: names the file and the field."""
+
+    def __init__(self, path: Path | str, field: str | None, message: str) -> None:
+        self.path = Path(path)
+        self.field = field
+        self.message = message
+        location = f"{self.path}: {field}" if field else f"{self.path}"
+        super().__init__(f"{location}: {message}")
+
+
+class BackendError(CellError):
+    """A backend (robot, gripper, camera, simulator) failed or is misconfigured."""

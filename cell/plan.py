@@ -1,0 +1,63 @@
+"""Nominal poses for one component in one cell, from the recipe and the calibration alone."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cell.cell_config import CellConfig
+from cell.geometry import MM, Pose, Vector, inplane_basis
+from cell.recipe import Recipe
+
+
+@dataclass(frozen=True)
+class CyclePlan:
+    """Where the controller believes things are. The true cell differs by unknown errors."""
+
+    feeder_pick: Pose
+    feeder_approach: Pose
+    contact: Pose  # TCP when the pin tips touch the board at the nominal hole
+    hover: Pose  # TCP `hover_clearance` above contact, where each attempt starts
+    above_hole: Pose  # TCP at the cell's safe transit height above the hole
+    reject: Pose
+    direction: Vector  # insertion direction l in the cell frame
+    basis: tuple[Vector, Vector]  # in-plane unit vectors normal to l
+    hover_clearance_m: float
+    probe_depth_m: float
+    force_threshold_n: float
+
+    def hover_with_offset(self, offset_2d: Vector) -> Pose:
+        shift = offset_2d[0] * self.basis[0] + offset_2d[1] * self.basis[1]
+        return self.hover.with_position(self.hover.position + shift)
+
+
+def plan_for(recipe: Recipe, cell: CellConfig) -> CyclePlan:
+    cell_from_board = cell.board.cell_from_board()
+    target = recipe.target
+    board_from_component = Pose.from_xyz_yaw(
+        (target.board_position_mm[0] * MM, target.board_position_mm[1] * MM, 0.0), math.radians(target.board_rotation_deg)
+    )
+    component = cell_from_board @ board_from_component
+    direction = cell_from_board.rotation @ np.asarray(target.insertion_direction)
+    contact = component.with_position(component.position - direction * recipe.pin_length_mm * MM)
+    hover = contact.with_position(contact.position - direction * target.hover_clearance_mm * MM)
+    above = contact.with_position(contact.position - direction * cell.safe_height_mm * MM)
+    feeder = recipe.feeder
+    pick = Pose.from_xyz_yaw(np.asarray(feeder.pick_position_mm) * MM, math.radians(feeder.yaw_deg))
+    approach = pick.with_position(pick.position + np.array([0.0, 0.0, feeder.approach_height_mm * MM]))
+    reject = Pose(np.asarray(cell.reject_position_mm) * MM, component.rotation)
+    return CyclePlan(
+        feeder_pick=pick,
+        feeder_approach=approach,
+        contact=contact,
+        hover=hover,
+        above_hole=above,
+        reject=reject,
+        direction=direction,
+        basis=inplane_basis(direction),
+        hover_clearance_m=target.hover_clearance_mm * MM,
+        probe_depth_m=recipe.spiral.probe_depth_mm * MM,
+        force_threshold_n=recipe.spiral.force_threshold_n,
+    )

@@ -1,0 +1,184 @@
+"""Component recipes: what an automation engineer writes for a new component (YAML, mm)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from cell.config_loading import load_model
+
+PositiveMm = Annotated[float, Field(gt=0)]
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+Color = tuple[Annotated[float, Field(ge=0, le=1)], Annotated[float, Field(ge=0, le=1)], Annotated[float, Field(ge=0, le=1)]]
+
+
+class StrictModel(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Body(StrictModel):
+    """The plastic or metal body the gripper holds; its bottom face centre is the component origin."""
+
+    shape: Literal["box", "cylinder"]
+    size_mm: tuple[PositiveMm, PositiveMm, PositiveMm] = Field(
+        description="box: x, y, height; cylinder: diameter, diameter, height"
+    )
+    color: Color = (0.1, 0.1, 0.1)
+
+    @model_validator(mode="after")
+    def _cylinder_is_round(self) -> Body:
+        if self.shape == "cylinder" and not math.isclose(self.size_mm[0], self.size_mm[1]):
+            raise ValueError("a cylinder body needs size_mm[0] == size_mm[1] (its diameter)")
+        return self
+
+    def contains_xy(self, xy: Vec2) -> bool:
+        x, y = xy
+        if self.shape == "cylinder":
+            return math.hypot(x, y) <= self.size_mm[0] / 2
+        return abs(x) <= self.size_mm[0] / 2 and abs(y) <= self.size_mm[1] / 2
+
+
+class Pin(StrictModel):
+    """One lead or pin and the plated hole it goes into (hole pattern = pin pattern, nominally)."""
+
+    position_mm: Vec2 = Field(description="in the component frame, from the body's bottom centre")
+    shape: Literal["round", "square"]
+    size_mm: PositiveMm = Field(description="round: diameter; square: side")
+    length_mm: PositiveMm = Field(description="how far the pin reaches below the body")
+    hole_diameter_mm: PositiveMm
+    pad_diameter_mm: PositiveMm
+
+    @property
+    def envelope_radius_mm(self) -> float:
+        """Radius of the smallest circle around the pin's cross-section."""
+        return self.size_mm / 2 if self.shape == "round" else self.size_mm / math.sqrt(2)
+
+    @property
+    def clearance_diameter_mm(self) -> float:
+        """Diameter of the disc of pin offsets that fit the hole."""
+        return self.hole_diameter_mm - 2 * self.envelope_radius_mm
+
+    @model_validator(mode="after")
+    def _fits(self) -> Pin:
+        if self.clearance_diameter_mm <= 0:
+            raise ValueError(
+                f"hole_diameter_mm {self.hole_diameter_mm} is too small for a {self.shape} pin of "
+                f"{self.size_mm} mm (needs more than {2 * self.envelope_radius_mm:.3f} mm)"
+            )
+        if self.pad_diameter_mm <= self.hole_diameter_mm:
+            raise ValueError(f"pad_diameter_mm {self.pad_diameter_mm} must exceed hole_diameter_mm {self.hole_diameter_mm}")
+        return self
+
+
+class Feeder(StrictModel):
+    pick_position_mm: Vec3 = Field(description="TCP position that grasps the part, in the cell frame")
+    yaw_deg: float = 0.0
+    approach_height_mm: PositiveMm = 30.0
+
+
+class Target(StrictModel):
+    board_position_mm: Vec2 = Field(description="component origin on the PCB, in the board frame")
+    board_rotation_deg: float = 0.0
+    insertion_direction: Vec3 = (0.0, 0.0, -1.0)
+    hover_clearance_mm: PositiveMm = Field(0.5, description="pin tips above the board before an attempt")
+
+    @field_validator("insertion_direction")
+    @classmethod
+    def _unit(cls, value: Vec3) -> Vec3:
+        norm = float(np.linalg.norm(value))
+        if norm < 1e-9:
+            raise ValueError("insertion_direction must not be the zero vector")
+        return (value[0] / norm, value[1] / norm, value[2] / norm)
+
+
+class SpiralSearch(StrictModel):
+    tolerance_mm: PositiveMm = 0.1
+    search_radius_mm: PositiveMm = 1.5
+    probe_depth_mm: PositiveMm = 1.0
+    force_threshold_n: PositiveMm = 5.0
+
+
+class Grasp(StrictModel):
+    max_retries: Annotated[int, Field(ge=0, le=20)] = 2
+
+
+class Servo(StrictModel):
+    """Learned visual servoing; stays off until a validated model exists for this component."""
+
+    n_iters: Annotated[int, Field(ge=1, le=20)] = 3
+    crop_size_px: Annotated[int, Field(ge=16, le=1024)] = 128
+    crop_span_mm: PositiveMm = 5.0
+    max_correction_mm: PositiveMm = 2.0
+
+
+class Collection(StrictModel):
+    """Self-supervised data collection after each successful insertion."""
+
+    insertions: Annotated[int, Field(ge=2)] = 10
+    samples_per_insertion: Annotated[int, Field(ge=1)] = 100
+    max_inplane_offset_mm: PositiveMm = 1.0
+    max_axial_offset_mm: PositiveMm = 1.0
+
+
+class Training(StrictModel):
+    architecture: Literal["resnet18", "resnet50"] = "resnet18"
+    weights: Literal["none", "imagenet"] = "none"
+    learning_rate: PositiveMm = 1e-3
+    batch_size: Annotated[int, Field(ge=1)] = 32
+    max_epochs: Annotated[int, Field(ge=1)] = 30
+    patience: Annotated[int, Field(ge=1)] = 5
+    validation_insertions: Annotated[int, Field(ge=1)] = 2
+    rmse_threshold_mm: PositiveMm = 0.05
+
+
+class Recipe(StrictModel):
+    name: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]*$")]
+    description: str = ""
+    body: Body
+    pins: Annotated[list[Pin], Field(min_length=1)]
+    feeder: Feeder
+    target: Target
+    spiral: SpiralSearch = SpiralSearch()
+    grasp: Grasp = Grasp()
+    servo: Servo = Servo()
+    collection: Collection = Collection()
+    training: Training = Training()
+
+    @model_validator(mode="after")
+    def _geometry_is_possible(self) -> Recipe:
+        for index, pin in enumerate(self.pins):
+            if not self.body.contains_xy(pin.position_mm):
+                raise ValueError(f"pins[{index}] at {pin.position_mm} mm lies outside the body footprint")
+        for i, a in enumerate(self.pins):
+            for j in range(i + 1, len(self.pins)):
+                b = self.pins[j]
+                distance = math.dist(a.position_mm, b.position_mm)
+                if distance < (a.pad_diameter_mm + b.pad_diameter_mm) / 2:
+                    raise ValueError(
+                        f"pins[{i}] and pins[{j}] are {distance:.3f} mm apart: their pads "
+                        f"({a.pad_diameter_mm} and {b.pad_diameter_mm} mm) overlap"
+                    )
+        if self.spiral.tolerance_mm > self.insertion_tolerance_mm + 1e-9:
+            raise ValueError(
+                f"spiral.tolerance_mm {self.spiral.tolerance_mm} exceeds the component's insertion "
+                f"tolerance {self.insertion_tolerance_mm:.3f} mm: the search could step over the hole"
+            )
+        return self
+
+    @property
+    def insertion_tolerance_mm(self) -> float:
+        """Diameter of the disc of in-plane offsets at which every pin fits its hole."""
+        return min(pin.clearance_diameter_mm for pin in self.pins)
+
+    @property
+    def pin_length_mm(self) -> float:
+        return max(pin.length_mm for pin in self.pins)
+
+
+def load_recipe(path: Path) -> Recipe:
+    return load_model(path, Recipe)

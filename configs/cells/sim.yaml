@@ -1,0 +1,58 @@
+# The simulated two-camera PCB fixture (the default cell). Units: mm, degrees, seconds.
+name: sim-fixture
+cameras:
+  - name: cam_left
+    # 5 MP sensor with a 50 mm-class lens: ~32 px/mm at the board. Read out as 256 px windows.
+    intrinsics: {width: 2448, height: 2048, fx: 8000.0, fy: 8000.0, cx: 1224.0, cy: 1024.0}
+    extrinsics:
+      position_mm: [233.884, -60.461, 196.777]
+      quaternion_wxyz: [0.313476, -0.756798, 0.529916, -0.219498]
+    window_px: 256
+  - name: cam_right
+    intrinsics: {width: 2448, height: 2048, fx: 8000.0, fy: 8000.0, cx: 1224.0, cy: 1024.0}
+    extrinsics:
+      position_mm: [460.461, -166.116, 196.777]
+      quaternion_wxyz: [0.37687, -0.909844, -0.16043, 0.066452]
+    window_px: 256
+board:
+  position_mm: [400.0, 0.0, 20.0]   # top surface centre of the PCB in the fixture
+  yaw_deg: 0.0
+motion:                              # UR e-series linear moves
+  speed_mm_s: 250.0
+  acceleration_mm_s2: 1200.0
+  fine_speed_mm_s: 50.0              # in-plane moves near the board (spiral, servo)
+  fine_acceleration_mm_s2: 500.0
+safe_height_mm: 30.0
+reject_position_mm: [300.0, -150.0, 80.0]
+backend:
+  type: sim
+  shader: minimal
+  board:
+    size_mm: [80.0, 60.0, 1.6]
+  board_recipes:
+    - ../components/ph.yaml
+    - ../components/led.yaml
+    - ../components/c1.yaml
+    - ../components/dsub.yaml
+    - ../components/c2.yaml
+  time_model:
+    settle_s: 0.01
+    probe_speed_mm_s: 30.0
+    probe_acceleration_mm_s2: 1000.0
+    contact_detect_s: 0.02
+    gripper_s: 0.3
+    exposure_s: 0.02
+    charge_compute_time: true
+  uncertainty:
+    board_translation_std_mm: 0.15
+    board_yaw_std_deg: 0.05
+    hole_position_std_mm: 0.01
+    in_hand_offset_std_mm: 0.15
+    in_hand_yaw_std_deg: 0.3
+    camera_position_std_mm: 1.0
+    camera_rotation_std_deg: 0.2
+    grasp_failure_probability: 0.02
+  lighting:
+    ambient_range: [0.25, 0.45]
+    key_light_range: [0.8, 1.6]
+    color_jitter: 0.05

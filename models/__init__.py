@@ -1,0 +1,1 @@
+"""Learned visual-servoing models (crops in, normalized scalar errors out)."""

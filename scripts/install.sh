@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Installs everything servocell needs on Debian 12 or 13: Mesa's Vulkan driver (lavapipe, for
+# SAPIEN's CPU rendering), a virtual environment in .venv and the Python dependencies.
+# Idempotent: a second run only checks.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+
+mesa_ok() {
+  local v
+  v=$(dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null || true)
+  [ -n "$v" ] && dpkg --compare-versions "$v" ge 24.3 && dpkg -s libvulkan1 >/dev/null 2>&1
+}
+
+install_system_packages() {
+  local debian_major
+  debian_major=$(cut -d. -f1 /etc/debian_version 2>/dev/null || echo unknown)
+  if [ "$debian_major" = "12" ]; then
+    # Debian 12's Mesa (22.3) lacks VK_KHR_external_semaphore_fd; bookworm-backports has 25.x.
+    local src=/etc/apt/sources.list.d/servocell-bookworm-backports.sources
+    if ! grep -rqs "bookworm-backports" /etc/apt/sources.list /etc/apt/sources.list.d/; then
+      local uri keyring
+      uri=$(awk '/^URIs:/ && $2 ~ /debian\/?$/ {print $2; exit}' /etc/apt/sources.list.d/debian.sources 2>/dev/null || true)
+      keyring=$(awk '/^Signed-By:/ {print $2; exit}' /etc/apt/sources.list.d/debian.sources 2>/dev/null || true)
+      uri=${uri:-http://deb.debian.org/debian}
+      keyring=${keyring:-/usr/share/keyrings/debian-archive-keyring.gpg}
+      printf 'Types: deb\nURIs: %s\nSuites: bookworm-backports\nComponents: main\nSigned-By: %s\n' \
+        "$uri" "$keyring" | $SUDO tee "$src" >/dev/null
+    fi
+    $SUDO apt-get update -q
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q -t bookworm-backports mesa-vulkan-drivers
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q libvulkan1
+  else
+    $SUDO apt-get update -q
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q mesa-vulkan-drivers libvulkan1
+  fi
+}
+
+if mesa_ok; then
+  echo "servocell: Mesa Vulkan driver present"
+else
+  echo "servocell: installing Mesa's Vulkan driver (lavapipe)"
+  install_system_packages
+  mesa_ok || { echo "servocell: mesa-vulkan-drivers >= 24.3 could not be installed" >&2; exit 1; }
+fi
+
+PYTHON=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  "$PYTHON" -m venv .venv
+fi
+.venv/bin/python -m pip install -q --upgrade pip
+.venv/bin/python -m pip install -q -e ".[test]"
+echo "servocell: installed into .venv"

@@ -1,0 +1,207 @@
+"""The sim backend: the cell protocol over a SAPIEN scene, a geometric contact model and a clock."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cell.backend import Frame, InsertionAttempt, PixelWindow
+from cell.cell_config import CellConfig
+from cell.errors import BackendError, ConfigError
+from cell.geometry import MM, Pose, Vector
+from cell.recipe import Recipe
+from sim.config import SimBackendConfig
+from sim.contact import centering_correction, hole_centres, pins_fit
+from sim.motion import trapezoid_time
+from sim.scene import FixtureScene
+from sim.truth import BoardTruth, LightingTruth, sample_board, sample_camera, sample_in_hand, sample_lighting
+
+logger = logging.getLogger(__name__)
+
+FEEDER_CAPTURE_RADIUS_M = 2.0 * MM
+
+
+@dataclass
+class HeldPart:
+    recipe: Recipe
+    tcp_from_part: Pose
+
+
+class SimBackend:
+    """Simulated cell. No rendering work happens before connect()."""
+
+    def __init__(self, cell: CellConfig, settings: SimBackendConfig, recipes: Sequence[Recipe], rng: np.random.Generator) -> None:
+        self._cell = cell
+        self._settings = settings
+        self._recipes = list(recipes)
+        self._rng = rng
+        self._time_s = 0.0
+        self._tcp = Pose(np.array([cell.board.position_mm[0] * MM, cell.board.position_mm[1] * MM, 0.25]))
+        self._held: HeldPart | None = None
+        self._gripper_tool: str | None = None
+        self._inserted: dict[str, Pose] = {}
+        self._board: BoardTruth | None = None
+        self._lighting: LightingTruth | None = None
+        self._cameras: dict[str, Pose] = {}
+        self._scene: FixtureScene | None = None
+        self._last_centered_tcp: Vector | None = None
+        self.rejected_parts = 0
+        self.dropped_parts = 0
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def connect(self) -> None:
+        if self._scene is not None:
+            return
+        u = self._settings.uncertainty
+        self._cameras = {cam.name: sample_camera(cam.extrinsics.cell_from_camera(), u, self._rng) for cam in self._cell.cameras}
+        self._scene = FixtureScene(self._settings, self._recipes)
+        self._new_board()
+
+    def disconnect(self) -> None:
+        self._scene = None
+
+    def stop(self) -> None:
+        """Motions are instantaneous in wall time; nothing is ever in progress to stop."""
+
+    # -- clock -----------------------------------------------------------------------------
+    def now(self) -> float:
+        return self._time_s
+
+    def account_compute(self, seconds: float) -> None:
+        if self._settings.time_model.charge_compute_time:
+            self._time_s += max(0.0, seconds)
+
+    # -- motion ----------------------------------------------------------------------------
+    def tcp_pose(self) -> Pose:
+        return self._tcp
+
+    def move_linear(self, target: Pose, fine: bool = False) -> None:
+        motion = self._cell.motion
+        speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
+        accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
+        distance = float(np.linalg.norm(target.position - self._tcp.position))
+        self._time_s += trapezoid_time(distance, speed, accel) + (self._settings.time_model.settle_s if distance > 0 else 0.0)
+        if self._held is not None and self._held.recipe.name in self._inserted and distance > 1e-9:
+            del self._inserted[self._held.recipe.name]
+        self._tcp = target
+
+    def zero_force_sensor(self) -> None:
+        self._time_s += 0.05
+
+    def attempt_insertion(
+        self, start: Pose, direction: Vector, travel_m: float, depth_m: float, force_threshold_n: float
+    ) -> InsertionAttempt:
+        self.move_linear(start, fine=True)
+        tm = self._settings.time_model
+        speed, accel = tm.probe_speed_mm_s * MM, tm.probe_acceleration_mm_s2 * MM
+        l = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+        if self._held is None or self._board is None:
+            self._time_s += trapezoid_time(travel_m + depth_m, speed, accel)
+            self._tcp = start.with_position(start.position + l * (travel_m + depth_m))
+            return InsertionAttempt(False, 0.0, travel_m + depth_m)
+        recipe = self._held.recipe
+        holes = hole_centres(recipe, self._board.cell_from_board, self._board.hole_errors[recipe.name])
+        part = start @ self._held.tcp_from_part
+        if pins_fit(recipe, part, holes, l):
+            self._time_s += trapezoid_time(travel_m + depth_m, speed, accel) + tm.contact_detect_s
+            self._tcp = start.with_position(start.position + l * (travel_m + depth_m))
+            self._inserted[recipe.name] = self._tcp @ self._held.tcp_from_part
+            return InsertionAttempt(True, 0.0, travel_m + depth_m)
+        self._time_s += trapezoid_time(travel_m, speed, accel) + tm.contact_detect_s
+        self._time_s += trapezoid_time(travel_m, speed, accel)
+        return InsertionAttempt(False, force_threshold_n * 1.2, travel_m)
+
+    # -- gripper ---------------------------------------------------------------------------
+    def gripper_close(self) -> bool:
+        self._time_s += self._settings.time_model.gripper_s
+        if self._held is not None:
+            return True
+        recipe = self._recipe_at_feeder()
+        if recipe is None:
+            return False
+        if self._rng.uniform() < self._settings.uncertainty.grasp_failure_probability:
+            logger.debug("sim: misfeed, no %s under the gripper", recipe.name)
+            return False
+        if self._inserted:
+            self._new_board()
+        self._held = HeldPart(recipe, sample_in_hand(self._settings.uncertainty, self._rng))
+        self._gripper_tool = recipe.name
+        self._remember_center(recipe)
+        return True
+
+    def gripper_open(self) -> None:
+        self._time_s += self._settings.time_model.gripper_s
+        if self._held is None:
+            return
+        name = self._held.recipe.name
+        if name not in self._inserted:
+            reject = np.asarray(self._cell.reject_position_mm) * MM
+            if np.linalg.norm(self._tcp.position - reject) < 20 * MM:
+                self.rejected_parts += 1
+            else:
+                self.dropped_parts += 1
+                logger.warning("sim: %s released outside the board and the reject bin", name)
+        self._held = None
+
+    def _recipe_at_feeder(self) -> Recipe | None:
+        for recipe in self._recipes:
+            pick = np.asarray(recipe.feeder.pick_position_mm) * MM
+            if np.linalg.norm(self._tcp.position - pick) < FEEDER_CAPTURE_RADIUS_M:
+                return recipe
+        return None
+
+    # -- cameras ---------------------------------------------------------------------------
+    def capture(self, windows: dict[str, PixelWindow]) -> dict[str, Frame]:
+        if self._scene is None:
+            raise BackendError("sim backend: capture() before connect()")
+        unknown = set(windows) - set(self._cameras)
+        if unknown:
+            raise BackendError(f"sim backend: unknown camera(s) {sorted(unknown)}")
+        self._time_s += self._settings.time_model.exposure_s
+        parts = dict(self._inserted)
+        if self._held is not None:
+            parts[self._held.recipe.name] = self._tcp @ self._held.tcp_from_part
+        self._scene.place(self._gripper_tool, self._tcp, parts)
+        assert self._lighting is not None
+        flicker = 1.0 + self._rng.normal(0.0, 0.01)
+        self._scene.set_lighting(self._lighting.ambient * flicker, self._lighting.key * flicker, self._lighting.tint)
+        calibration = {cam.name: cam for cam in self._cell.cameras}
+        frames = {}
+        for name, window in windows.items():
+            image = self._scene.render(name, self._cameras[name], calibration[name].intrinsics, window)
+            frames[name] = Frame(name, image, window, self._time_s)
+        return frames
+
+    # -- truth (never used by the controller) ----------------------------------------------
+    def true_centered_tcp(self) -> Vector | None:
+        return self._last_centered_tcp
+
+    def _remember_center(self, recipe: Recipe) -> None:
+        assert self._board is not None and self._held is not None
+        target = recipe.target
+        board_from_component = Pose.from_xyz_yaw(
+            (target.board_position_mm[0] * MM, target.board_position_mm[1] * MM, 0.0), math.radians(target.board_rotation_deg)
+        )
+        nominal_tcp = self._cell.board.cell_from_board() @ board_from_component
+        l = self._cell.board.cell_from_board().rotation @ np.asarray(target.insertion_direction)
+        holes = hole_centres(recipe, self._board.cell_from_board, self._board.hole_errors[recipe.name])
+        correction = centering_correction(recipe, nominal_tcp @ self._held.tcp_from_part, holes, l)
+        self._last_centered_tcp = nominal_tcp.position + correction
+
+    def _new_board(self) -> None:
+        self._board = sample_board(self._cell, self._recipes, self._settings.uncertainty, self._rng)
+        self._lighting = sample_lighting(self._settings.lighting, self._rng)
+        self._inserted.clear()
+        if self._scene is not None:
+            self._scene.rebuild_board(self._board.cell_from_board, self._board.hole_errors)
+
+
+def create_sim_backend(cell: CellConfig, settings: Any, recipes: Sequence[Recipe], rng: np.random.Generator) -> SimBackend:
+    if not isinstance(settings, SimBackendConfig):
+        raise ConfigError(cell.name, "backend", "sim backend needs a sim backend section")
+    return SimBackend(cell, settings, recipes, rng)

@@ -1,0 +1,52 @@
+"""Insertion success from geometry: does every pin lie within its hole's clearance?"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cell.geometry import MM, Pose, Vector, project_inplane
+from cell.recipe import Recipe
+
+
+def pin_axes(recipe: Recipe) -> Vector:
+    """Pin centres in the component frame (metres, on the body's bottom plane)."""
+    return np.array([[pin.position_mm[0] * MM, pin.position_mm[1] * MM, 0.0] for pin in recipe.pins])
+
+
+def hole_centres(recipe: Recipe, cell_from_board: Pose, hole_errors: Vector) -> Vector:
+    """Hole centres on the board surface in the cell frame, including per-hole errors (metres)."""
+    target = recipe.target
+    board_from_component = Pose.from_xyz_yaw(
+        (target.board_position_mm[0] * MM, target.board_position_mm[1] * MM, 0.0),
+        math.radians(target.board_rotation_deg),
+    )
+    local = board_from_component.apply(pin_axes(recipe))
+    local[:, :2] += hole_errors
+    return cell_from_board.apply(local)
+
+
+def pins_fit(recipe: Recipe, cell_from_part: Pose, holes: Vector, direction: Vector) -> bool:
+    """True when, sliding the part along `direction`, every pin enters its hole."""
+    pins = cell_from_part.apply(pin_axes(recipe))
+    for pin, pin_centre, hole in zip(recipe.pins, pins, holes, strict=True):
+        offset = project_inplane(pin_centre - hole, direction)
+        hole_radius = pin.hole_diameter_mm * MM / 2
+        if pin.shape == "round":
+            if np.linalg.norm(offset) > hole_radius - pin.size_mm * MM / 2:
+                return False
+            continue
+        half = pin.size_mm * MM / 2
+        corners = np.array([[half, half, 0.0], [half, -half, 0.0], [-half, half, 0.0], [-half, -half, 0.0]])
+        corners_cell = corners @ cell_from_part.rotation.T
+        for corner in corners_cell:
+            if np.linalg.norm(project_inplane(offset + corner, direction)) > hole_radius:
+                return False
+    return True
+
+
+def centering_correction(recipe: Recipe, cell_from_part: Pose, holes: Vector, direction: Vector) -> Vector:
+    """In-plane TCP translation that moves the pins' centroid onto the holes' centroid."""
+    pins = cell_from_part.apply(pin_axes(recipe))
+    return project_inplane(holes.mean(axis=0) - pins.mean(axis=0), direction)

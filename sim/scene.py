@@ -1,0 +1,172 @@
+"""The rendered fixture: table, PCB with pads and holes, parts with pins, gripper, cameras."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cell.backend import PixelWindow
+from cell.cell_config import Intrinsics
+from cell.errors import BackendError
+from cell.geometry import MM, Pose, Vector, matrix_to_quaternion_wxyz
+from cell.recipe import Recipe
+from sim.config import SimBackendConfig
+
+COPPER = (0.80, 0.55, 0.28)
+TIN = (0.78, 0.78, 0.74)
+HOLE = (0.02, 0.02, 0.02)
+GRIPPER = (0.55, 0.57, 0.60)
+TABLE = (0.45, 0.45, 0.47)
+PAD_THICKNESS = 0.035 * MM
+PARKED = Pose(np.array([0.0, 0.0, -5.0]))
+
+
+def _sapien_pose(pose: Pose) -> Any:
+    import sapien
+
+    return sapien.Pose(pose.position.tolist(), matrix_to_quaternion_wxyz(pose.rotation).tolist())
+
+
+# Cylinders in SAPIEN run along their local x axis; this turns them upright.
+_UPRIGHT = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+
+
+class FixtureScene:
+    """Owns the SAPIEN scene. Created in the backend's connect(), never at import or init."""
+
+    def __init__(self, settings: SimBackendConfig, recipes: Sequence[Recipe]) -> None:
+        try:
+            import sapien
+        except ImportError as exc:  # pragma: no cover - depends on the installation
+            raise BackendError(f"sim backend: SAPIEN is not installed ({exc}); run scripts/install.sh") from None
+        self._sapien = sapien
+        self._settings = settings
+        try:
+            sapien.render.set_camera_shader_dir(settings.shader)
+            self.scene = sapien.Scene()
+        except RuntimeError as exc:
+            raise BackendError(
+                f"sim backend: SAPIEN found no Vulkan rendering device ({exc}). Install Mesa's "
+                "Vulkan driver >= 24.3 (scripts/install.sh does it; on Debian 12 from bookworm-backports)."
+            ) from None
+        self._key_light = self.scene.add_directional_light([0.3, 0.5, -1.0], [1.0, 1.0, 1.0])
+        self._fill_light = self.scene.add_directional_light([-0.6, -0.2, -1.0], [0.4, 0.4, 0.4])
+        self.scene.set_ambient_light([0.35, 0.35, 0.35])
+        self._recipes = {recipe.name: recipe for recipe in recipes}
+        table = self.scene.create_actor_builder()
+        table.add_box_visual(
+            _sapien_pose(Pose(np.array([0.3, 0.0, -0.01]))),
+            half_size=[1.0, 1.0, 0.01],
+            material=self._material(TABLE, roughness=0.9),
+        )
+        table.build_kinematic(name="table")
+        self._board: Any = None
+        self._parts = {name: self._build_part(recipe) for name, recipe in self._recipes.items()}
+        self._grippers = {name: self._build_gripper(recipe) for name, recipe in self._recipes.items()}
+        self._cameras: dict[tuple[str, int, int], Any] = {}
+
+    def _material(self, rgb: Sequence[float], roughness: float = 0.6, metallic: float = 0.0) -> Any:
+        return self._sapien.render.RenderMaterial(
+            base_color=[*rgb, 1.0], roughness=roughness, metallic=metallic
+        )
+
+    def _add_cylinder(self, builder: Any, centre: Vector, radius: float, height: float, rgb: Sequence[float], **kw: float) -> None:
+        builder.add_cylinder_visual(
+            _sapien_pose(Pose(centre, _UPRIGHT)), radius=radius, half_length=height / 2, material=self._material(rgb, **kw)
+        )
+
+    def _add_box(self, builder: Any, centre: Vector, size: Sequence[float], rgb: Sequence[float], **kw: float) -> None:
+        builder.add_box_visual(
+            _sapien_pose(Pose(centre)), half_size=[s / 2 for s in size], material=self._material(rgb, **kw)
+        )
+
+    def rebuild_board(self, cell_from_board: Pose, hole_errors: dict[str, NDArray[np.float64]]) -> None:
+        """A new PCB in the fixture: pads and holes drawn where they truly are."""
+        if self._board is not None:
+            self.scene.remove_actor(self._board)
+        board = self._settings.board
+        builder = self.scene.create_actor_builder()
+        sx, sy, thickness = (v * MM for v in board.size_mm)
+        self._add_box(builder, np.array([0.0, 0.0, -thickness / 2]), (sx, sy, thickness), board.color, roughness=0.5)
+        for name, recipe in self._recipes.items():
+            target = recipe.target
+            yaw = math.radians(target.board_rotation_deg)
+            origin = np.array([target.board_position_mm[0] * MM, target.board_position_mm[1] * MM, 0.0])
+            for pin, error in zip(recipe.pins, hole_errors[name], strict=True):
+                local = np.array([pin.position_mm[0] * MM, pin.position_mm[1] * MM, 0.0])
+                centre = origin + Pose.from_xyz_yaw((0.0, 0.0, 0.0), yaw).apply(local)
+                centre[:2] += error
+                self._add_cylinder(builder, centre + [0, 0, PAD_THICKNESS / 2], pin.pad_diameter_mm * MM / 2,
+                                   PAD_THICKNESS, COPPER, roughness=0.35, metallic=0.8)
+                self._add_cylinder(builder, centre + [0, 0, PAD_THICKNESS / 2], pin.hole_diameter_mm * MM / 2,
+                                   PAD_THICKNESS * 1.3, HOLE, roughness=1.0)
+        self._board = builder.build_kinematic(name="pcb")
+        self._board.set_pose(_sapien_pose(cell_from_board))
+
+    def _build_part(self, recipe: Recipe) -> Any:
+        builder = self.scene.create_actor_builder()
+        body = recipe.body
+        width, depth, height = (v * MM for v in body.size_mm)
+        centre = np.array([0.0, 0.0, height / 2])
+        if body.shape == "cylinder":
+            self._add_cylinder(builder, centre, width / 2, height, body.color, roughness=0.4)
+        else:
+            self._add_box(builder, centre, (width, depth, height), body.color, roughness=0.5)
+        for pin in recipe.pins:
+            length = pin.length_mm * MM
+            axis = np.array([pin.position_mm[0] * MM, pin.position_mm[1] * MM, -length / 2])
+            if pin.shape == "round":
+                self._add_cylinder(builder, axis, pin.size_mm * MM / 2, length, TIN, roughness=0.3, metallic=0.9)
+            else:
+                side = pin.size_mm * MM
+                self._add_box(builder, axis, (side, side, length), TIN, roughness=0.3, metallic=0.9)
+        actor = builder.build_kinematic(name=f"part-{recipe.name}")
+        actor.set_pose(_sapien_pose(PARKED))
+        return actor
+
+    def _build_gripper(self, recipe: Recipe) -> Any:
+        """Parallel fingers fitted to this component's body (component-specific fingers)."""
+        builder = self.scene.create_actor_builder()
+        width, depth, height = (v * MM for v in recipe.body.size_mm)
+        finger = 3.0 * MM
+        grip_low = height * 0.45
+        finger_height = height - grip_low + 12 * MM
+        for side in (-1.0, 1.0):
+            centre = np.array([0.0, side * (depth / 2 + finger / 2), grip_low + finger_height / 2])
+            self._add_box(builder, centre, (min(width, 12 * MM), finger, finger_height), GRIPPER, metallic=0.6)
+        palm_z = grip_low + finger_height + 4 * MM
+        self._add_box(builder, np.array([0.0, 0.0, palm_z]), (20 * MM, depth + 2 * finger + 6 * MM, 8 * MM), GRIPPER, metallic=0.6)
+        actor = builder.build_kinematic(name=f"gripper-{recipe.name}")
+        actor.set_pose(_sapien_pose(PARKED))
+        return actor
+
+    def place(self, tool: str | None, cell_from_tcp: Pose, parts: dict[str, Pose]) -> None:
+        """Show the gripper `tool` at the TCP and each listed part at its pose; park the rest."""
+        for name, actor in self._grippers.items():
+            actor.set_pose(_sapien_pose(cell_from_tcp if name == tool else PARKED))
+        for name, actor in self._parts.items():
+            actor.set_pose(_sapien_pose(parts.get(name, PARKED)))
+
+    def set_lighting(self, ambient: float, key: float, tint: Sequence[float]) -> None:
+        self.scene.set_ambient_light([ambient * t for t in tint])
+        self._key_light.color = [key * t for t in tint]
+
+    def render(self, camera: str, cell_from_camera: Pose, intrinsics: Intrinsics, window: PixelWindow) -> NDArray[np.uint8]:
+        key = (camera, window.width, window.height)
+        if key not in self._cameras:
+            self._cameras[key] = self.scene.add_camera(f"{camera}-{window.width}x{window.height}", window.width, window.height, 0.5, 0.02, 5.0)
+        cam = self._cameras[key]
+        cam.set_focal_lengths(intrinsics.fx, intrinsics.fy)
+        cam.set_principal_point(intrinsics.cx - window.x0, intrinsics.cy - window.y0)
+        # OpenCV camera axes (x right, y down, z forward) -> SAPIEN's (x forward, y left, z up).
+        r = cell_from_camera.rotation
+        sapien_rotation = np.stack([r[:, 2], -r[:, 0], -r[:, 1]], axis=1)
+        cam.set_entity_pose(_sapien_pose(Pose(cell_from_camera.position, sapien_rotation)))
+        self.scene.update_render()
+        cam.take_picture()
+        rgba = cam.get_picture("Color")
+        return np.ascontiguousarray((np.clip(rgba[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8))
