@@ -53,6 +53,7 @@ class BackendAction(py_trees.behaviour.Behaviour):
         if not self._future.done():
             return Status.RUNNING
         future, self._future = self._future, None
+        self.feedback_message = "done"
         try:
             result = future.result()
         except Exception as exc:  # the backend's error becomes this leaf's failure, with its reason

@@ -50,19 +50,13 @@ def _kind(node: Behaviour) -> str:
     return "leaf"
 
 
-def tree_nodes(root: Behaviour) -> list[dict[str, Any]]:
+def tree_structure(root: Behaviour) -> list[dict[str, Any]]:
     nodes: list[dict[str, Any]] = []
 
     def visit(node: Behaviour, depth: int) -> None:
         nodes.append(
-            {
-                "name": node.name,
-                "type": type(node).__name__,
-                "kind": _kind(node),
-                "depth": depth,
-                "status": node.status.value,
-                "feedback": node.feedback_message,
-            }
+            {"name": node.name, "type": type(node).__name__, "kind": _kind(node), "depth": depth,
+             "memory": bool(getattr(node, "memory", False))}
         )
         for child in node.children:
             visit(child, depth + 1)
@@ -71,15 +65,24 @@ def tree_nodes(root: Behaviour) -> list[dict[str, Any]]:
     return nodes
 
 
-class SnapshotRecorder:
-    """Call `record()` after every tick; writes one JSON line per tick when given a file."""
+_STATUS_CODE = {Status.SUCCESS: "S", Status.FAILURE: "F", Status.RUNNING: "R", Status.INVALID: "I"}
+_CODE_STATUS = {code: status.value for status, code in _STATUS_CODE.items()}
 
-    def __init__(self, stream: IO[str] | None = None) -> None:
+
+class SnapshotRecorder:
+    """Call `record()` after every tick. On file, the tree's structure is written once and each
+    tick stores one status letter per node plus the feedback of nodes that are not INVALID."""
+
+    def __init__(self, root: Behaviour, stream: IO[str] | None = None) -> None:
+        self._root = root
         self._stream = stream
+        self._structure = tree_structure(root)
         py_trees.blackboard.Blackboard.enable_activity_stream(maximum_size=10000)
+        if stream is not None:
+            stream.write(json.dumps({"type": "tree", "nodes": self._structure}) + "\n")
         self.last: dict[str, Any] | None = None
 
-    def record(self, root: Behaviour, tick: int, cycle: int, sim_time_s: float, wall_time_s: float) -> dict[str, Any]:
+    def record(self, tick: int, cycle: int, sim_time_s: float, wall_time_s: float) -> dict[str, Any]:
         stream = py_trees.blackboard.Blackboard.activity_stream
         changes = []
         if stream is not None:
@@ -90,33 +93,69 @@ class SnapshotRecorder:
                          "value": json_value(item.current_value)}
                     )
             stream.clear()
-        snapshot = {
+        behaviours = list(self._root.iterate())
+        # iterate() is post-order; the structure is pre-order: index nodes by identity.
+        order = {id(node): i for i, node in enumerate(_preorder(self._root))}
+        status = ["I"] * len(self._structure)
+        feedback: dict[str, str] = {}
+        for node in behaviours:
+            index = order[id(node)]
+            status[index] = _STATUS_CODE[node.status]
+            if node.status != Status.INVALID and node.feedback_message:
+                feedback[str(index)] = node.feedback_message
+        compact = {
+            "type": "tick",
             "tick": tick,
             "cycle": cycle,
             "sim_time_s": round(sim_time_s, 6),
             "wall_time_s": round(wall_time_s, 6),
-            "root_status": root.status.value,
-            "nodes": tree_nodes(root),
+            "root_status": self._root.status.value,
+            "status": "".join(status),
+            "feedback": feedback,
             "blackboard": changes,
         }
         if self._stream is not None:
-            self._stream.write(json.dumps(snapshot) + "\n")
+            self._stream.write(json.dumps(compact) + "\n")
             self._stream.flush()
-        self.last = snapshot
-        return snapshot
+        self.last = expand(self._structure, compact)
+        return self.last
+
+
+def _preorder(node: Behaviour) -> list[Behaviour]:
+    nodes = [node]
+    for child in node.children:
+        nodes.extend(_preorder(child))
+    return nodes
+
+
+def expand(structure: list[dict[str, Any]], compact: dict[str, Any]) -> dict[str, Any]:
+    """A full snapshot (every node with its status and feedback) from a stored tick."""
+    nodes = []
+    for index, (node, code) in enumerate(zip(structure, compact["status"], strict=True)):
+        nodes.append({**node, "status": _CODE_STATUS[code], "feedback": compact["feedback"].get(str(index), "")})
+    full = {k: v for k, v in compact.items() if k not in ("status", "feedback", "type")}
+    full["nodes"] = nodes
+    return full
 
 
 def load_snapshots(run_dir: Path) -> Iterator[dict[str, Any]]:
     path = run_dir / SNAPSHOT_FILE
+    structure: list[dict[str, Any]] | None = None
     with path.open(encoding="utf-8") as stream:
         for line_number, line in enumerate(stream, start=1):
             if not line.strip():
                 continue
             try:
-                yield json.loads(line)
+                record = json.loads(line)
             except json.JSONDecodeError:
                 # A run killed mid-write leaves at most a torn last line; say so and stop there.
                 raise ValueError(f"{path}: line {line_number} is not valid JSON (run interrupted?)") from None
+            if record.get("type") == "tree":
+                structure = record["nodes"]
+                continue
+            if structure is None:
+                raise ValueError(f"{path}: line {line_number}: tick recorded before the tree structure")
+            yield expand(structure, record)
 
 
 def is_failure(snapshot: dict[str, Any]) -> bool:
@@ -131,7 +170,14 @@ def render_snapshot(snapshot: dict[str, Any]) -> str:
     )
     lines = [header]
     for node in snapshot["nodes"]:
-        marker = {"sequence": "{-}", "selector": "{o}", "parallel": "/_/", "decorator": "-^-"}.get(node["kind"], "-->")
+        memory = node.get("memory", True)
+        markers = {
+            "sequence": "{-}" if memory else "[-]",
+            "selector": "{o}" if memory else "[o]",
+            "parallel": "/_/",
+            "decorator": "-^-",
+        }
+        marker = markers.get(node["kind"], "-->")
         line = f"{'    ' * node['depth']}{marker} {node['name']} [{_STATUS_SYMBOL.get(node['status'], '?')}]"
         if node["feedback"]:
             line += f" -- {node['feedback']}"

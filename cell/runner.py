@@ -150,7 +150,7 @@ class CycleRunner:
             servo_key = keys.servo_enabled_key(self.recipe.name)
             client.register_key(servo_key, access=Access.WRITE)
             client.set(servo_key, False)
-            recorder = SnapshotRecorder(snapshot_stream)
+            recorder = SnapshotRecorder(root, snapshot_stream)
             events.write("run_started", component=self.recipe.name, seed=seed, run_dir=str(run_dir))
             wall_start = time.monotonic()
             for index in range(self.options.insertions):
@@ -162,7 +162,7 @@ class CycleRunner:
                 cycle_started = worker.call(lambda b: b.now())
                 while True:
                     tree.tick()
-                    snapshot = recorder.record(root, tree.count, index, worker.backend.now(), time.monotonic() - wall_start)
+                    snapshot = recorder.record(tree.count, index, worker.backend.now(), time.monotonic() - wall_start)
                     if root.status != Status.RUNNING:
                         break
                     worker.wait_for_activity(IDLE_TICK_S)

@@ -2,17 +2,18 @@
 name: sim-fixture
 cameras:
   - name: cam_left
-    # 5 MP sensor with a 50 mm-class lens: ~32 px/mm at the board. Read out as 256 px windows.
+    # 5 MP sensor with a 50 mm-class lens, 250 mm away and 25 degrees above the board (low enough
+    # to see the pins under a part's body): ~32 px/mm. Read out as 256 px windows.
     intrinsics: {width: 2448, height: 2048, fx: 8000.0, fy: 8000.0, cx: 1224.0, cy: 1024.0}
     extrinsics:
-      position_mm: [233.884, -60.461, 196.777]
-      quaternion_wxyz: [0.313476, -0.756798, 0.529916, -0.219498]
+      position_mm: [270.041, -185.601, 125.655]
+      quaternion_wxyz: [0.512432, -0.804357, 0.253613, -0.161569]
     window_px: 256
   - name: cam_right
     intrinsics: {width: 2448, height: 2048, fx: 8000.0, fy: 8000.0, cx: 1224.0, cy: 1024.0}
     extrinsics:
-      position_mm: [460.461, -166.116, 196.777]
-      quaternion_wxyz: [0.37687, -0.909844, -0.16043, 0.066452]
+      position_mm: [529.959, -185.601, 125.655]
+      quaternion_wxyz: [0.512432, -0.804357, -0.253613, 0.161569]
     window_px: 256
 board:
   position_mm: [400.0, 0.0, 20.0]   # top surface centre of the PCB in the fixture

@@ -1,0 +1,24 @@
+"""Helpers that build the real sim backend for tests (no mocks of the simulator)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from cell.backends import backend_settings, create_backend
+from cell.cell_config import load_cell_config
+from cell.plan import CyclePlan, plan_for
+from cell.recipe import Recipe, load_recipe
+from cell.runner import board_recipes
+from sim.backend import SimBackend
+from tests.conftest import COMPONENTS, SIM_CELL
+
+
+def sim_backend(component: str = "led", cell_path: Path = SIM_CELL, seed: int = 0) -> tuple[SimBackend, Recipe, CyclePlan]:
+    cell = load_cell_config(cell_path)
+    settings = backend_settings(cell, cell_path)
+    recipe = load_recipe(COMPONENTS / f"{component}.yaml")
+    backend = create_backend(cell, settings, board_recipes(cell_path, settings, recipe), np.random.default_rng(seed))
+    assert isinstance(backend, SimBackend)
+    return backend, recipe, plan_for(recipe, cell)

@@ -1,0 +1,108 @@
+"""`cell` end to end on the sim: run, summary, snapshots, determinism, tree, check."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from behaviors.snapshots import load_snapshots
+from cell.cli import app
+from tests.conftest import COMPONENTS, SIM_CELL
+
+RECORD_FIELDS = {
+    "index", "success", "time_s", "attempts", "servo_used", "center_hit",
+    "retrospective_error_mm", "true_initial_error_mm",
+}
+
+
+def run_cli(args: list[str]) -> tuple[int, str]:
+    result = CliRunner().invoke(app, args)
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        raise result.exception
+    return result.exit_code, result.output
+
+
+def only_run_dir(workspace: Path, component: str) -> Path:
+    runs = sorted((workspace / component / "runs").iterdir())
+    assert len(runs) == 1
+    return runs[0]
+
+
+def test_run_writes_summary_snapshots_and_frames(tmp_path: Path) -> None:
+    code, output = run_cli([
+        "run", str(COMPONENTS / "ph.yaml"), "--cell", str(SIM_CELL), "--insertions", "2",
+        "--initial-error-mm", "0.5", "--seed", "4", "--workspace", str(tmp_path), "--frames",
+    ])
+    assert code == 0, output
+    run_dir = only_run_dir(tmp_path, "ph")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["complete"] and len(summary["records"]) == 2
+    for record in summary["records"]:
+        assert RECORD_FIELDS <= set(record)
+        assert record["success"] is True and record["servo_used"] is False
+        assert record["time_s"] > 0 and record["attempts"] >= 1
+        assert record["center_hit"] == (record["attempts"] == 1)
+        # the search stops at the first point of the success disc: never further than the true error
+        # plus the clearance
+        assert record["retrospective_error_mm"] <= record["true_initial_error_mm"] + summary["insertion_tolerance_mm"] / 2 + 0.1
+        assert len(record["frames"]) == 2 and all(Path(p).stat().st_size > 1000 for p in record["frames"])
+    snapshots = list(load_snapshots(run_dir))
+    assert snapshots[-1]["root_status"] == "SUCCESS" and snapshots[-1]["cycle"] == 1
+    assert [s["tick"] for s in snapshots] == sorted(s["tick"] for s in snapshots)
+    assert any(c["key"] == "/cycle/search_start" for s in snapshots for c in s["blackboard"])
+    assert all(s["sim_time_s"] >= 0 and s["wall_time_s"] >= 0 for s in snapshots)
+    code, shown = run_cli(["snapshots", str(run_dir), "--tick", str(snapshots[5]["tick"])])
+    assert code == 0 and f"tick {snapshots[5]['tick']}" in shown and "{-} Cycle[ph]" in shown
+    events = [json.loads(line)["event"] for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert events == ["run_started", "cycle_finished", "cycle_finished", "run_finished"]
+
+
+def test_failed_cycle_prints_its_snapshot_and_snapshots_finds_it(tmp_path: Path, write_recipe: Callable[..., Path]) -> None:
+    narrow = write_recipe("led", {"spiral": {"search_radius_mm": 0.1}})
+    code, output = run_cli([
+        "run", str(narrow), "--cell", str(SIM_CELL), "--insertions", "1", "--initial-error-mm", "1.0",
+        "--seed", "2", "--workspace", str(tmp_path),
+    ])
+    assert code == 0
+    assert "ReportRejected [✕] -- part rejected: spiral search exhausted" in output
+    run_dir = only_run_dir(tmp_path, "led")
+    record = json.loads((run_dir / "summary.json").read_text())["records"][0]
+    assert record["success"] is False and record["outcome"] == "rejected" and record["time_s"] is None
+    code, shown = run_cli(["snapshots", str(run_dir), "--failures"])
+    assert code == 0 and "root FAILURE" in shown and "spiral search exhausted" in shown
+
+
+def summary_records(workspace: Path, seed: int, component: str = "c2") -> list[dict]:
+    code, output = run_cli([
+        "run", str(COMPONENTS / f"{component}.yaml"), "--cell", str(SIM_CELL), "--insertions", "3",
+        "--initial-error-mm", "1.0", "--seed", str(seed), "--workspace", str(workspace), "--no-snapshots",
+    ])
+    assert code == 0, output
+    return json.loads((only_run_dir(workspace, component) / "summary.json").read_text())["records"]
+
+
+def test_same_seed_same_run_other_seed_other_run(tmp_path: Path) -> None:
+    first = summary_records(tmp_path / "a", seed=11)
+    second = summary_records(tmp_path / "b", seed=11)
+    other = summary_records(tmp_path / "c", seed=12)
+    assert first == second
+    assert [r["true_initial_error_mm"] for r in first] != [r["true_initial_error_mm"] for r in other]
+
+
+def test_tree_and_check_commands() -> None:
+    code, shown = run_cli(["tree", str(COMPONENTS / "dsub.yaml"), "--cell", str(SIM_CELL)])
+    assert code == 0
+    for name in ("GraspWithRetry", "MoveAboveHole", "ServoEnabled", "SpiralSearch", "RejectPart", "ReleaseAndRetract"):
+        assert name in shown
+    code, shown = run_cli(["check", *(str(p) for p in sorted(COMPONENTS.glob("*.yaml"))), "--cell", str(SIM_CELL)])
+    assert code == 0 and shown.count(": ok") == 6
+
+
+@pytest.mark.parametrize("args", [["snapshots", "/nonexistent/run"], ["run", "/nonexistent/x.yaml"]])
+def test_missing_paths_are_one_line_errors(args: list[str]) -> None:
+    code, output = run_cli(args)
+    assert code == 2 and output.startswith("error:") and "Traceback" not in output

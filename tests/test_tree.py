@@ -1,0 +1,156 @@
+"""Leaves and the cycle tree ticked against the real sim backend."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import py_trees
+import pytest
+from py_trees.common import Access, Status
+
+from behaviors import keys
+from behaviors.gates import ServoEnabled
+from behaviors.motion import MoveTo, fixed
+from behaviors.tree import build_cycle_tree
+from cell.backend_worker import BackendWorker
+from cell.geometry import MM
+from sim.backend import SimBackend
+from tests.sim_helpers import sim_backend
+
+
+@pytest.fixture(autouse=True)
+def clean_blackboard() -> Iterator[None]:
+    py_trees.blackboard.Blackboard.clear()
+    yield
+    py_trees.blackboard.Blackboard.clear()
+
+
+class GatedSim:
+    """The real sim, but move_linear waits for a gate: stands in for a slow real arm."""
+
+    def __init__(self, sim: SimBackend) -> None:
+        self.sim = sim
+        self.gate = threading.Event()
+        self.stopped = threading.Event()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.sim, name)
+
+    def move_linear(self, target: Any, fine: bool = False) -> None:
+        if not self.gate.wait(10.0):
+            raise TimeoutError("gate never opened")
+        self.sim.move_linear(target, fine)
+
+    def stop(self) -> None:
+        self.stopped.set()
+        self.gate.set()
+
+
+def tick_until_done(tree: py_trees.trees.BehaviourTree, worker: BackendWorker, max_ticks: int = 20000) -> Status:
+    for _ in range(max_ticks):
+        tree.tick()
+        if tree.root.status != Status.RUNNING:
+            return tree.root.status
+        worker.wait_for_activity(0.05)
+    raise AssertionError("tree did not finish")
+
+
+def test_move_leaf_returns_running_without_blocking_and_stops_on_preemption() -> None:
+    sim, _, plan = sim_backend("led")
+    gated = GatedSim(sim)
+    worker = BackendWorker(gated)  # type: ignore[arg-type]
+    worker.start()
+    try:
+        leaf = MoveTo("MoveToFeeder", fixed(plan.feeder_approach))
+        leaf.setup(worker=worker)
+        leaf.tick_once()
+        assert leaf.status == Status.RUNNING
+        leaf.tick_once()
+        assert leaf.status == Status.RUNNING  # still waiting for the arm, and the tick returned
+        leaf.stop(Status.INVALID)  # preempted by a higher-priority branch
+        assert gated.stopped.wait(2.0), "terminate() must stop the motion it started"
+        gated.gate.clear()
+        gated.stopped.clear()
+        leaf.tick_once()
+        assert leaf.status == Status.RUNNING
+        gated.gate.set()
+        worker.wait_for_activity(2.0)
+        leaf.tick_once()
+        assert leaf.status == Status.SUCCESS
+        assert np.allclose(sim.tcp_pose().position, plan.feeder_approach.position)
+    finally:
+        gated.gate.set()
+        worker.shutdown()
+
+
+def test_servo_gate_is_off_until_enabled() -> None:
+    gate = ServoEnabled("ServoEnabled", "led")
+    gate.tick_once()
+    assert gate.status == Status.FAILURE
+    writer = py_trees.blackboard.Client(name="test")
+    writer.register_key(keys.servo_enabled_key("led"), access=Access.WRITE)
+    writer.set(keys.servo_enabled_key("led"), True)
+    gate.tick_once()
+    assert gate.status == Status.SUCCESS
+
+
+def run_cycle(sim: SimBackend, recipe: Any, plan: Any, offset_mm: tuple[float, float] = (0.0, 0.0)) -> tuple[Status, dict[str, Any], py_trees.trees.BehaviourTree]:
+    worker = BackendWorker(sim)
+    worker.start()
+    try:
+        worker.call(lambda b: b.connect())
+        tree = py_trees.trees.BehaviourTree(build_cycle_tree(recipe, plan, 30 * MM))
+        tree.setup(worker=worker)
+        client = py_trees.blackboard.Client(name="test")
+        for key, default in keys.CYCLE_KEYS_WITH_DEFAULTS.items():
+            client.register_key(key, access=Access.WRITE)
+            client.set(key, default)
+        client.set(keys.APPROACH_OFFSET, np.array(offset_mm) * MM)
+        status = tick_until_done(tree, worker)
+        values = {key: client.get(key) for key in keys.CYCLE_KEYS_WITH_DEFAULTS}
+        return status, values, tree
+    finally:
+        worker.shutdown()
+
+
+def find(tree: py_trees.trees.BehaviourTree, name: str) -> py_trees.behaviour.Behaviour:
+    return next(node for node in tree.root.iterate() if node.name == name)
+
+
+def test_cycle_inserts_and_releases(write_cell: Callable[..., Path]) -> None:
+    sim, recipe, plan = sim_backend("c1", write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}}))
+    status, values, tree = run_cycle(sim, recipe, plan, (0.4, 0.0))
+    assert status == Status.SUCCESS
+    assert values[keys.ATTEMPTS] > 1
+    assert values[keys.GRASP_ATTEMPTS] == 1
+    assert find(tree, "RejectPart").status == Status.INVALID
+    assert sim.rejected_parts == 0 and sim.dropped_parts == 0
+    # retracted along the insertion direction to the safe height above the hole
+    assert sim.tcp_pose().position[2] == pytest.approx(plan.above_hole.position[2], abs=1e-6)
+
+
+def test_grasp_failure_retries_a_bounded_number_of_times(write_cell: Callable[..., Path]) -> None:
+    sim, recipe, plan = sim_backend("led", write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 1.0}}}))
+    status, values, tree = run_cycle(sim, recipe, plan)
+    assert status == Status.FAILURE
+    assert values[keys.GRASP_ATTEMPTS] == recipe.grasp.max_retries + 1
+    assert "grasp failed" in values[keys.FAILURE_REASON]
+    assert find(tree, "Insert").status == Status.INVALID  # never went to the board empty-handed
+    assert values[keys.SEARCH_START] is None
+
+
+def test_exhausted_spiral_rejects_the_part(write_cell: Callable[..., Path]) -> None:
+    sim, recipe, plan = sim_backend("led", write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}}))
+    narrow = recipe.model_copy(update={"spiral": recipe.spiral.model_copy(update={"search_radius_mm": 0.2})})
+    status, values, tree = run_cycle(sim, narrow, plan, (1.5, 0.0))
+    assert status == Status.FAILURE
+    assert "spiral search exhausted" in values[keys.FAILURE_REASON]
+    assert values[keys.ATTEMPTS] == find(tree, "SpiralSearch").pattern_size  # type: ignore[attr-defined]
+    assert find(tree, "ReportRejected").status == Status.FAILURE
+    assert find(tree, "ReleaseAndRetract").status == Status.INVALID
+    assert sim.rejected_parts == 1
+    assert np.allclose(sim.tcp_pose().position, plan.reject.position)
