@@ -61,7 +61,7 @@ class MotionLimits(StrictModel):
     speed_mm_s: Positive = 250.0
     acceleration_mm_s2: Positive = 1200.0
     fine_speed_mm_s: Positive = 50.0
-    fine_acceleration_mm_s2: Positive = 500.0
+    fine_acceleration_mm_s2: Positive = 800.0
 
 
 class BoardPlacement(StrictModel):

@@ -19,10 +19,10 @@ class StrictModel(BaseModel):
 class TimeModel(StrictModel):
     """How the simulated clock advances (the motion itself uses the cell's motion limits)."""
 
-    settle_s: NonNegative = 0.01
+    settle_s: NonNegative = 0.005
     probe_speed_mm_s: Positive = 30.0
-    probe_acceleration_mm_s2: Positive = 1000.0
-    contact_detect_s: NonNegative = 0.02
+    probe_acceleration_mm_s2: Positive = 1500.0
+    contact_detect_s: NonNegative = 0.01
     gripper_s: NonNegative = 0.3
     exposure_s: NonNegative = 0.02
     charge_compute_time: bool = True

@@ -22,7 +22,7 @@ motion:                              # UR e-series linear moves
   speed_mm_s: 250.0
   acceleration_mm_s2: 1200.0
   fine_speed_mm_s: 50.0              # in-plane moves near the board (spiral, servo)
-  fine_acceleration_mm_s2: 500.0
+  fine_acceleration_mm_s2: 800.0
 safe_height_mm: 30.0
 reject_position_mm: [300.0, -150.0, 80.0]
 backend:
@@ -37,10 +37,10 @@ backend:
     - ../components/dsub.yaml
     - ../components/c2.yaml
   time_model:
-    settle_s: 0.01
+    settle_s: 0.005
     probe_speed_mm_s: 30.0
-    probe_acceleration_mm_s2: 1000.0
-    contact_detect_s: 0.02
+    probe_acceleration_mm_s2: 1500.0
+    contact_detect_s: 0.01
     gripper_s: 0.3
     exposure_s: 0.02
     charge_compute_time: true
