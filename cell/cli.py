@@ -74,7 +74,9 @@ def run(
         with progress:
             task = progress.add_task("cycles", total=insertions, last="")
 
-            def on_cycle(record: dict[str, Any]) -> None:
+            def on_cycle(record: dict[str, Any], failed_snapshot: str | None) -> None:
+                if failed_snapshot is not None:
+                    progress.console.print(failed_snapshot, highlight=False, markup=False)
                 if record["success"]:
                     last = f"#{record['index']} inserted in {record['time_s']:.1f} s, {record['attempts']} attempts"
                 else:
@@ -86,8 +88,6 @@ def run(
     except CellError as exc:
         _fail(str(exc))
         return
-    for text in result.failed_snapshots:
-        console.print(text, highlight=False)
     summary = json.loads((result.run_dir / "summary.json").read_text())
     agg = summary["aggregate"]
     mean = f"{agg['mean_time_s']:.1f} s" if agg["mean_time_s"] is not None else "n/a"
@@ -106,11 +106,13 @@ def check(
     """Validate recipes and the cell config; print each component's insertion tolerance."""
     from cell.backends import backend_settings
     from cell.cell_config import load_cell_config
-    from cell.recipe import load_recipe
+    from cell.recipe import check_board_layout, load_recipe
 
     try:
         loaded_cell = load_cell_config(cell)
-        backend_settings(loaded_cell, cell)
+        settings = backend_settings(loaded_cell, cell)
+        on_board = {Path(path): load_recipe(Path(path)) for path in getattr(settings, "board_recipes", [])}
+        check_board_layout(on_board)
         out.print(f"{cell}: ok ({loaded_cell.backend_type} backend, {len(loaded_cell.cameras)} cameras)", highlight=False)
         for path in recipes:
             recipe = load_recipe(path)

@@ -10,6 +10,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from cell.config_loading import load_model
+from cell.errors import ConfigError
 
 PositiveMm = Annotated[float, Field(gt=0)]
 Vec2 = tuple[float, float]
@@ -182,3 +183,27 @@ class Recipe(StrictModel):
 
 def load_recipe(path: Path) -> Recipe:
     return load_model(path, Recipe)
+
+
+def pad_centres_on_board(recipe: Recipe) -> list[tuple[float, float]]:
+    yaw = math.radians(recipe.target.board_rotation_deg)
+    c, s = math.cos(yaw), math.sin(yaw)
+    bx, by = recipe.target.board_position_mm
+    return [(bx + c * x - s * y, by + s * x + c * y) for x, y in (pin.position_mm for pin in recipe.pins)]
+
+
+def check_board_layout(recipes: dict[Path, Recipe]) -> None:
+    """Components that share a board must not put pads on top of each other."""
+    items = list(recipes.items())
+    for i, (path_a, a) in enumerate(items):
+        for path_b, b in items[i + 1 :]:
+            if a.name == b.name:
+                raise ConfigError(path_b, "name", f"component name '{b.name}' is also used by {path_a}")
+            for pin_a, centre_a in zip(a.pins, pad_centres_on_board(a), strict=True):
+                for pin_b, centre_b in zip(b.pins, pad_centres_on_board(b), strict=True):
+                    if math.dist(centre_a, centre_b) < (pin_a.pad_diameter_mm + pin_b.pad_diameter_mm) / 2:
+                        raise ConfigError(
+                            path_b, "target.board_position_mm",
+                            f"a pad of '{b.name}' at {centre_b[0]:.2f}, {centre_b[1]:.2f} mm overlaps a pad of "
+                            f"'{a.name}' ({path_a}) on the board",
+                        )

@@ -24,7 +24,7 @@ from cell.cell_config import CellConfig
 from cell.errors import BackendError
 from cell.geometry import MM, Pose, project_inplane, sample_disc
 from cell.plan import plan_for
-from cell.recipe import Recipe, load_recipe
+from cell.recipe import Recipe, check_board_layout, load_recipe
 from cell.workspace import EventLog, Workspace, write_json_atomic
 
 logger = logging.getLogger(__name__)
@@ -49,14 +49,13 @@ class RunResult:
     failed_snapshots: list[str] = field(default_factory=list)
 
 
-def board_recipes(cell_path: Path, settings: Any, recipe: Recipe) -> list[Recipe]:
-    """The run's recipe plus every other footprint the (simulated) board carries."""
-    recipes = [recipe]
-    for path in getattr(settings, "board_recipes", []):
-        other = load_recipe(Path(path))
-        if other.name != recipe.name:
-            recipes.append(other)
-    return recipes
+def board_recipes(settings: Any, recipe: Recipe, recipe_path: Path) -> list[Recipe]:
+    """The run's recipe plus every other footprint the (simulated) board carries, checked for
+    pads on top of each other."""
+    others = {Path(path): load_recipe(Path(path)) for path in getattr(settings, "board_recipes", [])}
+    others = {path: other for path, other in others.items() if other.name != recipe.name}
+    check_board_layout({**others, recipe_path: recipe})  # the run's recipe last: it is the one blamed
+    return [recipe, *others.values()]
 
 
 def _mean(values: list[float]) -> float | None:
@@ -92,7 +91,7 @@ class CycleRunner:
         cell_path: Path,
         workspace: Workspace,
         options: RunOptions,
-        on_cycle: Callable[[dict[str, Any]], None] | None = None,
+        on_cycle: Callable[[dict[str, Any], str | None], None] | None = None,
     ) -> None:
         self.recipe = recipe
         self.recipe_path = recipe_path
@@ -105,7 +104,7 @@ class CycleRunner:
 
     def run(self) -> RunResult:
         settings = backend_settings(self.cell, self.cell_path)
-        recipes = board_recipes(self.cell_path, settings, self.recipe)
+        recipes = board_recipes(settings, self.recipe, self.recipe_path)
         seed = self.options.seed
         backend = create_backend(self.cell, settings, recipes, np.random.default_rng([seed, 0]))
         approach_rng = np.random.default_rng([seed, 1])
@@ -169,14 +168,15 @@ class CycleRunner:
                 record = self._record(index, client, worker, cycle_started, offset, root.status)
                 result.records.append(record)
                 events.write("cycle_finished", **{k: v for k, v in record.items()})
+                failed_snapshot = None
                 if root.status == Status.FAILURE:
-                    text = render_snapshot(snapshot)
-                    result.failed_snapshots.append(text)
-                    logger.warning("cycle %d failed: %s\n%s", index, record["failure_reason"], text)
+                    failed_snapshot = render_snapshot(snapshot)
+                    result.failed_snapshots.append(failed_snapshot)
+                    logger.warning("cycle %d failed: %s", index, record["failure_reason"])
                 summary["aggregate"] = aggregate(result.records)
                 write_json_atomic(run_dir / "summary.json", summary)
                 if self.on_cycle is not None:
-                    self.on_cycle(record)
+                    self.on_cycle(record, failed_snapshot)
             summary["complete"] = True
             summary["aggregate"] = aggregate(result.records)
             summary["wall_time_s"] = round(time.monotonic() - wall_start, 3)

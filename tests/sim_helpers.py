@@ -18,7 +18,8 @@ from tests.conftest import COMPONENTS, SIM_CELL
 def sim_backend(component: str = "led", cell_path: Path = SIM_CELL, seed: int = 0) -> tuple[SimBackend, Recipe, CyclePlan]:
     cell = load_cell_config(cell_path)
     settings = backend_settings(cell, cell_path)
-    recipe = load_recipe(COMPONENTS / f"{component}.yaml")
-    backend = create_backend(cell, settings, board_recipes(cell_path, settings, recipe), np.random.default_rng(seed))
+    recipe_path = COMPONENTS / f"{component}.yaml"
+    recipe = load_recipe(recipe_path)
+    backend = create_backend(cell, settings, board_recipes(settings, recipe, recipe_path), np.random.default_rng(seed))
     assert isinstance(backend, SimBackend)
     return backend, recipe, plan_for(recipe, cell)

@@ -117,3 +117,11 @@ def test_cli_reports_one_line_and_exit_code_2(write_recipe: Callable[..., Path],
     result = runner.invoke(app, ["run", str(COMPONENTS / "led.yaml"), "--cell", str(unknown)])
     assert result.exit_code == 2 and "backend.type: unknown backend" in result.output
     assert result.exception is None or isinstance(result.exception, SystemExit)
+
+
+def test_a_new_component_on_top_of_another_footprint_is_refused(write_recipe: Callable[..., Path]) -> None:
+    clash = write_recipe("c1", {"name": "resistor", "target": {"board_position_mm": [0.5, 18.0]}}, name="resistor.yaml")
+    code_result = CliRunner().invoke(app, ["run", str(clash), "--cell", str(SIM_CELL), "--insertions", "1"])
+    assert code_result.exit_code == 2
+    assert f"{clash}: target.board_position_mm: a pad of 'resistor'" in code_result.output
+    assert "overlaps a pad of 'led'" in code_result.output
