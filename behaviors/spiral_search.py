@@ -2,23 +2,19 @@
 
 from __future__ import annotations
 
-from concurrent.futures import Future
-from typing import Any
-
 import numpy as np
-import py_trees
 from py_trees.common import Access, Status
 
 from behaviors import keys
+from behaviors.base import BackendAction
 from cell.backend import CellBackend, InsertionAttempt
-from cell.backend_worker import BackendWorker
 from cell.geometry import MM, Pose
 from cell.plan import CyclePlan
 from cell.recipe import SpiralSearch as SpiralParameters
 from cell.spiral import spiral_offsets
 
 
-class SpiralSearch(py_trees.behaviour.Behaviour):
+class SpiralSearch(BackendAction):
     """Attempts at start + offsets, nearest first; SUCCESS on insertion, FAILURE when exhausted."""
 
     def __init__(self, name: str, plan: CyclePlan, parameters: SpiralParameters) -> None:
@@ -26,26 +22,16 @@ class SpiralSearch(py_trees.behaviour.Behaviour):
         self._plan = plan
         self._offsets = spiral_offsets(parameters.tolerance_mm * MM, parameters.search_radius_mm * MM)
         self._radius_mm = parameters.search_radius_mm
-        self._worker: BackendWorker | None = None
-        self._future: Future[tuple[InsertionAttempt, float]] | None = None
         self._start: Pose | None = None
         self._index = 0
-        self.blackboard = self.attach_blackboard_client(name=name)
         self.blackboard.register_key(keys.SEARCH_START, access=Access.READ)
         self.blackboard.register_key(keys.ATTEMPTS, access=Access.WRITE)
         self.blackboard.register_key(keys.INSERTED_AT, access=Access.WRITE)
         self.blackboard.register_key(keys.INSERTED_S, access=Access.WRITE)
-        self.blackboard.register_key(keys.FAILURE_REASON, access=Access.WRITE)
 
     @property
     def pattern_size(self) -> int:
         return len(self._offsets)
-
-    def setup(self, **kwargs: Any) -> None:
-        worker = kwargs.get("worker")
-        if not isinstance(worker, BackendWorker):
-            raise RuntimeError(f"{self.name}: setup() needs worker=BackendWorker(...)")
-        self._worker = worker
 
     def initialise(self) -> None:
         start = self.blackboard.get(keys.SEARCH_START)
@@ -61,7 +47,8 @@ class SpiralSearch(py_trees.behaviour.Behaviour):
         return self._start.with_position(self._start.position + shift)
 
     def _submit(self) -> None:
-        assert self._worker is not None
+        if self._worker is None:
+            raise RuntimeError(f"{self.name}: setup() was not called")
         point, plan = self._point(self._index), self._plan
 
         def attempt(backend: CellBackend) -> tuple[InsertionAttempt, float]:
@@ -71,23 +58,19 @@ class SpiralSearch(py_trees.behaviour.Behaviour):
             return result, backend.now()
 
         self._future = self._worker.submit(attempt)
+        self.feedback_message = f"attempt {self._index + 1}/{self.pattern_size}"
 
     def update(self) -> Status:
-        if self._worker is None:
-            raise RuntimeError(f"{self.name}: setup() was not called")
         if self._future is None:
             self._submit()
-            self.feedback_message = f"attempt 1/{self.pattern_size}"
             return Status.RUNNING
         if not self._future.done():
             return Status.RUNNING
         future, self._future = self._future, None
         try:
             attempt, finished_s = future.result()
-        except Exception as exc:  # reported as this leaf's failure, with the reason
-            reason = f"{self.name}: {type(exc).__name__}: {exc}"
-            self.feedback_message = reason
-            self.blackboard.set(keys.FAILURE_REASON, reason)
+        except Exception as exc:  # the backend's error becomes this leaf's failure, with its reason
+            self.fail(f"{self.name}: {type(exc).__name__}: {exc}")
             return Status.FAILURE
         self.blackboard.set(keys.ATTEMPTS, self._index + 1)
         if attempt.inserted:
@@ -99,17 +82,7 @@ class SpiralSearch(py_trees.behaviour.Behaviour):
             return Status.SUCCESS
         self._index += 1
         if self._index >= self.pattern_size:
-            reason = f"spiral search exhausted: {self.pattern_size} attempts within {self._radius_mm} mm, no insertion"
-            self.feedback_message = reason
-            self.blackboard.set(keys.FAILURE_REASON, reason)
+            self.fail(f"spiral search exhausted: {self.pattern_size} attempts within {self._radius_mm} mm, no insertion")
             return Status.FAILURE
         self._submit()
-        self.feedback_message = f"attempt {self._index + 1}/{self.pattern_size}: contact at the previous point"
         return Status.RUNNING
-
-    def terminate(self, new_status: Status) -> None:
-        if new_status == Status.INVALID and self._future is not None and not self._future.done():
-            self._future.cancel()
-            if self._worker is not None:
-                self._worker.backend.stop()
-        self._future = None

@@ -6,17 +6,13 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-from cell.config_loading import load_model
+from cell.config_loading import StrictModel, load_model
 from cell.geometry import MM, Pose, quaternion_wxyz_to_matrix, rotation_z
 
 Positive = Annotated[float, Field(gt=0)]
 Vec3 = tuple[float, float, float]
-
-
-class StrictModel(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class Intrinsics(StrictModel):

@@ -13,6 +13,12 @@ from cell.errors import ConfigError
 ModelT = TypeVar("ModelT", bound=pydantic.BaseModel)
 
 
+class StrictModel(pydantic.BaseModel):
+    """Base of every YAML-backed model: unknown keys are errors, values are immutable."""
+
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True)
+
+
 def read_yaml_mapping(path: Path) -> dict[str, object]:
     if not path.exists():
         raise ConfigError(path, None, "file not found")

@@ -96,20 +96,20 @@ class Pose:
 
 def inplane_basis(direction: Vector) -> tuple[Vector, Vector]:
     """Two orthonormal vectors spanning the plane normal to an insertion direction."""
-    l = np.asarray(direction, dtype=float)
-    l = l / np.linalg.norm(l)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(l[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    a = helper - l * (helper @ l)
+    axis = np.asarray(direction, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a = helper - axis * (helper @ axis)
     a /= np.linalg.norm(a)
-    b = np.cross(l, a)
+    b = np.cross(axis, a)
     return a, b
 
 
 def project_inplane(vector: Vector, direction: Vector) -> Vector:
-    l = np.asarray(direction, dtype=float)
-    l = l / np.linalg.norm(l)
+    axis = np.asarray(direction, dtype=float)
+    axis = axis / np.linalg.norm(axis)
     v = np.asarray(vector, dtype=float)
-    return v - np.outer(v @ l, l).reshape(v.shape) if v.ndim > 1 else v - (v @ l) * l
+    return v - np.outer(v @ axis, axis).reshape(v.shape) if v.ndim > 1 else v - (v @ axis) * axis
 
 
 def sample_disc(rng: np.random.Generator, radius: float) -> Vector:

@@ -7,19 +7,15 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from cell.config_loading import load_model
+from cell.config_loading import StrictModel, load_model
 from cell.errors import ConfigError
 
 PositiveMm = Annotated[float, Field(gt=0)]
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
 Color = tuple[Annotated[float, Field(ge=0, le=1)], Annotated[float, Field(ge=0, le=1)], Annotated[float, Field(ge=0, le=1)]]
-
-
-class StrictModel(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class Body(StrictModel):

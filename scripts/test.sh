@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Fresh machine -> the test suite, against the real SAPIEN simulator on the CPU.
+# Fresh machine -> lint, type check and the test suite (against the real SAPIEN simulator on the CPU).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
+.venv/bin/ruff check cell behaviors sim models tests
+.venv/bin/mypy
 exec .venv/bin/python -m pytest "$@"

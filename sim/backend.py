@@ -99,17 +99,17 @@ class SimBackend:
         self.move_linear(start, fine=True)
         tm = self._settings.time_model
         speed, accel = tm.probe_speed_mm_s * MM, tm.probe_acceleration_mm_s2 * MM
-        l = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+        axis = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
         if self._held is None or self._board is None:
             self._time_s += trapezoid_time(travel_m + depth_m, speed, accel)
-            self._tcp = start.with_position(start.position + l * (travel_m + depth_m))
+            self._tcp = start.with_position(start.position + axis * (travel_m + depth_m))
             return InsertionAttempt(False, 0.0, travel_m + depth_m)
         recipe = self._held.recipe
         holes = hole_centres(recipe, self._board.cell_from_board, self._board.hole_errors[recipe.name])
         part = start @ self._held.tcp_from_part
-        if pins_fit(recipe, part, holes, l):
+        if pins_fit(recipe, part, holes, axis):
             self._time_s += trapezoid_time(travel_m + depth_m, speed, accel) + tm.contact_detect_s
-            self._tcp = start.with_position(start.position + l * (travel_m + depth_m))
+            self._tcp = start.with_position(start.position + axis * (travel_m + depth_m))
             self._inserted[recipe.name] = self._tcp @ self._held.tcp_from_part
             return InsertionAttempt(True, 0.0, travel_m + depth_m)
         self._time_s += trapezoid_time(travel_m, speed, accel) + tm.contact_detect_s
@@ -188,9 +188,9 @@ class SimBackend:
             (target.board_position_mm[0] * MM, target.board_position_mm[1] * MM, 0.0), math.radians(target.board_rotation_deg)
         )
         nominal_tcp = self._cell.board.cell_from_board() @ board_from_component
-        l = self._cell.board.cell_from_board().rotation @ np.asarray(target.insertion_direction)
+        direction = self._cell.board.cell_from_board().rotation @ np.asarray(target.insertion_direction)
         holes = hole_centres(recipe, self._board.cell_from_board, self._board.hole_errors[recipe.name])
-        correction = centering_correction(recipe, nominal_tcp @ self._held.tcp_from_part, holes, l)
+        correction = centering_correction(recipe, nominal_tcp @ self._held.tcp_from_part, holes, direction)
         self._last_centered_tcp = nominal_tcp.position + correction
 
     def _new_board(self) -> None:

@@ -27,7 +27,7 @@ def test_pin_header_and_dsub_have_the_largest_tolerances() -> None:
     assert min(tol["ph"], tol["dsub"]) > max(tol["led"], tol["c1"], tol["c2"])
     ph = load_recipe(COMPONENTS / "ph.yaml")
     xs = sorted(pin.position_mm[0] for pin in ph.pins)
-    assert len(xs) >= 4 and all(b - a == pytest.approx(2.54) for a, b in zip(xs, xs[1:]))
+    assert len(xs) >= 4 and all(b - a == pytest.approx(2.54) for a, b in zip(xs, xs[1:], strict=False))
     dsub = load_recipe(COMPONENTS / "dsub.yaml")
     assert len({pin.position_mm[1] for pin in dsub.pins}) == 2
 
