@@ -60,7 +60,7 @@ def run(
     _configure_logging(verbose)
     from cell.cell_config import load_cell_config
     from cell.recipe import load_recipe
-    from cell.runner import CycleRunner, RunOptions
+    from cell.runner import CycleRunner, RunInterrupted, RunOptions
     from cell.workspace import Workspace
 
     try:
@@ -88,6 +88,9 @@ def run(
     except CellError as exc:
         _fail(str(exc))
         return
+    except RunInterrupted as exc:
+        console.print(str(exc), highlight=False)
+        raise typer.Exit(130) from None
     summary = json.loads((result.run_dir / "summary.json").read_text())
     agg = summary["aggregate"]
     mean = f"{agg['mean_time_s']:.1f} s" if agg["mean_time_s"] is not None else "n/a"
@@ -184,3 +187,7 @@ def main() -> None:  # pragma: no cover
         app()
     except KeyboardInterrupt:
         sys.exit(130)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -33,6 +33,14 @@ CONNECT_TIMEOUT_S = 120.0
 IDLE_TICK_S = 0.05
 
 
+class RunInterrupted(Exception):
+    """The operator stopped the run; every finished cycle is on disk."""
+
+    def __init__(self, run_dir: Path, cycles: int) -> None:
+        super().__init__(f"interrupted: {cycles} finished cycles recorded in {run_dir}")
+        self.run_dir = run_dir
+
+
 @dataclass(frozen=True)
 class RunOptions:
     insertions: int = 10
@@ -182,6 +190,11 @@ class CycleRunner:
             summary["wall_time_s"] = round(time.monotonic() - wall_start, 3)
             write_json_atomic(run_dir / "summary.json", summary)
             events.write("run_finished", **summary["aggregate"])
+        except KeyboardInterrupt:
+            summary["interrupted"] = True
+            write_json_atomic(run_dir / "summary.json", summary)
+            events.write("run_interrupted", cycles_recorded=len(result.records))
+            raise RunInterrupted(run_dir, len(result.records)) from None
         finally:
             tree.shutdown()
             try:

@@ -106,3 +106,33 @@ def test_tree_and_check_commands() -> None:
 def test_missing_paths_are_one_line_errors(args: list[str]) -> None:
     code, output = run_cli(args)
     assert code == 2 and output.startswith("error:") and "Traceback" not in output
+
+
+def test_interrupting_a_run_keeps_every_finished_cycle(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    process = subprocess.Popen(
+        [sys.executable, "-m", "cell.cli", "run", str(COMPONENTS / "led.yaml"), "--cell", str(SIM_CELL),
+         "--insertions", "500", "--initial-error-mm", "1.0", "--workspace", str(tmp_path), "--no-snapshots"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    deadline = time.monotonic() + 60
+    summary_path = None
+    while time.monotonic() < deadline:
+        found = list(tmp_path.glob("led/runs/*/summary.json"))
+        if found and len(json.loads(found[0].read_text())["records"]) >= 2:
+            summary_path = found[0]
+            break
+        time.sleep(0.05)
+    assert summary_path is not None, "the run never finished two cycles"
+    process.send_signal(signal.SIGINT)
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 130
+    assert "Traceback" not in output and "interrupted:" in output
+    summary = json.loads(summary_path.read_text())
+    assert summary["interrupted"] is True and summary["complete"] is False
+    assert len(summary["records"]) >= 2 and all(r["success"] for r in summary["records"])
