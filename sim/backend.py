@@ -39,7 +39,8 @@ class SimBackend:
         self._cell = cell
         self._settings = settings
         self._recipes = list(recipes)
-        self._rng = rng
+        # Separate streams: capturing frames (render noise) must not change the world's draws.
+        self._rng, self._render_rng = rng.spawn(2)
         self._time_s = 0.0
         self._tcp = Pose(np.array([cell.board.position_mm[0] * MM, cell.board.position_mm[1] * MM, 0.25]))
         self._held: HeldPart | None = None
@@ -168,7 +169,7 @@ class SimBackend:
             parts[self._held.recipe.name] = self._tcp @ self._held.tcp_from_part
         self._scene.place(self._gripper_tool, self._tcp, parts)
         assert self._lighting is not None
-        flicker = 1.0 + self._rng.normal(0.0, 0.01)
+        flicker = 1.0 + self._render_rng.normal(0.0, 0.01)
         self._scene.set_lighting(self._lighting.ambient * flicker, self._lighting.key * flicker, self._lighting.tint)
         calibration = {cam.name: cam for cam in self._cell.cameras}
         frames = {}

@@ -20,7 +20,7 @@ class TimeModel(StrictModel):
     settle_s: NonNegative = 0.005
     probe_speed_mm_s: Positive = 30.0
     probe_acceleration_mm_s2: Positive = 1500.0
-    contact_detect_s: NonNegative = 0.01
+    contact_detect_s: NonNegative = 0.02
     gripper_s: NonNegative = 0.3
     exposure_s: NonNegative = 0.02
     charge_compute_time: bool = True
@@ -31,9 +31,9 @@ class Uncertainty(StrictModel):
 
     board_translation_std_mm: NonNegative = 0.15
     board_yaw_std_deg: NonNegative = 0.05
-    hole_position_std_mm: NonNegative = 0.01
+    hole_position_std_mm: NonNegative = 0.005
     in_hand_offset_std_mm: NonNegative = 0.15
-    in_hand_yaw_std_deg: NonNegative = 0.3
+    in_hand_yaw_std_deg: NonNegative = 0.15
     camera_position_std_mm: NonNegative = 1.0
     camera_rotation_std_deg: NonNegative = 0.2
     grasp_failure_probability: Annotated[float, Field(ge=0, le=1)] = 0.02

@@ -40,16 +40,16 @@ backend:
     settle_s: 0.005
     probe_speed_mm_s: 30.0
     probe_acceleration_mm_s2: 1500.0
-    contact_detect_s: 0.01
+    contact_detect_s: 0.02
     gripper_s: 0.3
     exposure_s: 0.02
     charge_compute_time: true
   uncertainty:
     board_translation_std_mm: 0.15
     board_yaw_std_deg: 0.05
-    hole_position_std_mm: 0.01
+    hole_position_std_mm: 0.005
     in_hand_offset_std_mm: 0.15
-    in_hand_yaw_std_deg: 0.3
+    in_hand_yaw_std_deg: 0.15
     camera_position_std_mm: 1.0
     camera_rotation_std_deg: 0.2
     grasp_failure_probability: 0.02
