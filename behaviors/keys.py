@@ -4,7 +4,8 @@ from __future__ import annotations
 
 CYCLE = "/cycle"
 APPROACH_OFFSET = f"{CYCLE}/approach_offset_m"  # in-plane 2-vector the runner adds to the approach
-SEARCH_START = f"{CYCLE}/search_start"  # TCP pose where the insertion started (above the hole)
+APPROACH_START = f"{CYCLE}/approach_start"  # TCP pose above the hole before any correction
+SEARCH_START = f"{CYCLE}/search_start"  # TCP pose where the spiral search starts (after servoing)
 INSERTION_STARTED_S = f"{CYCLE}/insertion_started_s"
 INSERTED_AT = f"{CYCLE}/inserted_at"  # TCP position (m) of the successful attempt
 INSERTED_S = f"{CYCLE}/inserted_s"
@@ -15,6 +16,7 @@ FRAMES_SAVED = f"{CYCLE}/frames_saved"
 
 CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
     APPROACH_OFFSET: None,
+    APPROACH_START: None,
     SEARCH_START: None,
     INSERTION_STARTED_S: None,
     INSERTED_AT: None,
@@ -28,3 +30,22 @@ CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
 
 def servo_enabled_key(component: str) -> str:
     return f"/servo/{component}/enabled"
+
+LABEL_ORIGIN = f"{CYCLE}/label_origin"  # TCP position (m, hover height) the collected labels refer to
+COLLECTED = f"{CYCLE}/collected_insertion"
+SERVO_ITERATIONS = f"{CYCLE}/servo_iterations"
+SERVO_REFUSED = f"{CYCLE}/servo_refused"
+
+CYCLE_KEYS_WITH_DEFAULTS.update({LABEL_ORIGIN: None, COLLECTED: None, SERVO_ITERATIONS: None, SERVO_REFUSED: None})
+
+
+def data_count_key(component: str) -> str:
+    return f"/data/{component}/insertions"
+
+
+def data_required_key(component: str) -> str:
+    return f"/data/{component}/required"
+
+
+def training_status_key(component: str) -> str:
+    return f"/servo/{component}/training"

@@ -58,6 +58,7 @@ class MoveAboveHole(BackendAction):
         self._plan = plan
         self.running_message = "moving above the hole"
         self.blackboard.register_key(keys.APPROACH_OFFSET, access=Access.READ)
+        self.blackboard.register_key(keys.APPROACH_START, access=Access.WRITE)
         self.blackboard.register_key(keys.SEARCH_START, access=Access.WRITE)
         self.blackboard.register_key(keys.INSERTION_STARTED_S, access=Access.WRITE)
 
@@ -77,6 +78,7 @@ class MoveAboveHole(BackendAction):
 
     def finish(self, result: tuple[Pose, float]) -> Status:
         hover, started = result
+        self.blackboard.set(keys.APPROACH_START, hover)
         self.blackboard.set(keys.SEARCH_START, hover)
         self.blackboard.set(keys.INSERTION_STARTED_S, started)
         self.feedback_message = "above the hole"

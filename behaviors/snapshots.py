@@ -82,7 +82,9 @@ class SnapshotRecorder:
             stream.write(json.dumps({"type": "tree", "nodes": self._structure}) + "\n")
         self.last: dict[str, Any] | None = None
 
-    def record(self, tick: int, cycle: int, sim_time_s: float, wall_time_s: float) -> dict[str, Any]:
+    def record(
+        self, tick: int, cycle: int, sim_time_s: float, wall_time_s: float, extra: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
         stream = py_trees.blackboard.Blackboard.activity_stream
         changes = []
         if stream is not None:
@@ -113,6 +115,7 @@ class SnapshotRecorder:
             "status": "".join(status),
             "feedback": feedback,
             "blackboard": changes,
+            **(extra or {}),
         }
         if self._stream is not None:
             self._stream.write(json.dumps(compact) + "\n")
@@ -182,6 +185,8 @@ def render_snapshot(snapshot: dict[str, Any]) -> str:
         if node["feedback"]:
             line += f" -- {node['feedback']}"
         lines.append(line)
+    if "truth" in snapshot:
+        lines.append(f"simulator truth: {json.dumps(snapshot['truth'])}")
     if snapshot["blackboard"]:
         lines.append("blackboard changes:")
         for change in snapshot["blackboard"]:

@@ -7,17 +7,18 @@ from pathlib import Path
 
 import py_trees
 from py_trees.behaviour import Behaviour
-from py_trees.composites import Selector, Sequence
+from py_trees.composites import Parallel, Selector, Sequence
 
+from behaviors.collect import CollectData, NeedsData, RefineCenter
 from behaviors.frames import RecordFrames
 from behaviors.gates import ReportRejected, ServoEnabled
 from behaviors.motion import CloseGripper, MoveAboveHole, MoveTo, OpenGripper, fixed, retreat_along
+from behaviors.servo import VisualServo
 from behaviors.spiral_search import SpiralSearch
+from behaviors.training_gate import TrainingGate
 from cell.backend import PixelWindow
 from cell.plan import CyclePlan
 from cell.recipe import Recipe
-
-ServoFactory = Callable[[], list[Behaviour]]
 
 
 def grasp_from_feeder(recipe: Recipe, plan: CyclePlan) -> Behaviour:
@@ -35,13 +36,26 @@ def grasp_from_feeder(recipe: Recipe, plan: CyclePlan) -> Behaviour:
     return py_trees.decorators.Retry("GraspWithRetry", attempt, num_failures=recipe.grasp.max_retries + 1)
 
 
-def servo_branch(recipe: Recipe, servo_leaves: ServoFactory | None) -> Behaviour:
-    gated = Sequence(
-        "VisualServo?",
-        memory=True,
-        children=[ServoEnabled("ServoEnabled", recipe.name), *(servo_leaves() if servo_leaves else [])],
-    )
+def servo_branch(recipe: Recipe, plan: CyclePlan, learning: bool) -> Behaviour:
+    children: list[Behaviour] = [ServoEnabled("ServoEnabled", recipe.name)]
+    if learning:
+        children.append(VisualServo("VisualServo", plan, recipe.servo.n_iters, recipe.servo.max_correction_mm))
+    gated = Sequence("VisualServo?", memory=True, children=children)
     return Selector("Servo", memory=False, children=[gated, py_trees.behaviours.Success("SpiralOnly")])
+
+
+def collect_branch(recipe: Recipe, plan: CyclePlan) -> Behaviour:
+    enough = py_trees.decorators.Inverter("HaveEnoughData", NeedsData("NeedsData", recipe.name))
+    collection = recipe.collection
+    collect = Sequence(
+        "CollectData",
+        memory=True,
+        children=[
+            RefineCenter("RefineCenter", plan, recipe.insertion_tolerance_mm, collection.refine_steps, collection.refine_center),
+            CollectData("CaptureAndLabel", plan),
+        ],
+    )
+    return Selector("Collect", memory=True, children=[enough, collect])
 
 
 def reject_part(plan: CyclePlan, safe_height_m: float) -> Behaviour:
@@ -61,19 +75,23 @@ def build_cycle_tree(
     recipe: Recipe,
     plan: CyclePlan,
     safe_height_m: float,
-    servo_leaves: ServoFactory | None = None,
+    learning: bool = True,
     frame_windows: Mapping[str, PixelWindow] | None = None,
     frames_directory: Callable[[], Path] | None = None,
 ) -> Behaviour:
-    """One cell cycle: grasp, approach, (servo), spiral search, release; reject on failure."""
+    """One cell cycle: grasp, approach, (servo), spiral search, (collect), release; reject on failure.
+
+    With `learning`, the training gate runs beside the cycle and leaves need setup(servo=...)."""
     insert_children: list[Behaviour] = [
         MoveAboveHole("MoveAboveHole", plan),
-        servo_branch(recipe, servo_leaves),
+        servo_branch(recipe, plan, learning),
         SpiralSearch("SpiralSearch", plan, recipe.spiral),
     ]
     if frame_windows is not None and frames_directory is not None:
         frames = RecordFrames("RecordFrames", frame_windows, frames_directory)
         insert_children.append(py_trees.decorators.FailureIsSuccess("FramesOptional", frames))
+    if learning:
+        insert_children.append(collect_branch(recipe, plan))
     insert = Selector(
         "Insert",
         memory=True,
@@ -84,4 +102,11 @@ def build_cycle_tree(
         memory=True,
         children=[OpenGripper("ReleasePart"), MoveTo("Retract", retreat_along(plan, safe_height_m))],
     )
-    return Sequence(f"Cycle[{recipe.name}]", memory=True, children=[grasp_from_feeder(recipe, plan), insert, release])
+    cycle = Sequence(f"Cycle[{recipe.name}]", memory=True, children=[grasp_from_feeder(recipe, plan), insert, release])
+    if not learning:
+        return cycle
+    return Parallel(
+        f"Cell[{recipe.name}]",
+        policy=py_trees.common.ParallelPolicy.SuccessOnSelected([cycle]),
+        children=[cycle, TrainingGate("TrainingGate", recipe.name)],
+    )

@@ -54,6 +54,7 @@ def run(
     initial_error_mm: Annotated[float, typer.Option(min=0.0, help="extra in-plane approach error, uniform in a disc")] = 0.0,
     frames: Annotated[bool, typer.Option(help="save both camera frames after each insertion")] = False,
     snapshots: Annotated[bool, typer.Option(help="record a tree snapshot every tick")] = True,
+    learning: Annotated[bool, typer.Option(help="collect data, train and servo (off: spiral search only)")] = True,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Run N cell cycles of one component and write RUN_DIR/summary.json."""
@@ -66,7 +67,9 @@ def run(
     try:
         loaded_recipe = load_recipe(recipe)
         loaded_cell = load_cell_config(cell)
-        options = RunOptions(insertions, seed, initial_error_mm, record_snapshots=snapshots, record_frames=frames)
+        options = RunOptions(
+            insertions, seed, initial_error_mm, record_snapshots=snapshots, record_frames=frames, learning=learning
+        )
         progress = Progress(
             TextColumn(f"[bold]{loaded_recipe.name}[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
             TextColumn("{task.fields[last]}"), console=console,
@@ -142,7 +145,7 @@ def tree(recipe: RecipeArg, cell: CellOpt = DEFAULT_CELL) -> None:
     except CellError as exc:
         _fail(str(exc))
         return
-    root = build_cycle_tree(loaded_recipe, plan_for(loaded_recipe, loaded_cell), loaded_cell.safe_height_mm * MM)
+    root = build_cycle_tree(loaded_recipe, plan_for(loaded_recipe, loaded_cell), loaded_cell.safe_height_mm * MM, learning=True)
     out.print(py_trees.display.unicode_tree(root), highlight=False, markup=False)
 
 

@@ -120,6 +120,9 @@ class Collection(StrictModel):
     samples_per_insertion: Annotated[int, Field(ge=1)] = 100
     max_inplane_offset_mm: PositiveMm = 1.0
     max_axial_offset_mm: PositiveMm = 1.0
+    more_insertions: Annotated[int, Field(ge=1)] = 5
+    refine_center: bool = True  # probe the success region's extent and label from its centre
+    refine_steps: Annotated[int, Field(ge=1, le=12)] = 5
 
 
 class Training(StrictModel):
@@ -130,6 +133,8 @@ class Training(StrictModel):
     max_epochs: Annotated[int, Field(ge=1)] = 30
     patience: Annotated[int, Field(ge=1)] = 5
     validation_insertions: Annotated[int, Field(ge=1)] = 2
+    max_minutes: PositiveMm = 11.0
+    seed: Annotated[int, Field(ge=0)] = 0
     rmse_threshold_mm: PositiveMm = 0.05
 
 
@@ -160,6 +165,11 @@ class Recipe(StrictModel):
                         f"pins[{i}] and pins[{j}] are {distance:.3f} mm apart: their pads "
                         f"({a.pad_diameter_mm} and {b.pad_diameter_mm} mm) overlap"
                     )
+        if self.collection.insertions <= self.training.validation_insertions:
+            raise ValueError(
+                f"collection.insertions ({self.collection.insertions}) must exceed "
+                f"training.validation_insertions ({self.training.validation_insertions})"
+            )
         if self.spiral.tolerance_mm > self.insertion_tolerance_mm + 1e-9:
             raise ValueError(
                 f"spiral.tolerance_mm {self.spiral.tolerance_mm} exceeds the component's insertion "
@@ -175,6 +185,17 @@ class Recipe(StrictModel):
     @property
     def pin_length_mm(self) -> float:
         return max(pin.length_mm for pin in self.pins)
+
+    def appearance_hash(self) -> str:
+        """Changes when anything that shapes the crops changes (part, footprint, crop parameters)."""
+        import hashlib
+        import json
+
+        relevant = {
+            "body": self.body.model_dump(), "pins": [pin.model_dump() for pin in self.pins],
+            "target": self.target.model_dump(), "crop": [self.servo.crop_size_px, self.servo.crop_span_mm],
+        }
+        return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def load_recipe(path: Path) -> Recipe:

@@ -14,6 +14,7 @@ import py_trees
 from py_trees.common import Access, Status
 
 from behaviors import keys
+from behaviors.context import ServoContext
 from behaviors.snapshots import SNAPSHOT_FILE, SnapshotRecorder, render_snapshot
 from behaviors.tree import build_cycle_tree
 from cell.backend import SimulationTruth
@@ -21,11 +22,17 @@ from cell.backend_worker import BackendWorker
 from cell.backends import backend_settings, create_backend
 from cell.cameras import window_around
 from cell.cell_config import CellConfig
-from cell.errors import BackendError
+from cell.crops import crop_geometry
+from cell.dataset import Dataset, DatasetError
+from cell.errors import BackendError, CellError
 from cell.geometry import MM, Pose, project_inplane, sample_disc
 from cell.plan import plan_for
 from cell.recipe import Recipe, check_board_layout, load_recipe
+from cell.servo_state import ServoState
+from cell.training import TrainingSupervisor
 from cell.workspace import EventLog, Workspace, write_json_atomic
+from models.inference import ServoModel
+from models.regressor import ModelError
 
 logger = logging.getLogger(__name__)
 
@@ -48,6 +55,7 @@ class RunOptions:
     initial_error_mm: float = 0.0
     record_snapshots: bool = True
     record_frames: bool = False
+    learning: bool = True
 
 
 @dataclass
@@ -88,8 +96,12 @@ def aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def _inplane_mm(vector: np.ndarray, direction: np.ndarray) -> float:
+    return float(np.linalg.norm(project_inplane(vector, direction))) / MM
+
+
 class CycleRunner:
-    """Owns backend, worker, tree and recorders for one `cell run`."""
+    """Owns backend, worker, tree, training supervisor and recorders for one `cell run`."""
 
     def __init__(
         self,
@@ -109,6 +121,43 @@ class CycleRunner:
         self.options = options
         self.on_cycle = on_cycle
         self.plan = plan_for(recipe, cell)
+        self.hole = self.plan.contact.position + self.plan.direction * recipe.pin_length_mm * MM
+
+    def _servo_context(self, events: EventLog, seed: int) -> ServoContext:
+        recipe, component_dir = self.recipe, self.workspace.component_dir(self.recipe.name)
+        cameras = {camera.name: camera for camera in self.cell.cameras}
+        crops = {
+            name: crop_geometry(camera, self.hole, self.plan.direction, recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM)
+            for name, camera in cameras.items()
+        }
+        try:
+            state = ServoState.load(component_dir, recipe.collection.insertions)
+        except ValueError as exc:
+            raise CellError(str(exc)) from None
+        context = ServoContext(
+            recipe=recipe, cameras=cameras, crops=crops,
+            windows={name: window_around(camera, self.hole) for name, camera in cameras.items()},
+            component_dir=component_dir, dataset=Dataset(component_dir / "dataset").open(), state=state,
+            supervisor=TrainingSupervisor(component_dir), sample_rng=np.random.default_rng([seed, 2]), events=events,
+        )
+        try:
+            context.dataset.samples(context.crop_parameters)
+        except DatasetError as exc:
+            logger.error("%s: %s; collection and training are off, the cell keeps inserting with spiral search", recipe.name, exc)
+            context.collection_enabled = False
+            context.notes.append(str(exc))
+        if state.enabled and state.model is not None:
+            try:
+                context.model = ServoModel.load(component_dir / state.model, context.crop_parameters, recipe.appearance_hash())
+                events.write("model_loaded", model=state.model, val_rmse_mm=state.val_rmse_mm)
+            except ModelError as exc:
+                logger.error("%s: %s; servoing stays off until a new model passes the gate", recipe.name, exc)
+                context.notes.append(str(exc))
+                state.enabled = False
+                state.trained_on_insertions = 0
+        elif state.enabled:
+            state.enabled = False
+        return context
 
     def run(self) -> RunResult:
         settings = backend_settings(self.cell, self.cell_path)
@@ -119,15 +168,17 @@ class CycleRunner:
         run_dir = self.workspace.new_run_dir(self.recipe.name, seed)
         result = RunResult(run_dir)
         events = EventLog(run_dir / "events.jsonl")
+        context = self._servo_context(events, seed) if self.options.learning else None
         snapshot_stream = (run_dir / SNAPSHOT_FILE).open("w", encoding="utf-8") if self.options.record_snapshots else None
         worker = BackendWorker(backend)
         worker.start()
         cycle_index = [0]
-        windows = {cam.name: window_around(cam, self.plan.contact.position + self.plan.direction * self.recipe.pin_length_mm * MM) for cam in self.cell.cameras}
+        windows = {cam.name: window_around(cam, self.hole) for cam in self.cell.cameras}
         root = build_cycle_tree(
             self.recipe,
             self.plan,
             self.cell.safe_height_mm * MM,
+            learning=self.options.learning,
             frame_windows=windows if self.options.record_frames else None,
             frames_directory=lambda: run_dir / "frames" / f"{cycle_index[0]:04d}",
         )
@@ -142,6 +193,8 @@ class CycleRunner:
             "initial_error_mm": self.options.initial_error_mm,
             "insertion_tolerance_mm": self.recipe.insertion_tolerance_mm,
             "spiral_tolerance_mm": self.recipe.spiral.tolerance_mm,
+            "learning": self.options.learning,
+            "notes": list(context.notes) if context else [],
             "complete": False,
             "records": result.records,
         }
@@ -150,16 +203,13 @@ class CycleRunner:
                 worker.call(lambda b: b.connect(), timeout_s=CONNECT_TIMEOUT_S)
             except TimeoutError:
                 raise BackendError(f"{self.cell_path}: backend '{self.cell.backend_type}' did not connect within {CONNECT_TIMEOUT_S:.0f} s") from None
-            tree.setup(timeout=CONNECT_TIMEOUT_S, worker=worker)
-            client = py_trees.blackboard.Client(name="CycleRunner")
-            for key in keys.CYCLE_KEYS_WITH_DEFAULTS:
-                client.register_key(key, access=Access.WRITE)
-            servo_key = keys.servo_enabled_key(self.recipe.name)
-            client.register_key(servo_key, access=Access.WRITE)
-            client.set(servo_key, False)
+            tree.setup(timeout=CONNECT_TIMEOUT_S, worker=worker, servo=context)
+            client = self._blackboard(context)
             recorder = SnapshotRecorder(root, snapshot_stream)
-            events.write("run_started", component=self.recipe.name, seed=seed, run_dir=str(run_dir))
+            events.write("run_started", component=self.recipe.name, seed=seed, run_dir=str(run_dir),
+                         servo_enabled=bool(context and context.state.enabled))
             wall_start = time.monotonic()
+            pacer = _TrainingPacer()
             for index in range(self.options.insertions):
                 cycle_index[0] = index
                 for key, default in keys.CYCLE_KEYS_WITH_DEFAULTS.items():
@@ -167,13 +217,23 @@ class CycleRunner:
                 offset = sample_disc(approach_rng, self.options.initial_error_mm * MM)
                 client.set(keys.APPROACH_OFFSET, offset)
                 cycle_started = worker.call(lambda b: b.now())
+                truth_iterations = 0
                 while True:
                     tree.tick()
-                    snapshot = recorder.record(tree.count, index, worker.backend.now(), time.monotonic() - wall_start)
+                    extra = None
+                    iterations = client.get(keys.SERVO_ITERATIONS) or []
+                    if len(iterations) != truth_iterations:
+                        truth_iterations = len(iterations)
+                        extra = self._servo_truth(worker, iterations)
+                    snapshot = recorder.record(tree.count, index, worker.backend.now(), time.monotonic() - wall_start, extra)
                     if root.status != Status.RUNNING:
                         break
                     worker.wait_for_activity(IDLE_TICK_S)
+                    if context is not None:
+                        pacer.pace(context.supervisor.running, worker.backend.now())
                 record = self._record(index, client, worker, cycle_started, offset, root.status)
+                if context is not None and record["collected_insertion"] is not None:
+                    self._write_truth(worker, context, int(record["collected_insertion"]))
                 result.records.append(record)
                 events.write("cycle_finished", **{k: v for k, v in record.items()})
                 failed_snapshot = None
@@ -188,6 +248,10 @@ class CycleRunner:
             summary["complete"] = True
             summary["aggregate"] = aggregate(result.records)
             summary["wall_time_s"] = round(time.monotonic() - wall_start, 3)
+            if context is not None:
+                summary["servo"] = {"enabled": context.state.enabled, "model": context.state.model,
+                                    "val_rmse_mm": context.state.val_rmse_mm,
+                                    "dataset_insertions": len(context.dataset.insertion_ids())}
             write_json_atomic(run_dir / "summary.json", summary)
             events.write("run_finished", **summary["aggregate"])
         except KeyboardInterrupt:
@@ -197,6 +261,10 @@ class CycleRunner:
             raise RunInterrupted(run_dir, len(result.records)) from None
         finally:
             tree.shutdown()
+            if context is not None and context.supervisor.running:
+                logger.warning("%s: the run ended during training; training restarts on the next run", self.recipe.name)
+                events.write("training_stopped", reason="run ended")
+                context.supervisor.stop()
             try:
                 worker.call(lambda b: b.disconnect(), timeout_s=30.0)
             finally:
@@ -206,37 +274,113 @@ class CycleRunner:
                     snapshot_stream.close()
         return result
 
+    def _blackboard(self, context: ServoContext | None) -> Any:
+        client = py_trees.blackboard.Client(name="CycleRunner")
+        for key in keys.CYCLE_KEYS_WITH_DEFAULTS:
+            client.register_key(key, access=Access.WRITE)
+        name = self.recipe.name
+        for key in (keys.servo_enabled_key(name), keys.data_count_key(name), keys.data_required_key(name)):
+            client.register_key(key, access=Access.WRITE)
+        client.set(keys.servo_enabled_key(name), bool(context and context.state.enabled and context.model))
+        if context is not None:
+            count = len(context.dataset.insertion_ids()) if context.collection_enabled else 0
+            required = context.state.required_insertions if context.collection_enabled else 0
+            client.set(keys.data_count_key(name), count)
+            client.set(keys.data_required_key(name), required)
+        else:
+            client.set(keys.data_count_key(name), 0)
+            client.set(keys.data_required_key(name), 0)
+        return client
+
+    def _true_centre(self, worker: BackendWorker) -> np.ndarray | None:
+        if not isinstance(worker.backend, SimulationTruth):
+            return None
+        return worker.call(lambda b: b.true_centered_tcp())  # type: ignore[attr-defined,no-any-return]
+
+    def _servo_truth(self, worker: BackendWorker, iterations: list[dict[str, Any]]) -> dict[str, Any] | None:
+        centre = self._true_centre(worker)
+        last = iterations[-1] if iterations else None
+        if centre is None or last is None or "tcp_after_mm" not in last:
+            return None
+        after = np.asarray(last["tcp_after_mm"]) * MM
+        return {"truth": {"servo_iteration": last["iteration"], "residual_mm": round(_inplane_mm(after - centre, self.plan.direction), 5)}}
+
+    def _write_truth(self, worker: BackendWorker, context: ServoContext, insertion: int) -> None:
+        """For evaluation only (the sim's truth beside the labels; training never reads it)."""
+        centre = self._true_centre(worker)
+        if centre is None:
+            return
+        labels = context.dataset.labels(insertion)
+        origin = np.asarray(labels["label_origin_mm"]) * MM
+        entries = []
+        for entry in labels["samples"]:
+            geometry = context.crops[entry["camera"]]
+            position = origin + np.asarray(entry["offset_mm"]) * MM
+            q_true = float((centre - position) @ geometry.error_direction)
+            entries.append({"sample": entry["sample"], "camera": entry["camera"], "q_true_mm": q_true / MM,
+                            "y_true": q_true * geometry.focal_px / (geometry.size_px * geometry.depth_m)})
+        truth = {"true_centre_mm": [float(v) / MM for v in centre],
+                 "label_origin_error_mm": _inplane_mm(origin - centre, self.plan.direction), "samples": entries}
+        write_json_atomic(context.dataset.insertions_dir / f"{insertion:06d}" / "truth.json", truth)
+
     def _record(
         self, index: int, client: Any, worker: BackendWorker, cycle_started: float, offset: np.ndarray, status: Status
     ) -> dict[str, Any]:
-        start: Pose | None = client.get(keys.SEARCH_START)
+        approach: Pose | None = client.get(keys.APPROACH_START)
+        search_start: Pose | None = client.get(keys.SEARCH_START)
         inserted_at = client.get(keys.INSERTED_AT)
         started_s, inserted_s = client.get(keys.INSERTION_STARTED_S), client.get(keys.INSERTED_S)
         success = status == Status.SUCCESS and inserted_at is not None
         attempts = int(client.get(keys.ATTEMPTS) or 0)
+        iterations = client.get(keys.SERVO_ITERATIONS) or []
+        direction = self.plan.direction
         retrospective = None
-        if success and start is not None:
-            retrospective = float(np.linalg.norm(project_inplane(inserted_at - start.position, self.plan.direction))) / MM
-        true_error = None
-        backend = worker.backend
-        if start is not None and isinstance(backend, SimulationTruth):
-            centered = worker.call(lambda b: b.true_centered_tcp())  # type: ignore[attr-defined]
-            if centered is not None:
-                true_error = float(np.linalg.norm(project_inplane(start.position - centered, self.plan.direction))) / MM
+        if success and approach is not None:
+            retrospective = _inplane_mm(inserted_at - approach.position, direction)
+        true_error = residual = None
+        centre = self._true_centre(worker) if approach is not None else None
+        if centre is not None and approach is not None:
+            true_error = _inplane_mm(approach.position - centre, direction)
+            if iterations and search_start is not None:
+                residual = _inplane_mm(search_start.position - centre, direction)
         now = worker.call(lambda b: b.now())
         return {
             "index": index,
             "success": success,
-            "outcome": "inserted" if success else ("grasp_failed" if start is None else "rejected"),
+            "outcome": "inserted" if success else ("grasp_failed" if approach is None else "rejected"),
             "failure_reason": None if success else client.get(keys.FAILURE_REASON),
             "time_s": round(inserted_s - started_s, 4) if success else None,
             "attempts": attempts,
-            "servo_used": False,
+            "servo_used": bool(iterations),
+            "servo_refused": bool(client.get(keys.SERVO_REFUSED)),
+            "servo_iterations": iterations,
+            "residual_after_servo_mm": None if residual is None else round(residual, 5),
             "center_hit": success and attempts == 1,
             "retrospective_error_mm": None if retrospective is None else round(retrospective, 5),
             "true_initial_error_mm": None if true_error is None else round(true_error, 5),
             "approach_offset_mm": [round(float(v) / MM, 5) for v in offset],
             "grasp_attempts": int(client.get(keys.GRASP_ATTEMPTS) or 0),
+            "collected_insertion": client.get(keys.COLLECTED),
             "cycle_time_s": round(now - cycle_started, 4),
             "frames": client.get(keys.FRAMES_SAVED),
         }
+
+
+class _TrainingPacer:
+    """While training runs, the simulated cell may not run ahead of the wall clock: on a real cell
+    the spiral-only cycles and the training share one time base."""
+
+    def __init__(self) -> None:
+        self._anchor: tuple[float, float] | None = None
+
+    def pace(self, training: bool, sim_now: float) -> None:
+        if not training:
+            self._anchor = None
+            return
+        if self._anchor is None:
+            self._anchor = (sim_now, time.monotonic())
+            return
+        sim_elapsed = sim_now - self._anchor[0]
+        wall_elapsed = time.monotonic() - self._anchor[1]
+        if sim_elapsed > wall_elapsed:
+            time.sleep(min(sim_elapsed - wall_elapsed, 0.25))

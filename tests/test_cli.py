@@ -35,7 +35,7 @@ def only_run_dir(workspace: Path, component: str) -> Path:
 def test_run_writes_summary_snapshots_and_frames(tmp_path: Path) -> None:
     code, output = run_cli([
         "run", str(COMPONENTS / "ph.yaml"), "--cell", str(SIM_CELL), "--insertions", "2",
-        "--initial-error-mm", "0.5", "--seed", "4", "--workspace", str(tmp_path), "--frames",
+        "--initial-error-mm", "0.5", "--seed", "4", "--workspace", str(tmp_path), "--frames", "--no-learning",
     ])
     assert code == 0, output
     run_dir = only_run_dir(tmp_path, "ph")
@@ -80,6 +80,7 @@ def summary_records(workspace: Path, seed: int, component: str = "c2") -> list[d
     code, output = run_cli([
         "run", str(COMPONENTS / f"{component}.yaml"), "--cell", str(SIM_CELL), "--insertions", "3",
         "--initial-error-mm", "1.0", "--seed", str(seed), "--workspace", str(workspace), "--no-snapshots",
+        "--no-learning",
     ])
     assert code == 0, output
     return json.loads((only_run_dir(workspace, component) / "summary.json").read_text())["records"]
@@ -116,7 +117,8 @@ def test_interrupting_a_run_keeps_every_finished_cycle(tmp_path: Path) -> None:
 
     process = subprocess.Popen(
         [sys.executable, "-m", "cell.cli", "run", str(COMPONENTS / "led.yaml"), "--cell", str(SIM_CELL),
-         "--insertions", "500", "--initial-error-mm", "1.0", "--workspace", str(tmp_path), "--no-snapshots"],
+         "--insertions", "500", "--initial-error-mm", "1.0", "--workspace", str(tmp_path), "--no-snapshots",
+         "--no-learning"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )

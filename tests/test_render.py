@@ -36,7 +36,7 @@ def test_frames_show_board_pads_holes_and_pins(led_cell) -> None:
     assert set(frames) == {"cam_left", "cam_right"}
     for frame in frames.values():
         image = frame.image
-        assert image.shape == (256, 256, 3) and image.dtype == np.uint8
+        assert image.shape == (320, 320, 3) and image.dtype == np.uint8
         r, g, b = (image[..., i].astype(int) for i in range(3))
         board = (g > r + 40) & (g > b + 20)
         copper = (r > g + 20) & (g > b + 20) & (r > 120)

@@ -103,7 +103,7 @@ def run_cycle(sim: SimBackend, recipe: Any, plan: Any, offset_mm: tuple[float, f
     worker.start()
     try:
         worker.call(lambda b: b.connect())
-        tree = py_trees.trees.BehaviourTree(build_cycle_tree(recipe, plan, 30 * MM))
+        tree = py_trees.trees.BehaviourTree(build_cycle_tree(recipe, plan, 30 * MM, learning=False))
         tree.setup(worker=worker)
         client = py_trees.blackboard.Client(name="test")
         for key, default in keys.CYCLE_KEYS_WITH_DEFAULTS.items():

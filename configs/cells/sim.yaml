@@ -3,18 +3,18 @@ name: sim-fixture
 cameras:
   - name: cam_left
     # 5 MP sensor with a 50 mm-class lens, 250 mm away and 25 degrees above the board (low enough
-    # to see the pins under a part's body): ~32 px/mm. Read out as 256 px windows.
+    # to see the pins under a part's body): ~32 px/mm. Read out as 320 px windows.
     intrinsics: {width: 2448, height: 2048, fx: 8000.0, fy: 8000.0, cx: 1224.0, cy: 1024.0}
     extrinsics:
       position_mm: [270.041, -185.601, 125.655]
       quaternion_wxyz: [0.512432, -0.804357, 0.253613, -0.161569]
-    window_px: 256
+    window_px: 320
   - name: cam_right
     intrinsics: {width: 2448, height: 2048, fx: 8000.0, fy: 8000.0, cx: 1224.0, cy: 1024.0}
     extrinsics:
       position_mm: [529.959, -185.601, 125.655]
       quaternion_wxyz: [0.512432, -0.804357, -0.253613, 0.161569]
-    window_px: 256
+    window_px: 320
 board:
   position_mm: [400.0, 0.0, 20.0]   # top surface centre of the PCB in the fixture
   yaw_deg: 0.0

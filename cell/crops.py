@@ -1,0 +1,78 @@
+"""Crops around the insertion point from the nominal calibration (the same for sim and real cameras).
+
+A virtual pinhole camera at the real camera's centre looks straight at the nominal hole, turned so
+that the insertion direction points down the crop, with its focal length set so that the crop's
+`r` pixels span `span` metres at the hole. Undistortion, rotation and scaling are one remap."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from cell.backend import Frame
+from cell.cell_config import CameraConfig
+from cell.geometry import Vector
+from cell.servo_geometry import error_direction
+
+
+@dataclass(frozen=True)
+class CropGeometry:
+    """Everything servoing needs to know about one camera's crop."""
+
+    camera: str
+    size_px: int
+    span_m: float
+    depth_m: float  # distance from the camera to the nominal hole
+    focal_px: float  # the virtual camera's focal length: size_px * depth_m / span_m
+    error_direction: Vector  # u_j in the cell frame
+    camera_from_virtual: NDArray[np.float64]  # rotation, virtual crop camera -> real camera
+    virtual_intrinsics: NDArray[np.float64]
+
+
+def crop_geometry(camera: CameraConfig, hole: Vector, direction: Vector, size_px: int, span_m: float) -> CropGeometry:
+    cell_from_camera = camera.extrinsics.cell_from_camera()
+    centre = cell_from_camera.position
+    forward = np.asarray(hole, dtype=float) - centre
+    depth = float(np.linalg.norm(forward))
+    z = forward / depth
+    down = np.asarray(direction, dtype=float) - z * (z @ np.asarray(direction, dtype=float))
+    if np.linalg.norm(down) < 1e-9:
+        raise ValueError(f"camera {camera.name} looks along the insertion direction")
+    y = down / np.linalg.norm(down)
+    x = np.cross(y, z)
+    cell_from_virtual = np.stack([x, y, z], axis=1)
+    focal = size_px * depth / span_m
+    k_virtual = np.array([[focal, 0.0, size_px / 2], [0.0, focal, size_px / 2], [0.0, 0.0, 1.0]])
+    return CropGeometry(
+        camera=camera.name,
+        size_px=size_px,
+        span_m=span_m,
+        depth_m=depth,
+        focal_px=focal,
+        error_direction=error_direction(direction, centre, hole),
+        camera_from_virtual=cell_from_camera.rotation.T @ cell_from_virtual,
+        virtual_intrinsics=k_virtual,
+    )
+
+
+def cut_crop(frame: Frame, camera: CameraConfig, geometry: CropGeometry) -> NDArray[np.uint8]:
+    """The canonical crop (size_px x size_px RGB) from a frame's sensor window."""
+    intrinsics = camera.intrinsics
+    k_window = intrinsics.matrix().copy()
+    k_window[0, 2] -= frame.window.x0
+    k_window[1, 2] -= frame.window.y0
+    # initUndistortRectifyMap's R maps the real camera's rays to the new (virtual) camera's.
+    map_x, map_y = cv2.initUndistortRectifyMap(
+        k_window,
+        np.asarray(intrinsics.distortion, dtype=float),
+        geometry.camera_from_virtual.T,
+        geometry.virtual_intrinsics,
+        (geometry.size_px, geometry.size_px),
+        cv2.CV_32FC1,
+    )
+    crop = cv2.remap(frame.image, map_x, map_y, interpolation=cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
+    return np.asarray(crop, dtype=np.uint8)

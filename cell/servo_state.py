@@ -1,0 +1,39 @@
+"""Per-component servoing state on disk: survives restarts, so a trained model is used at once."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from cell.workspace import write_json_atomic
+
+STATE_FILE = "servo.json"
+
+
+@dataclass
+class ServoState:
+    enabled: bool = False
+    model: str | None = None  # path relative to the component directory
+    val_rmse_mm: float | None = None
+    required_insertions: int = 0
+    trained_on_insertions: int = 0
+    last_training_failed_at: int | None = None  # dataset size when training last crashed
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+    @classmethod
+    def load(cls, component_dir: Path, default_required: int) -> ServoState:
+        path = component_dir / STATE_FILE
+        if not path.is_file():
+            return cls(required_insertions=default_required)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            state = cls(**data)
+        except (OSError, json.JSONDecodeError, TypeError) as exc:
+            raise ValueError(f"{path}: unreadable servo state ({exc}); move it aside to start over") from None
+        state.required_insertions = max(state.required_insertions, default_required)
+        return state
+
+    def save(self, component_dir: Path) -> None:
+        write_json_atomic(component_dir / STATE_FILE, asdict(self))

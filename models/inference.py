@@ -1,0 +1,64 @@
+"""Load a checkpoint, refuse it when it does not fit the recipe, predict y for a batch of crops."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from cell.dataset import CropParameters
+from models.regressor import ModelError, build_regressor, to_input
+
+logger = logging.getLogger(__name__)
+
+
+class ServoModel:
+    def __init__(self, model: torch.nn.Module, metadata: dict[str, Any], path: Path) -> None:
+        self._model = model.eval()
+        self.metadata = metadata
+        self.path = path
+        self.last_inference_s = 0.0
+
+    @classmethod
+    def load(cls, path: Path, crop: CropParameters, recipe_hash: str | None = None, threads: int = 2) -> ServoModel:
+        if not path.is_file():
+            raise ModelError(f"{path}: model file not found")
+        try:
+            checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+            metadata = checkpoint["metadata"]
+            state = checkpoint["state_dict"]
+        except Exception as exc:  # torch raises many types for a truncated or foreign file
+            raise ModelError(f"{path}: not a readable servocell model ({type(exc).__name__}: {exc})") from None
+        if metadata.get("crop") != crop.as_dict():
+            raise ModelError(
+                f"{path}: trained on crops {metadata.get('crop')}, the recipe asks for {crop.as_dict()}; "
+                "retrain with `cell train` (servoing stays off)"
+            )
+        if recipe_hash is not None and metadata.get("recipe_hash") != recipe_hash:
+            logger.warning("%s: trained for another version of the recipe; using it, retrain if the part changed", path)
+        try:
+            model = build_regressor(metadata["architecture"], "none")
+            model.load_state_dict(state)
+        except (KeyError, RuntimeError) as exc:
+            raise ModelError(f"{path}: weights do not fit {metadata.get('architecture')} ({exc})") from None
+        torch.set_num_threads(threads)
+        return cls(model, metadata, path)
+
+    @property
+    def y_scale(self) -> float:
+        return float(self.metadata["y_scale"])
+
+    def predict(self, crops: Sequence[NDArray[np.uint8]]) -> NDArray[np.float64]:
+        """Normalized errors y for all crops in one batched forward pass."""
+        started = time.perf_counter()
+        batch = torch.from_numpy(np.ascontiguousarray(np.stack(crops)))
+        with torch.inference_mode():
+            y = self._model(to_input(batch)).squeeze(1).double().numpy() * self.y_scale
+        self.last_inference_s = time.perf_counter() - started
+        return y

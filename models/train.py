@@ -1,0 +1,192 @@
+"""Training with early stopping on held-out insertions; run as `python -m models.train` in its own process."""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from pydantic import BaseModel, ConfigDict
+from torch import nn
+from torch.nn import functional
+
+from cell.dataset import CropParameters, Dataset, DatasetError
+from models.data import TensorSet, load_tensors, split_by_insertion
+from models.regressor import Y_SCALE, ModelError, build_regressor, to_input
+
+CHECKPOINT = "model.pt"
+METRICS = "metrics.json"
+FORMAT_VERSION = 1
+
+
+class TrainConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    component: str
+    recipe_hash: str
+    crop_size_px: int
+    crop_span_mm: float
+    architecture: str = "resnet18"
+    weights: str = "none"
+    learning_rate: float = 1e-3
+    batch_size: int = 32
+    max_epochs: int = 30
+    patience: int = 5
+    max_minutes: float = 11.0
+    validation_insertions: int = 2
+    seed: int = 0
+    threads: int = 2
+    augment: bool = True
+
+
+def augment(batch: torch.Tensor, generator: torch.Generator, max_shift: int = 3) -> torch.Tensor:
+    """Brightness/contrast jitter and small shifts of the whole crop. Both keep the label exact:
+    the error is the pins' offset from the holes, which a shift of the whole picture preserves."""
+    x = batch.permute(0, 3, 1, 2).float().div_(255.0)
+    n = x.shape[0]
+    gain = torch.empty(n, 1, 1, 1).uniform_(0.75, 1.25, generator=generator)
+    bias = torch.empty(n, 1, 1, 1).uniform_(-0.08, 0.08, generator=generator)
+    x = (x * gain + bias).clamp_(0.0, 1.0)
+    if max_shift > 0:
+        padded = functional.pad(x, (max_shift,) * 4, mode="replicate")
+        offsets = torch.randint(0, 2 * max_shift + 1, (n, 2), generator=generator)
+        h, w = x.shape[2], x.shape[3]
+        x = torch.stack([padded[i, :, dy : dy + h, dx : dx + w] for i, (dy, dx) in enumerate(offsets.tolist())])
+    return (x.mul(255.0)).round_().to(torch.uint8).permute(0, 2, 3, 1)
+
+
+def predict(model: nn.Module, images: torch.Tensor, batch_size: int = 64) -> torch.Tensor:
+    model.eval()
+    outputs = []
+    with torch.inference_mode():
+        for start in range(0, images.shape[0], batch_size):
+            outputs.append(model(to_input(images[start : start + batch_size])).squeeze(1) * Y_SCALE)
+    return torch.cat(outputs)
+
+
+def rmse(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float(torch.sqrt(torch.mean((a - b) ** 2)))
+
+
+def save_atomic(obj: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    if path.suffix == ".json":
+        tmp.write_text(json.dumps(obj, indent=2) + "\n", encoding="utf-8")
+    else:
+        torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+    crop = CropParameters(config.crop_size_px, config.crop_span_mm)
+    dataset = Dataset(dataset_dir)
+    samples = dataset.samples(crop)
+    split = split_by_insertion(dataset.insertion_ids(), config.validation_insertions, config.seed)
+    train_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.train_ids], crop)
+    val_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.validation_ids], crop)
+    model = build_regressor(config.architecture, config.weights)  # type: ignore[arg-type]
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    started = time.monotonic()
+    best: dict[str, Any] = {"val_rmse_y": math.inf, "epoch": -1}
+    best_state = copy.deepcopy(model.state_dict())
+    history = []
+    stale = 0
+    stop_reason = "max_epochs"
+    n = train_set.images.shape[0]
+    for epoch in range(config.max_epochs):
+        model.train()
+        order = torch.randperm(n, generator=generator)
+        total, count = 0.0, 0
+        for start in range(0, n, config.batch_size):
+            index = order[start : start + config.batch_size]
+            if index.numel() < 2:
+                continue  # batch norm needs two samples
+            images = train_set.images[index]
+            if config.augment:
+                images = augment(images, generator)
+            target = train_set.y[index] / Y_SCALE
+            loss = functional.mse_loss(model(to_input(images)).squeeze(1), target)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            total += float(loss) * index.numel()
+            count += index.numel()
+        val_rmse_y = rmse(predict(model, val_set.images), val_set.y)
+        entry = {
+            "epoch": epoch,
+            "train_rmse_y": math.sqrt(total / max(count, 1)) * Y_SCALE,
+            "val_rmse_y": val_rmse_y,
+            "val_rmse_mm": val_rmse_y * config.crop_span_mm,
+            "elapsed_s": round(time.monotonic() - started, 2),
+        }
+        history.append(entry)
+        if report is not None:
+            report(entry)
+        if val_rmse_y < best["val_rmse_y"]:
+            best = {"val_rmse_y": val_rmse_y, "epoch": epoch}
+            best_state = copy.deepcopy(model.state_dict())
+            stale = 0
+        else:
+            stale += 1
+        if stale >= config.patience:
+            stop_reason = "early_stopping"
+            break
+        if time.monotonic() - started > config.max_minutes * 60:
+            stop_reason = "time_budget"
+            break
+    model.load_state_dict(best_state)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    metadata = {
+        "format": FORMAT_VERSION,
+        "component": config.component,
+        "recipe_hash": config.recipe_hash,
+        "architecture": config.architecture,
+        "weights": config.weights,
+        "crop": crop.as_dict(),
+        "y_scale": Y_SCALE,
+        "val_rmse_y": best["val_rmse_y"],
+        "val_rmse_mm": best["val_rmse_y"] * config.crop_span_mm,
+        "best_epoch": best["epoch"],
+        "epochs_run": len(history),
+        "stop_reason": stop_reason,
+        "train_insertions": split.train_ids,
+        "validation_insertions": split.validation_ids,
+        "train_crops": int(n),
+        "validation_crops": int(val_set.images.shape[0]),
+        "train_seconds": round(time.monotonic() - started, 2),
+        "config": config.model_dump(),
+    }
+    save_atomic({"metadata": metadata, "state_dict": model.state_dict()}, out_dir / CHECKPOINT)
+    save_atomic({**metadata, "history": history}, out_dir / METRICS)
+    return metadata
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Train a servoing regressor from a collected dataset.")
+    parser.add_argument("--dataset", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--config", type=str, required=True, help="TrainConfig as JSON")
+    args = parser.parse_args(argv)
+    config = TrainConfig.model_validate_json(args.config)
+    try:
+        metadata = train(args.dataset, args.out, config, report=lambda entry: print(json.dumps(entry), flush=True))
+    except (DatasetError, ModelError) as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    print(json.dumps({"done": True, "val_rmse_mm": metadata["val_rmse_mm"]}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
