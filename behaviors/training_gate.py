@@ -10,6 +10,8 @@ from py_trees.common import Access, Status
 
 from behaviors import keys
 from behaviors.context import ServoContext, context_from
+from cell.recipe import Recipe
+from cell.servo_state import apply_training_result
 from cell.training import TrainingOutcome
 from models.inference import ServoModel
 from models.regressor import ModelError
@@ -19,7 +21,10 @@ logger = logging.getLogger(__name__)
 
 
 def train_config(context: ServoContext) -> TrainConfig:
-    recipe = context.recipe
+    return train_config_for(context.recipe)
+
+
+def train_config_for(recipe: Recipe) -> TrainConfig:
     training = recipe.training
     return TrainConfig(
         component=recipe.name,
@@ -107,11 +112,11 @@ class TrainingGate(py_trees.behaviour.Behaviour):
             return
         rmse = float(outcome.metrics["val_rmse_mm"])
         threshold = context.recipe.training.rmse_threshold_mm
-        state.trained_on_insertions = insertions
+        checkpoint = outcome.model_dir / CHECKPOINT
         entry = {"insertions": insertions, "val_rmse_mm": rmse, "threshold_mm": threshold, "model_dir": str(outcome.model_dir)}
         if rmse <= threshold:
             try:
-                model = ServoModel.load(outcome.model_dir / CHECKPOINT, context.crop_parameters, context.recipe.appearance_hash())
+                model = ServoModel.load(checkpoint, context.crop_parameters, context.recipe.appearance_hash())
             except ModelError as exc:
                 logger.error("%s: %s", self._component, exc)
                 state.last_training_failed_at = insertions
@@ -119,17 +124,15 @@ class TrainingGate(py_trees.behaviour.Behaviour):
                 state.save(context.component_dir)
                 return
             context.model = model
-            state.enabled = True
-            state.val_rmse_mm = rmse
-            state.model = str((outcome.model_dir / CHECKPOINT).relative_to(context.component_dir))
-            state.history.append({"event": "servo_enabled", **entry})
+        decision = apply_training_result(
+            state, context.component_dir, insertions, rmse, threshold, context.recipe.collection.more_insertions, checkpoint
+        )
+        if decision == "enabled":
             context.event("servo_enabled", **entry)
             self.blackboard.set(self._enabled_key, True)
             logger.info("%s: servoing enabled, validation RMSE %.4f mm <= %.4f mm", self._component, rmse, threshold)
         else:
-            state.required_insertions = insertions + context.recipe.collection.more_insertions
             self.blackboard.set(self._required_key, state.required_insertions)
-            state.history.append({"event": "more_data_requested", "required": state.required_insertions, **entry})
             context.event("more_data_requested", required=state.required_insertions, **entry)
             logger.info(
                 "%s: validation RMSE %.4f mm > %.4f mm: collecting up to %d insertions",

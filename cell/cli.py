@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+import time
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -183,6 +184,101 @@ def snapshots_command(
         what = f"tick {tick}" if tick is not None else ("failure" if failures else "finished cycle")
         last = f" (last recorded tick: {previous['tick']})" if previous else ""
         console.print(f"no {what} in {run_dir / SNAPSHOT_FILE}{last}", highlight=False)
+
+
+@app.command()
+def train(
+    recipe: RecipeArg,
+    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+    max_minutes: Annotated[float | None, typer.Option(help="override the recipe's training time budget")] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Train the servoing model from the collected data (no robot) and apply the servo gate."""
+    _configure_logging(verbose)
+    from behaviors.training_gate import train_config_for
+    from cell.dataset import Dataset, DatasetError
+    from cell.model_report import evaluate_checkpoint
+    from cell.recipe import load_recipe
+    from cell.servo_state import ServoState, apply_training_result
+    from cell.workspace import Workspace
+    from models.regressor import ModelError
+    from models.train import CHECKPOINT
+    from models.train import train as run_training
+
+    try:
+        loaded = load_recipe(recipe)
+        component_dir = Workspace(workspace).component_dir(loaded.name)
+        dataset = Dataset(component_dir / "dataset")
+        insertions = len(dataset.insertion_ids())
+        config = train_config_for(loaded)
+        if max_minutes is not None:
+            config = config.model_copy(update={"max_minutes": max_minutes})
+        model_dir = component_dir / "models" / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"
+        out.print(f"{loaded.name}: training {config.architecture} on {insertions} insertions -> {model_dir}", highlight=False)
+
+        def report(entry: dict[str, Any]) -> None:
+            out.print(
+                f"  epoch {entry['epoch']:3d}  train RMSE {entry['train_rmse_y'] * loaded.servo.crop_span_mm:.4f} mm  "
+                f"validation RMSE {entry['val_rmse_mm']:.4f} mm  ({entry['elapsed_s']:.0f} s)",
+                highlight=False,
+            )
+
+        metadata = run_training(dataset.root, model_dir, config, report)
+        state = ServoState.load(component_dir, loaded.collection.insertions)
+        decision = apply_training_result(
+            state, component_dir, insertions, float(metadata["val_rmse_mm"]), loaded.training.rmse_threshold_mm,
+            loaded.collection.more_insertions, model_dir / CHECKPOINT,
+        )
+        state.save(component_dir)
+        verdict = "servoing enabled" if decision == "enabled" else f"needs more data (up to {state.required_insertions} insertions)"
+        out.print(
+            f"{loaded.name}: validation RMSE {metadata['val_rmse_mm']:.4f} mm (threshold {loaded.training.rmse_threshold_mm} mm): {verdict}",
+            highlight=False,
+        )
+        report_data = evaluate_checkpoint(component_dir, model_dir / CHECKPOINT, dataset_crop(loaded))
+        if report_data["rmse_vs_truth_mm"] is not None:
+            out.print(
+                f"{loaded.name}: held-out RMSE of q against the simulator's truth {report_data['rmse_vs_truth_mm']:.4f} mm "
+                f"(label noise {report_data['label_noise_rmse_mm']:.4f} mm)",
+                highlight=False,
+            )
+        (model_dir / "report.json").write_text(json.dumps(report_data, indent=2) + "\n", encoding="utf-8")
+    except (CellError, DatasetError, ModelError, ValueError) as exc:
+        _fail(str(exc))
+
+
+@app.command(name="model-report")
+def model_report(
+    recipe: RecipeArg,
+    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+    checkpoint: Annotated[Path | None, typer.Option(help="a model.pt (default: the one in use)")] = None,
+) -> None:
+    """Accuracy of a model on its held-out insertions (against labels, and the sim's truth)."""
+    from cell.dataset import DatasetError
+    from cell.model_report import evaluate_checkpoint
+    from cell.recipe import load_recipe
+    from cell.servo_state import ServoState
+    from cell.workspace import Workspace
+    from models.regressor import ModelError
+
+    try:
+        loaded = load_recipe(recipe)
+        component_dir = Workspace(workspace).component_dir(loaded.name)
+        if checkpoint is None:
+            state = ServoState.load(component_dir, loaded.collection.insertions)
+            if state.model is None:
+                _fail(f"{component_dir}: no model in use yet; pass --checkpoint")
+                return
+            checkpoint = component_dir / state.model
+        out.print(json.dumps(evaluate_checkpoint(component_dir, checkpoint, dataset_crop(loaded)), indent=2), highlight=False)
+    except (CellError, DatasetError, ModelError, ValueError) as exc:
+        _fail(str(exc))
+
+
+def dataset_crop(recipe: Any) -> Any:
+    from cell.dataset import CropParameters
+
+    return CropParameters(recipe.servo.crop_size_px, recipe.servo.crop_span_mm)
 
 
 def main() -> None:  # pragma: no cover

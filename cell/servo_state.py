@@ -37,3 +37,21 @@ class ServoState:
 
     def save(self, component_dir: Path) -> None:
         write_json_atomic(component_dir / STATE_FILE, asdict(self))
+
+
+def apply_training_result(
+    state: ServoState, component_dir: Path, insertions: int, val_rmse_mm: float, threshold_mm: float,
+    more_insertions: int, checkpoint: Path,
+) -> str:
+    """The gate's decision on a finished training: 'enabled' or 'more_data'. Updates `state`."""
+    state.trained_on_insertions = insertions
+    entry = {"insertions": insertions, "val_rmse_mm": val_rmse_mm, "threshold_mm": threshold_mm, "model": str(checkpoint)}
+    if val_rmse_mm <= threshold_mm:
+        state.enabled = True
+        state.val_rmse_mm = val_rmse_mm
+        state.model = str(checkpoint.relative_to(component_dir))
+        state.history.append({"event": "servo_enabled", **entry})
+        return "enabled"
+    state.required_insertions = insertions + more_insertions
+    state.history.append({"event": "more_data_requested", "required": state.required_insertions, **entry})
+    return "more_data"

@@ -120,7 +120,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            total += float(loss) * index.numel()
+            total += float(loss.detach()) * index.numel()
             count += index.numel()
         val_rmse_y = rmse(predict(model, val_set.images), val_set.y)
         entry = {

@@ -1,0 +1,49 @@
+"""Crops map the nominal hole to the centre, the insertion direction down and `span` to the width."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cell.backend import Frame, PixelWindow
+from cell.cameras import project, window_around
+from cell.cell_config import load_cell_config
+from cell.crops import crop_geometry, cut_crop
+from cell.geometry import MM
+from tests.conftest import SIM_CELL
+
+HOLE = np.array([0.4, 0.018, 0.02])
+DOWN = np.array([0.0, 0.0, -1.0])
+
+
+def dot_frame(camera, point: np.ndarray) -> Frame:
+    """A black sensor window with one bright dot where `point` projects."""
+    window = window_around(camera, HOLE)
+    image = np.zeros((window.height, window.width, 3), dtype=np.uint8)
+    (u, v), _ = project(camera, point)
+    x, y = int(round(u - window.x0)), int(round(v - window.y0))
+    image[y - 2 : y + 3, x - 2 : x + 3] = 255
+    return Frame(camera.name, image, PixelWindow(window.x0, window.y0, window.width, window.height), 0.0)
+
+
+def dot_position(crop: np.ndarray) -> np.ndarray:
+    ys, xs = np.nonzero(crop[..., 0] > 60)
+    weights = crop[ys, xs, 0].astype(float)
+    return np.array([np.average(xs, weights=weights), np.average(ys, weights=weights)])
+
+
+@pytest.mark.parametrize("camera_index", [0, 1])
+def test_crop_geometry(camera_index: int) -> None:
+    camera = load_cell_config(SIM_CELL).cameras[camera_index]
+    size, span = 128, 5.0 * MM
+    geometry = crop_geometry(camera, HOLE, DOWN, size, span)
+    assert geometry.focal_px == pytest.approx(size * geometry.depth_m / span)
+    centre = dot_position(cut_crop(dot_frame(camera, HOLE), camera, geometry))
+    assert np.allclose(centre, [size / 2, size / 2], atol=1.0)
+    # a shift of span/4 along the error direction u moves the dot a quarter crop to the right
+    right = dot_position(cut_crop(dot_frame(camera, HOLE + geometry.error_direction * span / 4), camera, geometry))
+    assert right[0] - centre[0] == pytest.approx(size / 4, abs=1.5)
+    assert abs(right[1] - centre[1]) < 1.5
+    # along the insertion direction (down into the board): down the crop
+    below = dot_position(cut_crop(dot_frame(camera, HOLE + DOWN * 1.0 * MM), camera, geometry))
+    assert below[1] > centre[1] + 5 and abs(below[0] - centre[0]) < 1.5
