@@ -275,6 +275,34 @@ def model_report(
         _fail(str(exc))
 
 
+@app.command(name="benchmark-servo")
+def benchmark_servo(
+    recipe: RecipeArg,
+    cell: CellOpt = DEFAULT_CELL,
+    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+    iterations: Annotated[int, typer.Option(min=1)] = 50,
+) -> None:
+    """Servo-iteration latency: render, crops, one batched forward pass for all cameras, solve."""
+    from cell.benchmarks import servo_latency
+    from cell.cell_config import load_cell_config
+    from cell.recipe import load_recipe
+    from cell.servo_state import ServoState
+    from cell.workspace import Workspace
+    from models.inference import ServoModel
+    from models.regressor import ModelError
+
+    try:
+        loaded, loaded_cell = load_recipe(recipe), load_cell_config(cell)
+        component_dir = Workspace(workspace).component_dir(loaded.name)
+        state = ServoState.load(component_dir, loaded.collection.insertions)
+        model = ServoModel.load(component_dir / state.model, dataset_crop(loaded)) if state.model else None
+        result = servo_latency(loaded, recipe, loaded_cell, cell, model, iterations)
+    except (CellError, ModelError, ValueError) as exc:
+        _fail(str(exc))
+        return
+    out.print(json.dumps(result, indent=2), highlight=False)
+
+
 def dataset_crop(recipe: Any) -> Any:
     from cell.dataset import CropParameters
 

@@ -130,7 +130,7 @@ class Training(StrictModel):
     weights: Literal["none", "imagenet"] = "none"
     learning_rate: PositiveMm = 1e-3
     batch_size: Annotated[int, Field(ge=1)] = 32
-    max_epochs: Annotated[int, Field(ge=1)] = 30
+    max_epochs: Annotated[int, Field(ge=1)] = 14
     patience: Annotated[int, Field(ge=1)] = 5
     validation_insertions: Annotated[int, Field(ge=1)] = 2
     max_minutes: PositiveMm = 11.0

@@ -20,7 +20,9 @@ logger = logging.getLogger(__name__)
 
 class ServoModel:
     def __init__(self, model: torch.nn.Module, metadata: dict[str, Any], path: Path) -> None:
-        self._model = model.eval()
+        # channels-last runs the CPU's convolutions ~1.8x faster at inference (measured: 2 crops of
+        # 128 px through resnet18, 24 ms instead of 43 ms on 2 cores); training is faster without.
+        self._model = model.eval().to(memory_format=torch.channels_last)
         self.metadata = metadata
         self.path = path
         self.last_inference_s = 0.0
@@ -59,6 +61,7 @@ class ServoModel:
         started = time.perf_counter()
         batch = torch.from_numpy(np.ascontiguousarray(np.stack(crops)))
         with torch.inference_mode():
-            y = self._model(to_input(batch)).squeeze(1).double().numpy() * self.y_scale
+            x = to_input(batch).contiguous(memory_format=torch.channels_last)
+            y = self._model(x).squeeze(1).double().numpy() * self.y_scale
         self.last_inference_s = time.perf_counter() - started
         return y

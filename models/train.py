@@ -38,7 +38,7 @@ class TrainConfig(BaseModel):
     weights: str = "none"
     learning_rate: float = 1e-3
     batch_size: int = 32
-    max_epochs: int = 30
+    max_epochs: int = 14
     patience: int = 5
     max_minutes: float = 11.0
     validation_insertions: int = 2
@@ -97,6 +97,9 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
     val_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.validation_ids], crop)
     model = build_regressor(config.architecture, config.weights)  # type: ignore[arg-type]
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    # From scratch, Adam at 1e-3 learns fast but its validation error jumps by 3x between epochs;
+    # a cosine decay to zero over the planned epochs settles it (see README, "Training").
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=config.max_epochs)
     started = time.monotonic()
     best: dict[str, Any] = {"val_rmse_y": math.inf, "epoch": -1}
     best_state = copy.deepcopy(model.state_dict())
@@ -122,6 +125,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
             optimizer.step()
             total += float(loss.detach()) * index.numel()
             count += index.numel()
+        schedule.step()
         val_rmse_y = rmse(predict(model, val_set.images), val_set.y)
         entry = {
             "epoch": epoch,

@@ -1,0 +1,87 @@
+"""Benchmarks (not tests): servo-iteration latency on this machine."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cell.backend_worker import BackendWorker
+from cell.backends import backend_settings, create_backend
+from cell.cameras import window_around
+from cell.cell_config import CellConfig
+from cell.crops import crop_geometry, cut_crop
+from cell.dataset import CropParameters
+from cell.geometry import MM
+from cell.plan import plan_for
+from cell.recipe import Recipe
+from cell.runner import board_recipes
+from cell.servo_geometry import denormalize, solve_inplane_error
+from models.inference import ServoModel
+
+
+def _stats(samples: list[float]) -> dict[str, float]:
+    values = np.asarray(samples) * 1e3
+    return {"median_ms": round(float(np.median(values)), 2), "p95_ms": round(float(np.percentile(values, 95)), 2),
+            "mean_ms": round(float(values.mean()), 2)}
+
+
+def _hold_part_above_hole(backend: Any, plan: Any) -> None:
+    backend.move_linear(plan.feeder_pick)
+    backend.gripper_close()
+    backend.move_linear(plan.hover)
+
+
+def servo_latency(recipe: Recipe, recipe_path: Path, cell: CellConfig, cell_path: Path, model: ServoModel | None,
+                  iterations: int = 50) -> dict[str, Any]:
+    """Wall time of one servo iteration's parts: render both cameras (sim), cut both crops, one
+    batched forward pass over both crops, least squares. Robot motion is not included."""
+    settings = backend_settings(cell, cell_path)
+    backend = create_backend(cell, settings, board_recipes(settings, recipe, recipe_path), np.random.default_rng(0))
+    plan = plan_for(recipe, cell)
+    hole = plan.contact.position + plan.direction * recipe.pin_length_mm * MM
+    cameras = {c.name: c for c in cell.cameras}
+    crops = {n: crop_geometry(c, hole, plan.direction, recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM) for n, c in cameras.items()}
+    windows = {n: window_around(c, hole) for n, c in cameras.items()}
+    if model is None:
+        import tempfile
+
+        import torch
+
+        from models.regressor import Y_SCALE, build_regressor
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "untrained.pt"
+            metadata = {"architecture": recipe.training.architecture, "y_scale": Y_SCALE,
+                        "crop": {"size_px": recipe.servo.crop_size_px, "span_mm": recipe.servo.crop_span_mm}}
+            torch.save({"metadata": metadata, "state_dict": build_regressor(recipe.training.architecture).state_dict()}, path)
+            model = ServoModel.load(path, CropParameters(recipe.servo.crop_size_px, recipe.servo.crop_span_mm))
+    worker = BackendWorker(backend)
+    worker.start()
+    try:
+        worker.call(lambda b: b.connect())
+        worker.call(lambda b: _hold_part_above_hole(b, plan))
+        worker.call(lambda b: b.capture(windows))  # shader compilation happens once per process
+        timings: dict[str, list[float]] = {"render": [], "crop": [], "inference": [], "solve": [], "total": []}
+        for _ in range(iterations):
+            t0 = time.perf_counter()
+            frames = worker.call(lambda b: b.capture(windows))
+            t1 = time.perf_counter()
+            cut = [cut_crop(frames[n], cameras[n], crops[n]) for n in crops]
+            t2 = time.perf_counter()
+            y = model.predict(cut)
+            t3 = time.perf_counter()
+            q = [float(denormalize(float(y_j), crops[n].focal_px, crops[n].size_px, crops[n].depth_m)) for n, y_j in zip(crops, y, strict=True)]
+            solve_inplane_error([crops[n].error_direction for n in crops], q)
+            t4 = time.perf_counter()
+            for key, value in zip(timings, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0), strict=True):
+                timings[key].append(value)
+    finally:
+        worker.call(lambda b: b.disconnect())
+        worker.shutdown()
+    return {
+        "architecture": model.metadata["architecture"], "crop_px": recipe.servo.crop_size_px, "cameras": len(crops),
+        "iterations": iterations, **{key: _stats(values) for key, values in timings.items()},
+    }

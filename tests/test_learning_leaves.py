@@ -1,0 +1,173 @@
+"""The training gate's decisions and the servo leaf's refusal of large corrections."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import py_trees
+import pytest
+from py_trees.common import Access, Status
+
+from behaviors import keys
+from behaviors.context import ServoContext
+from behaviors.servo import VisualServo
+from behaviors.training_gate import TrainingGate
+from cell.backend_worker import BackendWorker
+from cell.cameras import window_around
+from cell.cell_config import load_cell_config
+from cell.crops import crop_geometry
+from cell.dataset import Dataset
+from cell.geometry import MM
+from cell.servo_state import ServoState
+from cell.training import TrainingOutcome
+from tests.conftest import SIM_CELL
+from tests.sim_helpers import sim_backend
+
+
+@pytest.fixture(autouse=True)
+def clean_blackboard() -> Iterator[None]:
+    py_trees.blackboard.Blackboard.clear()
+    yield
+    py_trees.blackboard.Blackboard.clear()
+
+
+class ScriptedSupervisor:
+    """Stands in for the training process: start() records, poll() returns the scripted outcome."""
+
+    def __init__(self) -> None:
+        self.running = False
+        self.started: list[int] = []
+        self.started_on_insertions = 0
+        self.outcome: TrainingOutcome | None = None
+
+    def start(self, config_json: str, insertions: int) -> Path:
+        self.running, self.started_on_insertions = True, insertions
+        self.started.append(insertions)
+        return Path("/nonexistent")
+
+    def poll(self) -> TrainingOutcome | None:
+        if self.running and self.outcome is not None:
+            self.running = False
+            outcome, self.outcome = self.outcome, None
+            return outcome
+        return None
+
+
+def make_context(tmp_path: Path, recipe: Any, plan: Any, supervisor: Any = None, model: Any = None) -> ServoContext:
+    cell = load_cell_config(SIM_CELL)
+    hole = plan.contact.position + plan.direction * recipe.pin_length_mm * MM
+    cameras = {c.name: c for c in cell.cameras}
+    return ServoContext(
+        recipe=recipe, cameras=cameras,
+        crops={n: crop_geometry(c, hole, plan.direction, recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM) for n, c in cameras.items()},
+        windows={n: window_around(c, hole) for n, c in cameras.items()},
+        component_dir=tmp_path, dataset=Dataset(tmp_path / "dataset").open(),
+        state=ServoState(required_insertions=recipe.collection.insertions),
+        supervisor=supervisor or ScriptedSupervisor(), sample_rng=np.random.default_rng(0), model=model,
+    )
+
+
+def writer(*names: str) -> py_trees.blackboard.Client:
+    client = py_trees.blackboard.Client(name="test")
+    for name in names:
+        client.register_key(name, access=Access.WRITE)
+    return client
+
+
+def test_gate_trains_when_data_is_in_and_asks_for_more_when_not_good_enough(tmp_path: Path) -> None:
+    _, recipe, plan = sim_backend("led")
+    context = make_context(tmp_path, recipe, plan)
+    supervisor: ScriptedSupervisor = context.supervisor  # type: ignore[assignment]
+    gate = TrainingGate("TrainingGate", "led")
+    gate.setup(servo=context)
+    bb = writer(keys.data_count_key("led"))
+    bb.set(keys.data_count_key("led"), 9)
+    gate.tick_once()
+    assert gate.status == Status.RUNNING and supervisor.started == [] and "collecting: 9/10" in gate.feedback_message
+    bb.set(keys.data_count_key("led"), 10)
+    gate.tick_once()
+    assert supervisor.started == [10] and "training on 10" in gate.feedback_message
+    gate.tick_once()
+    assert supervisor.started == [10], "polls the running training, never starts a second"
+    threshold = recipe.training.rmse_threshold_mm
+    supervisor.outcome = TrainingOutcome(True, tmp_path / "m", {"val_rmse_mm": threshold * 1.5}, "")
+    gate.tick_once()
+    assert context.state.enabled is False
+    assert context.state.required_insertions == 10 + recipe.collection.more_insertions
+    assert py_trees.blackboard.Blackboard.get(keys.data_required_key("led")) == 15
+    bb.set(keys.data_count_key("led"), 12)
+    gate.tick_once()
+    assert supervisor.started == [10]
+    bb.set(keys.data_count_key("led"), 15)
+    gate.tick_once()
+    assert supervisor.started == [10, 15]
+    assert (tmp_path / "servo.json").is_file()
+
+
+def test_gate_keeps_the_cell_on_spiral_search_after_a_training_crash(tmp_path: Path) -> None:
+    _, recipe, plan = sim_backend("led")
+    context = make_context(tmp_path, recipe, plan)
+    supervisor: ScriptedSupervisor = context.supervisor  # type: ignore[assignment]
+    gate = TrainingGate("TrainingGate", "led")
+    gate.setup(servo=context)
+    writer(keys.data_count_key("led")).set(keys.data_count_key("led"), 10)
+    gate.tick_once()
+    supervisor.outcome = TrainingOutcome(False, tmp_path / "m", None, "training exited with code 1: boom")
+    gate.tick_once()
+    gate.tick_once()
+    assert gate.status == Status.RUNNING and context.state.enabled is False
+    assert context.state.last_training_failed_at == 10
+    assert supervisor.started == [10], "no retry until more data arrives"
+    assert context.state.history[-1]["event"] == "training_failed"
+
+
+class FixedModel:
+    """A model that always sees the same error: stands in for a trained network."""
+
+    def __init__(self, y: float) -> None:
+        self.y = y
+
+    def predict(self, crops: list[np.ndarray]) -> np.ndarray:
+        return np.full(len(crops), self.y)
+
+
+def run_servo(tmp_path: Path, y: float) -> tuple[Status, VisualServo, Any, Any]:
+    sim, recipe, plan = sim_backend("led")
+    worker = BackendWorker(sim)
+    worker.start()
+    try:
+        worker.call(lambda b: b.connect())
+        worker.call(lambda b: (b.move_linear(plan.feeder_pick), b.gripper_close(), b.move_linear(plan.hover)))
+        context = make_context(tmp_path, recipe, plan, model=FixedModel(y))
+        leaf = VisualServo("VisualServo", plan, n_iters=3, max_correction_mm=recipe.servo.max_correction_mm)
+        leaf.setup(worker=worker, servo=context)
+        for _ in range(100):
+            leaf.tick_once()
+            if leaf.status != Status.RUNNING:
+                break
+            worker.wait_for_activity(1.0)
+        return leaf.status, leaf, plan, sim
+    finally:
+        worker.shutdown()
+
+
+def test_servo_refuses_a_correction_beyond_the_bound_and_hands_over_where_it_is(tmp_path: Path) -> None:
+    status, leaf, plan, sim = run_servo(tmp_path, y=0.5)  # half a crop width: 2.5 mm per camera
+    assert status == Status.FAILURE and "refused" in leaf.feedback_message
+    bb = py_trees.blackboard.Blackboard
+    assert bb.get(keys.SERVO_REFUSED) is True
+    assert np.allclose(bb.get(keys.SEARCH_START).position, plan.hover.position)
+    assert np.allclose(sim.tcp_pose().position, plan.hover.position), "a refused correction is not executed"
+
+
+def test_servo_moves_by_the_predicted_correction(tmp_path: Path) -> None:
+    status, leaf, plan, sim = run_servo(tmp_path, y=0.02)  # 0.1 mm per camera and iteration
+    assert status == Status.SUCCESS
+    iterations = py_trees.blackboard.Blackboard.get(keys.SERVO_ITERATIONS)
+    assert len(iterations) == 3
+    moved = sum(np.asarray(i["correction_mm"]) for i in iterations)
+    assert np.allclose((sim.tcp_pose().position - plan.hover.position) / MM, moved, atol=1e-4)
+    assert all(abs(q - 0.1) < 1e-6 for i in iterations for q in i["q_mm"].values())
