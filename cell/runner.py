@@ -79,6 +79,21 @@ def _mean(values: list[float]) -> float | None:
 
 
 def aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:
+    result = _aggregate(records)
+    servoed = [r for r in records if r.get("servo_used")]
+    if servoed:
+        result["with_servo"] = {
+            **_aggregate(servoed),
+            "mean_residual_after_servo_mm": _mean(
+                [r["residual_after_servo_mm"] for r in servoed if r["residual_after_servo_mm"] is not None]
+            ),
+            "refused": sum(1 for r in servoed if r.get("servo_refused")),
+        }
+        result["without_servo"] = _aggregate([r for r in records if not r.get("servo_used")])
+    return result
+
+
+def _aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:
     successes = [r for r in records if r["success"]]
     return {
         "insertions": len(records),
