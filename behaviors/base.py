@@ -17,6 +17,18 @@ from cell.backend_worker import BackendWorker
 logger = logging.getLogger(__name__)
 
 
+class _Pending:
+    """The job is still running."""
+
+
+class _Failed:
+    """The job raised; the leaf has recorded why."""
+
+
+PENDING = _Pending()
+FAILED = _Failed()
+
+
 class BackendAction(py_trees.behaviour.Behaviour):
     """Subclasses give `job()` (runs on the backend thread) and `finish(result)` (on the tick)."""
 
@@ -47,19 +59,30 @@ class BackendAction(py_trees.behaviour.Behaviour):
         self.feedback_message = self.running_message
         self._future = self._worker.submit(self.job())
 
-    def update(self) -> Status:
+    def poll_job(self) -> Any:
+        """The finished job's result; PENDING while it runs; FAILED (reason recorded) if it raised
+        or none was submitted."""
         if self._future is None:
-            return Status.FAILURE
+            self.fail(f"{self.name}: no job was started (was setup() called?)")
+            return FAILED
         if not self._future.done():
-            return Status.RUNNING
+            return PENDING
         future, self._future = self._future, None
-        self.feedback_message = "done"
         try:
-            result = future.result()
+            return future.result()
         except Exception as exc:  # the backend's error becomes this leaf's failure, with its reason
-            logger.error("%s failed: %s", self.name, exc, exc_info=exc)
+            logger.error("%s failed: %s", self.name, exc)
+            logger.debug("%s: traceback", self.name, exc_info=exc)
             self.fail(f"{self.name}: {type(exc).__name__}: {exc}")
+            return FAILED
+
+    def update(self) -> Status:
+        result = self.poll_job()
+        if result is PENDING:
+            return Status.RUNNING
+        if result is FAILED:
             return Status.FAILURE
+        self.feedback_message = "done"
         return self.finish(result)
 
     def fail(self, reason: str) -> None:

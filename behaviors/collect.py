@@ -11,7 +11,7 @@ import py_trees
 from py_trees.common import Access, Status
 
 from behaviors import keys
-from behaviors.base import BackendAction
+from behaviors.base import FAILED, PENDING, BackendAction
 from behaviors.context import ServoContext, context_from
 from cell.backend import CellBackend, InsertionAttempt
 from cell.geometry import MM, Pose, Vector
@@ -91,14 +91,12 @@ class RefineCenter(BackendAction):
         if self._future is None:
             self._submit(self._hi)  # the far end first: inside means the region reaches that far
             return Status.RUNNING
-        if not self._future.done():
+        attempt = self.poll_job()
+        if attempt is PENDING:
             return Status.RUNNING
-        future, self._future = self._future, None
-        try:
-            attempt: InsertionAttempt = future.result()
-        except Exception as exc:  # the backend's error becomes this leaf's failure, with its reason
-            self.fail(f"{self.name}: {type(exc).__name__}: {exc}")
+        if attempt is FAILED:
             return Status.FAILURE
+        assert isinstance(attempt, InsertionAttempt)
         if self._step == 0 and attempt.inserted:
             self._lo = self._hi
         elif self._step > 0:
@@ -226,18 +224,12 @@ class CollectData(BackendAction):
         return finish
 
     def update(self) -> Status:
-        if self._future is None:
-            self.fail(f"{self.name}: setup() was not called")
-            return Status.FAILURE
-        if not self._future.done():
+        result = self.poll_job()
+        if result is PENDING:
             return Status.RUNNING
-        future, self._future = self._future, None
-        try:
-            result = future.result()
-        except Exception as exc:  # the backend's error becomes this leaf's failure, with its reason
+        if result is FAILED:
             if self._pending is not None:
                 self._pending.discard()
-            self.fail(f"{self.name}: {type(exc).__name__}: {exc}")
             return Status.FAILURE
         if self._index == -1:
             self._pending = result

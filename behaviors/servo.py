@@ -10,7 +10,7 @@ import numpy as np
 from py_trees.common import Access, Status
 
 from behaviors import keys
-from behaviors.base import BackendAction
+from behaviors.base import FAILED, PENDING, BackendAction
 from behaviors.context import ServoContext, context_from
 from cell.backend import CellBackend
 from cell.geometry import MM, Pose
@@ -70,16 +70,10 @@ class VisualServo(BackendAction):
         self._future = self._worker.submit(self._predict_job()) if self._worker is not None else None
 
     def update(self) -> Status:
-        if self._future is None:
-            self.fail(f"{self.name}: setup() was not called")
-            return Status.FAILURE
-        if not self._future.done():
+        result = self.poll_job()  # a backend or model error fails the leaf: spiral search takes over
+        if result is PENDING:
             return Status.RUNNING
-        future, self._future = self._future, None
-        try:
-            result = future.result()
-        except Exception as exc:  # the backend's or model's error: fall back to spiral search
-            self.fail(f"{self.name}: {type(exc).__name__}: {exc}")
+        if result is FAILED:
             return Status.FAILURE
         if self._phase == "predict":
             tcp, correction, q_mm, compute_s = result

@@ -6,7 +6,7 @@ import numpy as np
 from py_trees.common import Access, Status
 
 from behaviors import keys
-from behaviors.base import BackendAction
+from behaviors.base import FAILED, PENDING, BackendAction
 from cell.backend import CellBackend, InsertionAttempt
 from cell.geometry import MM, Pose
 from cell.plan import CyclePlan
@@ -64,14 +64,12 @@ class SpiralSearch(BackendAction):
         if self._future is None:
             self._submit()
             return Status.RUNNING
-        if not self._future.done():
+        result = self.poll_job()
+        if result is PENDING:
             return Status.RUNNING
-        future, self._future = self._future, None
-        try:
-            attempt, finished_s = future.result()
-        except Exception as exc:  # the backend's error becomes this leaf's failure, with its reason
-            self.fail(f"{self.name}: {type(exc).__name__}: {exc}")
+        if result is FAILED:
             return Status.FAILURE
+        attempt, finished_s = result
         self.blackboard.set(keys.ATTEMPTS, self._index + 1)
         if attempt.inserted:
             point = self._point(self._index)
