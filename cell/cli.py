@@ -222,6 +222,7 @@ def train(
                 f"validation RMSE {entry['val_rmse_mm']:.4f} mm  ({entry['elapsed_s']:.0f} s)",
                 highlight=False,
             )
+            out.file.flush()
 
         metadata = run_training(dataset.root, model_dir, config, report)
         state = ServoState.load(component_dir, loaded.collection.insertions)
