@@ -19,8 +19,9 @@ from cell.servo_geometry import denormalize, solve_inplane_error
 
 
 class VisualServo(BackendAction):
-    """`n_iters` corrections from the current TCP; a correction beyond the recipe's bound is refused
-    (FAILURE), which hands over to spiral search from where the TCP is."""
+    """`n_iters` corrections from the current TCP; a correction that is, or would take the TCP,
+    beyond the recipe's bound from where servoing started is refused (FAILURE), which hands over to
+    spiral search from where the TCP is."""
 
     def __init__(self, name: str, plan: CyclePlan, n_iters: int, max_correction_mm: float) -> None:
         super().__init__(name)
@@ -32,6 +33,7 @@ class VisualServo(BackendAction):
         self._phase = "predict"
         self._records: list[dict[str, Any]] = []
         self._tcp: Pose | None = None
+        self._start: Pose | None = None
         self.blackboard.register_key(keys.SEARCH_START, access=Access.WRITE)
         self.blackboard.register_key(keys.SERVO_ITERATIONS, access=Access.WRITE)
         self.blackboard.register_key(keys.SERVO_REFUSED, access=Access.WRITE)
@@ -65,6 +67,7 @@ class VisualServo(BackendAction):
 
     def initialise(self) -> None:
         self._iteration, self._phase, self._records = 0, "predict", []
+        self._start = None
         self.blackboard.set(keys.SERVO_REFUSED, False)
         self.feedback_message = "iteration 1: capturing"
         self._future = self._worker.submit(self._predict_job()) if self._worker is not None else None
@@ -86,15 +89,18 @@ class VisualServo(BackendAction):
                 "correction_norm_mm": round(magnitude / MM, 5),
                 "inference_s": round(compute_s, 5),
             }
-            if magnitude > self._max_correction_m:
+            if self._start is None:
+                self._start = tcp
+            total = float(np.linalg.norm(tcp.position + correction - self._start.position))
+            if magnitude > self._max_correction_m or total > self._max_correction_m:
                 record["refused"] = True
                 self._records.append(record)
                 self.blackboard.set(keys.SERVO_ITERATIONS, list(self._records))
                 self.blackboard.set(keys.SERVO_REFUSED, True)
                 self.blackboard.set(keys.SEARCH_START, tcp)
                 self.fail(
-                    f"refused a {magnitude / MM:.3f} mm correction (bound {self._max_correction_m / MM:.3f} mm): "
-                    "spiral search from here"
+                    f"refused a {magnitude / MM:.3f} mm correction ({total / MM:.3f} mm from the approach; bound "
+                    f"{self._max_correction_m / MM:.3f} mm): spiral search from here"
                 )
                 return Status.FAILURE
             target = tcp.with_position(tcp.position + correction)

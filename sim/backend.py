@@ -41,6 +41,8 @@ class SimBackend:
         self._recipes = list(recipes)
         # Separate streams: capturing frames (render noise) must not change the world's draws.
         self._rng, self._render_rng = rng.spawn(2)
+        # How the cameras really sit is a property of the cell, not of a run: drawn from the cell's seed.
+        self._cell_rng = np.random.default_rng([settings.cell_seed, 0]).spawn(2)[0]
         self._time_s = 0.0
         self._tcp = Pose(np.array([cell.board.position_mm[0] * MM, cell.board.position_mm[1] * MM, 0.25]))
         self._held: HeldPart | None = None
@@ -59,7 +61,9 @@ class SimBackend:
         if self._scene is not None:
             return
         u = self._settings.uncertainty
-        self._cameras = {cam.name: sample_camera(cam.extrinsics.cell_from_camera(), u, self._rng) for cam in self._cell.cameras}
+        self._cameras = {
+            cam.name: sample_camera(cam.extrinsics.cell_from_camera(), u, self._cell_rng) for cam in self._cell.cameras
+        }
         self._scene = FixtureScene(self._settings, self._recipes)
         self._new_board()
 

@@ -60,6 +60,7 @@ class BoardGeometry(StrictModel):
 
 class SimBackendConfig(StrictModel):
     type: Literal["sim"]
+    cell_seed: Annotated[int, Field(ge=0)] = 0  # this simulated cell's own, constant calibration errors
     shader: Literal["minimal", "default"] = "minimal"
     board: BoardGeometry = BoardGeometry()
     board_recipes: list[Path] = Field(

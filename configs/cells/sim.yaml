@@ -27,6 +27,7 @@ safe_height_mm: 30.0
 reject_position_mm: [300.0, -150.0, 80.0]
 backend:
   type: sim
+  cell_seed: 0            # the simulated cell's own camera miscalibration (constant across runs)
   shader: minimal
   board:
     size_mm: [80.0, 60.0, 1.6]
