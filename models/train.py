@@ -98,8 +98,9 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
     model = build_regressor(config.architecture, config.weights)  # type: ignore[arg-type]
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     # From scratch, Adam at 1e-3 learns fast but its validation error jumps by 3x between epochs;
-    # a cosine decay to zero over the planned epochs settles it (see README, "Training").
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=config.max_epochs)
+    # a cosine decay to zero over the planned epochs settles it (see README, "Training defaults").
+    # The plan is the epochs that fit the time budget, estimated from the first epoch.
+    planned_epochs = config.max_epochs
     started = time.monotonic()
     best: dict[str, Any] = {"val_rmse_y": math.inf, "epoch": -1}
     best_state = copy.deepcopy(model.state_dict())
@@ -108,6 +109,11 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
     stop_reason = "max_epochs"
     n = train_set.images.shape[0]
     for epoch in range(config.max_epochs):
+        if epoch >= planned_epochs:
+            stop_reason = "time_budget"
+            break
+        for group in optimizer.param_groups:
+            group["lr"] = config.learning_rate * 0.5 * (1 + math.cos(math.pi * epoch / planned_epochs))
         model.train()
         order = torch.randperm(n, generator=generator)
         total, count = 0.0, 0
@@ -125,13 +131,17 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
             optimizer.step()
             total += float(loss.detach()) * index.numel()
             count += index.numel()
-        schedule.step()
         val_rmse_y = rmse(predict(model, val_set.images), val_set.y)
+        if epoch == 0:
+            epoch_s = time.monotonic() - started
+            planned_epochs = max(1, min(config.max_epochs, int(config.max_minutes * 60 / epoch_s)))
         entry = {
             "epoch": epoch,
             "train_rmse_y": math.sqrt(total / max(count, 1)) * Y_SCALE,
             "val_rmse_y": val_rmse_y,
             "val_rmse_mm": val_rmse_y * config.crop_span_mm,
+            "learning_rate": optimizer.param_groups[0]["lr"],
+            "planned_epochs": planned_epochs,
             "elapsed_s": round(time.monotonic() - started, 2),
         }
         history.append(entry)
@@ -149,6 +159,8 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
         if time.monotonic() - started > config.max_minutes * 60:
             stop_reason = "time_budget"
             break
+        if epoch + 1 == planned_epochs and planned_epochs < config.max_epochs:
+            stop_reason = "time_budget"
     model.load_state_dict(best_state)
     out_dir.mkdir(parents=True, exist_ok=True)
     metadata = {
