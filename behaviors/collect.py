@@ -73,11 +73,7 @@ class RefineCenter(BackendAction):
         self._probe_distance = distance
         point = Pose(self._origin + self._directions()[self._axis] * distance, self._plan.hover.rotation)
         plan = self._plan
-        self._future = self._worker.submit(
-            lambda backend: backend.attempt_insertion(
-                point, plan.direction, plan.hover_clearance_m, plan.probe_depth_m, plan.force_threshold_n
-            )
-        )
+        self._future = self._worker.submit(lambda backend: plan.attempt_at(backend, point))
         self.feedback_message = f"probing axis {self._axis + 1}/4 at {distance / MM:.4f} mm"
 
     def update(self) -> Status:
@@ -215,9 +211,7 @@ class CollectData(BackendAction):
         def finish(backend: CellBackend) -> tuple[bool, int]:
             start = Pose(origin, plan.hover.rotation)
             backend.move_linear(start, fine=True)
-            attempt = backend.attempt_insertion(
-                start, plan.direction, plan.hover_clearance_m, plan.probe_depth_m, plan.force_threshold_n
-            )
+            attempt = plan.attempt_at(backend, start)
             pending.commit()
             return attempt.inserted, pending.insertion
 

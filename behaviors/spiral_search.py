@@ -52,10 +52,7 @@ class SpiralSearch(BackendAction):
         point, plan = self._point(self._index), self._plan
 
         def attempt(backend: CellBackend) -> tuple[InsertionAttempt, float]:
-            result = backend.attempt_insertion(
-                point, plan.direction, plan.hover_clearance_m, plan.probe_depth_m, plan.force_threshold_n
-            )
-            return result, backend.now()
+            return plan.attempt_at(backend, point), backend.now()
 
         self._future = self._worker.submit(attempt)
         self.feedback_message = f"attempt {self._index + 1}/{self.pattern_size}"

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cell.backend import CellBackend, InsertionAttempt
 from cell.cell_config import CellConfig
 from cell.geometry import MM, Pose, Vector, inplane_basis
 from cell.recipe import Recipe
@@ -27,6 +28,12 @@ class CyclePlan:
     hover_clearance_m: float
     probe_depth_m: float
     force_threshold_n: float
+
+    def attempt_at(self, backend: CellBackend, start: Pose) -> InsertionAttempt:
+        """One guarded insertion attempt from `start` with this component's probe parameters."""
+        return backend.attempt_insertion(
+            start, self.direction, self.hover_clearance_m, self.probe_depth_m, self.force_threshold_n
+        )
 
     def hover_with_offset(self, offset_2d: Vector) -> Pose:
         shift = offset_2d[0] * self.basis[0] + offset_2d[1] * self.basis[1]
