@@ -10,11 +10,9 @@ import numpy as np
 
 from cell.backend_worker import BackendWorker
 from cell.backends import backend_settings, create_backend
-from cell.cameras import window_around
 from cell.cell_config import CellConfig
-from cell.crops import crop_geometry, cut_crop
+from cell.crops import cut_crop, servo_views
 from cell.dataset import CropParameters
-from cell.geometry import MM
 from cell.plan import plan_for
 from cell.recipe import Recipe
 from cell.runner import board_recipes
@@ -41,10 +39,8 @@ def servo_latency(recipe: Recipe, recipe_path: Path, cell: CellConfig, cell_path
     settings = backend_settings(cell, cell_path)
     backend = create_backend(cell, settings, board_recipes(settings, recipe, recipe_path), np.random.default_rng(0))
     plan = plan_for(recipe, cell)
-    hole = plan.contact.position + plan.direction * recipe.pin_length_mm * MM
-    cameras = {c.name: c for c in cell.cameras}
-    crops = {n: crop_geometry(c, hole, plan.direction, recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM) for n, c in cameras.items()}
-    windows = {n: window_around(c, hole) for n, c in cameras.items()}
+    views = servo_views(cell, recipe, plan)
+    cameras, crops, windows = views.cameras, views.crops, views.windows
     if model is None:
         import tempfile
 

@@ -12,9 +12,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.backend import Frame
-from cell.cell_config import CameraConfig
-from cell.geometry import Vector
+from cell.backend import Frame, PixelWindow
+from cell.cameras import window_around
+from cell.cell_config import CameraConfig, CellConfig
+from cell.geometry import MM, Vector
+from cell.plan import CyclePlan
+from cell.recipe import Recipe
 from cell.servo_geometry import error_direction
 
 
@@ -76,3 +79,22 @@ def cut_crop(frame: Frame, camera: CameraConfig, geometry: CropGeometry) -> NDAr
     crop = cv2.remap(frame.image, map_x, map_y, interpolation=cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
     return np.asarray(crop, dtype=np.uint8)
+
+
+@dataclass(frozen=True)
+class ServoViews:
+    """Per camera: its calibration, its crop geometry and the sensor window read out for it."""
+
+    cameras: dict[str, CameraConfig]
+    crops: dict[str, CropGeometry]
+    windows: dict[str, PixelWindow]
+
+
+def servo_views(cell: CellConfig, recipe: Recipe, plan: CyclePlan) -> ServoViews:
+    cameras = {camera.name: camera for camera in cell.cameras}
+    size, span = recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM
+    return ServoViews(
+        cameras=cameras,
+        crops={name: crop_geometry(camera, plan.hole, plan.direction, size, span) for name, camera in cameras.items()},
+        windows={name: window_around(camera, plan.hole) for name, camera in cameras.items()},
+    )

@@ -19,6 +19,7 @@ class CyclePlan:
 
     feeder_pick: Pose
     feeder_approach: Pose
+    hole: Vector  # the nominal insertion point: the component origin on the board surface
     contact: Pose  # TCP when the pin tips touch the board at the nominal hole
     hover: Pose  # TCP `hover_clearance` above contact, where each attempt starts
     above_hole: Pose  # TCP at the cell's safe transit height above the hole
@@ -58,6 +59,7 @@ def plan_for(recipe: Recipe, cell: CellConfig) -> CyclePlan:
     return CyclePlan(
         feeder_pick=pick,
         feeder_approach=approach,
+        hole=component.position,
         contact=contact,
         hover=hover,
         above_hole=above,

@@ -20,9 +20,8 @@ from behaviors.tree import build_cycle_tree
 from cell.backend import SimulationTruth
 from cell.backend_worker import BackendWorker
 from cell.backends import backend_settings, create_backend
-from cell.cameras import window_around
 from cell.cell_config import CellConfig
-from cell.crops import crop_geometry
+from cell.crops import servo_views
 from cell.dataset import Dataset, DatasetError
 from cell.errors import BackendError, CellError
 from cell.geometry import MM, Pose, project_inplane, sample_disc
@@ -136,22 +135,16 @@ class CycleRunner:
         self.options = options
         self.on_cycle = on_cycle
         self.plan = plan_for(recipe, cell)
-        self.hole = self.plan.contact.position + self.plan.direction * recipe.pin_length_mm * MM
+        self.views = servo_views(cell, recipe, self.plan)
 
     def _servo_context(self, events: EventLog, seed: int) -> ServoContext:
         recipe, component_dir = self.recipe, self.workspace.component_dir(self.recipe.name)
-        cameras = {camera.name: camera for camera in self.cell.cameras}
-        crops = {
-            name: crop_geometry(camera, self.hole, self.plan.direction, recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM)
-            for name, camera in cameras.items()
-        }
         try:
             state = ServoState.load(component_dir, recipe.collection.insertions)
         except ValueError as exc:
             raise CellError(str(exc)) from None
         context = ServoContext(
-            recipe=recipe, cameras=cameras, crops=crops,
-            windows={name: window_around(camera, self.hole) for name, camera in cameras.items()},
+            recipe=recipe, cameras=self.views.cameras, crops=self.views.crops, windows=self.views.windows,
             component_dir=component_dir, dataset=Dataset(component_dir / "dataset").open(), state=state,
             supervisor=TrainingSupervisor(component_dir), sample_rng=np.random.default_rng([seed, 2]), events=events,
         )
@@ -188,13 +181,12 @@ class CycleRunner:
         worker = BackendWorker(backend)
         worker.start()
         cycle_index = [0]
-        windows = {cam.name: window_around(cam, self.hole) for cam in self.cell.cameras}
         root = build_cycle_tree(
             self.recipe,
             self.plan,
             self.cell.safe_height_mm * MM,
             learning=self.options.learning,
-            frame_windows=windows if self.options.record_frames else None,
+            frame_windows=self.views.windows if self.options.record_frames else None,
             frames_directory=lambda: run_dir / "frames" / f"{cycle_index[0]:04d}",
         )
         tree = py_trees.trees.BehaviourTree(root)

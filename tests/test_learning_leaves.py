@@ -16,9 +16,8 @@ from behaviors.context import ServoContext
 from behaviors.servo import VisualServo
 from behaviors.training_gate import TrainingGate
 from cell.backend_worker import BackendWorker
-from cell.cameras import window_around
 from cell.cell_config import load_cell_config
-from cell.crops import crop_geometry
+from cell.crops import servo_views
 from cell.dataset import Dataset
 from cell.geometry import MM
 from cell.servo_state import ServoState
@@ -57,13 +56,9 @@ class ScriptedSupervisor:
 
 
 def make_context(tmp_path: Path, recipe: Any, plan: Any, supervisor: Any = None, model: Any = None) -> ServoContext:
-    cell = load_cell_config(SIM_CELL)
-    hole = plan.contact.position + plan.direction * recipe.pin_length_mm * MM
-    cameras = {c.name: c for c in cell.cameras}
+    views = servo_views(load_cell_config(SIM_CELL), recipe, plan)
     return ServoContext(
-        recipe=recipe, cameras=cameras,
-        crops={n: crop_geometry(c, hole, plan.direction, recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM) for n, c in cameras.items()},
-        windows={n: window_around(c, hole) for n, c in cameras.items()},
+        recipe=recipe, cameras=views.cameras, crops=views.crops, windows=views.windows,
         component_dir=tmp_path, dataset=Dataset(tmp_path / "dataset").open(),
         state=ServoState(required_insertions=recipe.collection.insertions),
         supervisor=supervisor or ScriptedSupervisor(), sample_rng=np.random.default_rng(0), model=model,

@@ -20,8 +20,7 @@ def led_cell():
     assert backend.gripper_close()
     backend.move_linear(plan.hover)
     cell = load_cell_config(SIM_CELL)
-    surface = plan.contact.position + plan.direction * recipe.pin_length_mm * MM
-    windows = {camera.name: window_around(camera, surface) for camera in cell.cameras}
+    windows = {camera.name: window_around(camera, plan.hole) for camera in cell.cameras}
     yield backend, plan, windows
     backend.disconnect()
 
