@@ -7,6 +7,7 @@ APPROACH_OFFSET = f"{CYCLE}/approach_offset_m"  # in-plane 2-vector the runner a
 APPROACH_START = f"{CYCLE}/approach_start"  # TCP pose above the hole before any correction
 SEARCH_START = f"{CYCLE}/search_start"  # TCP pose where the spiral search starts (after servoing)
 INSERTION_STARTED_S = f"{CYCLE}/insertion_started_s"
+SEARCH_STARTED_S = f"{CYCLE}/search_started_s"  # cell clock at the spiral's first attempt
 INSERTED_AT = f"{CYCLE}/inserted_at"  # TCP position (m) of the successful attempt
 INSERTED_S = f"{CYCLE}/inserted_s"
 ATTEMPTS = f"{CYCLE}/attempts"
@@ -19,6 +20,7 @@ CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
     APPROACH_START: None,
     SEARCH_START: None,
     INSERTION_STARTED_S: None,
+    SEARCH_STARTED_S: None,
     INSERTED_AT: None,
     INSERTED_S: None,
     ATTEMPTS: 0,

@@ -46,11 +46,13 @@ class VisualServo(BackendAction):
         context = self._context
         assert context is not None
 
-        def predict(backend: CellBackend) -> tuple[Pose, np.ndarray, dict[str, float], float]:
+        def predict(backend: CellBackend) -> tuple[Pose, np.ndarray, dict[str, float], float, float]:
             if context.model is None:
                 raise RuntimeError("servoing is enabled but no model is loaded")
             tcp = backend.tcp_pose()
+            capture_started = backend.now()
             crops, _ = context.capture_crops(backend)
+            capture_s = backend.now() - capture_started
             started = time.perf_counter()
             names = list(crops)
             y = context.model.predict([crops[name] for name in names])
@@ -61,7 +63,7 @@ class VisualServo(BackendAction):
             correction = solve_inplane_error([context.crops[name].error_direction for name in names], q)
             compute_s = time.perf_counter() - started
             backend.account_compute(compute_s)
-            return tcp, correction, {name: q_j / MM for name, q_j in zip(names, q, strict=True)}, compute_s
+            return tcp, correction, {name: q_j / MM for name, q_j in zip(names, q, strict=True)}, capture_s, compute_s
 
         return predict
 
@@ -79,7 +81,7 @@ class VisualServo(BackendAction):
         if result is FAILED:
             return Status.FAILURE
         if self._phase == "predict":
-            tcp, correction, q_mm, compute_s = result
+            tcp, correction, q_mm, capture_s, compute_s = result
             self._tcp = tcp
             magnitude = float(np.linalg.norm(correction))
             record = {
@@ -87,6 +89,7 @@ class VisualServo(BackendAction):
                 "q_mm": {k: round(v, 5) for k, v in q_mm.items()},
                 "correction_mm": [round(float(v) / MM, 5) for v in correction],
                 "correction_norm_mm": round(magnitude / MM, 5),
+                "capture_s": round(capture_s, 5),
                 "inference_s": round(compute_s, 5),
             }
             if self._start is None:
@@ -108,10 +111,12 @@ class VisualServo(BackendAction):
             self._records.append(record)
             self.blackboard.set(keys.SERVO_ITERATIONS, list(self._records))
             self._phase = "move"
-            self._future = self._worker.submit(lambda backend: backend.move_linear(target, fine=True))  # type: ignore[union-attr]
+            self._future = self._worker.submit(_timed_move(target))  # type: ignore[union-attr]
             self._tcp = target
             self.feedback_message = f"iteration {self._iteration + 1}: moving {magnitude / MM:.3f} mm"
             return Status.RUNNING
+        self._records[-1]["move_s"] = round(float(result), 5)
+        self.blackboard.set(keys.SERVO_ITERATIONS, list(self._records))
         self._iteration += 1
         if self._iteration >= self._n_iters:
             assert self._tcp is not None
@@ -123,3 +128,12 @@ class VisualServo(BackendAction):
         self._future = self._worker.submit(self._predict_job())  # type: ignore[union-attr]
         self.feedback_message = f"iteration {self._iteration + 1}: capturing"
         return Status.RUNNING
+
+
+def _timed_move(target: Pose) -> Callable[[CellBackend], float]:
+    def move(backend: CellBackend) -> float:
+        started = backend.now()
+        backend.move_linear(target, fine=True)
+        return backend.now() - started
+
+    return move

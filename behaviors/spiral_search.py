@@ -28,6 +28,7 @@ class SpiralSearch(BackendAction):
         self.blackboard.register_key(keys.ATTEMPTS, access=Access.WRITE)
         self.blackboard.register_key(keys.INSERTED_AT, access=Access.WRITE)
         self.blackboard.register_key(keys.INSERTED_S, access=Access.WRITE)
+        self.blackboard.register_key(keys.SEARCH_STARTED_S, access=Access.WRITE)
 
     @property
     def pattern_size(self) -> int:
@@ -51,8 +52,9 @@ class SpiralSearch(BackendAction):
             raise RuntimeError(f"{self.name}: setup() was not called")
         point, plan = self._point(self._index), self._plan
 
-        def attempt(backend: CellBackend) -> tuple[InsertionAttempt, float]:
-            return plan.attempt_at(backend, point), backend.now()
+        def attempt(backend: CellBackend) -> tuple[InsertionAttempt, float, float]:
+            started = backend.now()
+            return plan.attempt_at(backend, point), started, backend.now()
 
         self._future = self._worker.submit(attempt)
         self.feedback_message = f"attempt {self._index + 1}/{self.pattern_size}"
@@ -66,7 +68,9 @@ class SpiralSearch(BackendAction):
             return Status.RUNNING
         if result is FAILED:
             return Status.FAILURE
-        attempt, finished_s = result
+        attempt, started_s, finished_s = result
+        if self._index == 0:
+            self.blackboard.set(keys.SEARCH_STARTED_S, started_s)
         self.blackboard.set(keys.ATTEMPTS, self._index + 1)
         if attempt.inserted:
             point = self._point(self._index)

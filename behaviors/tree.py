@@ -76,12 +76,14 @@ def build_cycle_tree(
     plan: CyclePlan,
     safe_height_m: float,
     learning: bool = True,
+    collect: bool = True,
     frame_windows: Mapping[str, PixelWindow] | None = None,
     frames_directory: Callable[[], Path] | None = None,
 ) -> Behaviour:
     """One cell cycle: grasp, approach, (servo), spiral search, (collect), release; reject on failure.
 
-    With `learning`, the training gate runs beside the cycle and leaves need setup(servo=...)."""
+    With `learning`, leaves need setup(servo=...) and, with `collect` too, the cycle collects data
+    while the component needs it and the training gate runs beside the cycle."""
     insert_children: list[Behaviour] = [
         MoveAboveHole("MoveAboveHole", plan),
         servo_branch(recipe, plan, learning),
@@ -90,7 +92,7 @@ def build_cycle_tree(
     if frame_windows is not None and frames_directory is not None:
         frames = RecordFrames("RecordFrames", frame_windows, frames_directory)
         insert_children.append(py_trees.decorators.FailureIsSuccess("FramesOptional", frames))
-    if learning:
+    if learning and collect:
         insert_children.append(collect_branch(recipe, plan))
     insert = Selector(
         "Insert",
@@ -103,7 +105,7 @@ def build_cycle_tree(
         children=[OpenGripper("ReleasePart"), MoveTo("Retract", retreat_along(plan, safe_height_m))],
     )
     cycle = Sequence(f"Cycle[{recipe.name}]", memory=True, children=[grasp_from_feeder(recipe, plan), insert, release])
-    if not learning:
+    if not (learning and collect):
         return cycle
     return Parallel(
         f"Cell[{recipe.name}]",

@@ -90,3 +90,13 @@ class SimulationTruth(Protocol):
     def true_centered_tcp(self) -> Vector | None:
         """TCP position that centres the last grasped part's pins on their holes."""
         ...
+
+
+@runtime_checkable
+class ReplayableWorld(Protocol):
+    """A simulator whose world draws (board, lighting, misfeeds, grasps) can be restarted from a
+    seed, so that two runs meet the same world in the same cycle whatever happened before."""
+
+    def restart_world(self, rng: np.random.Generator) -> None:
+        """Draw all later world randomness from `rng`, starting with a new board now."""
+        ...

@@ -1,4 +1,4 @@
-"""The `cell` command: run, check, tree, snapshots."""
+"""The `cell` command: run, check, tree, snapshots, train, evaluate and benchmarks."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from cell.errors import CellError
 
 DEFAULT_CELL = Path("configs/cells/sim.yaml")
 DEFAULT_WORKSPACE = Path("workspace")
+PAPER_RECIPES = [Path(f"configs/components/{name}.yaml") for name in ("ph", "led", "c1", "dsub", "c2")]
 EXIT_BAD_INPUT = 2
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="servocell: a self-configuring PCB insertion cell.")
@@ -34,6 +35,7 @@ def _configure_logging(verbose: bool) -> None:
         force=True,
     )
     logging.getLogger("py_trees").setLevel(logging.WARNING)
+    logging.getLogger("matplotlib").setLevel(logging.WARNING)
 
 
 def _fail(message: str) -> None:
@@ -302,6 +304,83 @@ def benchmark_servo(
         _fail(str(exc))
         return
     out.print(json.dumps(result, indent=2), highlight=False)
+
+
+class _EvaluationProgress:
+    def __init__(self, progress: Progress, task: Any) -> None:
+        self._progress, self._task = progress, task
+
+    def stage(self, component: str, text: str) -> None:
+        self._progress.update(self._task, last=f"{component}: {text}")
+
+    def trial(self, component: str, mode: str, record: dict[str, Any]) -> None:
+        outcome = f"{record['time_s']:.2f} s, {record['attempts']} attempts" if record["success"] else f"FAILED: {record['failure_reason']}"
+        line = f"{component} {mode} trial {record['index'] + 1}: {outcome}"
+        self._progress.console.print(line, highlight=False, markup=False)
+        self._progress.update(self._task, advance=1, last=line)
+
+
+@app.command()
+def evaluate(
+    recipes: Annotated[list[Path] | None, typer.Argument(help="recipes (default: PH, LED, C1, DSUB, C2)", show_default=False)] = None,
+    cell: CellOpt = DEFAULT_CELL,
+    trials: Annotated[int, typer.Option(min=1, help="trials per component and mode")] = 10,
+    error_radius_mm: Annotated[float, typer.Option(min=0.0, help="sampled in-plane approach error, uniform in a disc")] = 1.0,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+    out_dir: Annotated[Path, typer.Option("--out", help="where the evaluation is written (rerun to continue it)")] = Path("evaluation"),
+    snapshots: Annotated[bool, typer.Option(help="record a tree snapshot every tick")] = True,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """The paper's protocol: each component with and without servoing on the same sampled errors.
+
+    Configures a component through the cell first when it has no servoing model; writes
+    OUT/evaluation.json, OUT/evaluation.md (Table I) and OUT/error_vs_time.png (Fig. 7)."""
+    _configure_logging(verbose)
+    from cell.cell_config import load_cell_config
+    from cell.evaluation import MODES, Component, Evaluation, EvaluationOptions
+    from cell.evaluation_report import write_reports
+    from cell.recipe import load_recipe
+    from cell.runner import RunInterrupted
+    from cell.workspace import Workspace
+
+    paths = recipes or PAPER_RECIPES
+    try:
+        loaded_cell = load_cell_config(cell)
+        components = [Component(load_recipe(path), path) for path in paths]
+        names = [c.recipe.name for c in components]
+        if len(set(names)) != len(names):
+            _fail(f"the same component was given twice: {', '.join(names)}")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        options = EvaluationOptions(trials=trials, error_radius_mm=error_radius_mm, seed=seed, record_snapshots=snapshots)
+        progress = Progress(
+            TextColumn("[bold]evaluate[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+            TextColumn("{task.fields[last]}"), console=console,
+        )
+        with progress:
+            task = progress.add_task("trials", total=len(components) * len(MODES) * trials, last="")
+            evaluation = Evaluation(components, loaded_cell, cell, Workspace(workspace), out_dir, options,
+                                    _EvaluationProgress(progress, task))
+            report = evaluation.run()
+        write_reports(report, out_dir)
+    except CellError as exc:
+        _fail(str(exc))
+        return
+    except RunInterrupted as exc:
+        console.print(f"{exc}; rerun the same command to continue the evaluation in {out_dir}", highlight=False)
+        raise typer.Exit(130) from None
+    overall = report["overall"]
+    vs, no_vs = overall["vs"], overall["no_vs"]
+    out.print((out_dir / "evaluation.md").read_text(encoding="utf-8"), highlight=False, markup=False)
+    out.print(
+        f"vs: {vs['successes']}/{vs['insertions']} inserted, {vs['center_hits']} at the first point, mean "
+        f"{vs['mean_time_s'] or float('nan'):.2f} s; no vs: {no_vs['successes']}/{no_vs['insertions']}, mean "
+        f"{no_vs['mean_time_s'] or float('nan'):.2f} s; ratio {overall['ratio_no_vs_to_vs'] or float('nan'):.1f}; "
+        f"written to {out_dir}",
+        highlight=False,
+    )
+    if not overall["pairs_identical"]:
+        console.print(f"[bold red]warning:[/] some trials differ between the modes: see pair_mismatches in {out_dir / 'evaluation.json'}")
 
 
 def dataset_crop(recipe: Any) -> Any:

@@ -17,7 +17,7 @@ from behaviors import keys
 from behaviors.context import ServoContext
 from behaviors.snapshots import SNAPSHOT_FILE, SnapshotRecorder, render_snapshot
 from behaviors.tree import build_cycle_tree
-from cell.backend import SimulationTruth
+from cell.backend import ReplayableWorld, SimulationTruth
 from cell.backend_worker import BackendWorker
 from cell.backends import backend_settings, create_backend
 from cell.cell_config import CellConfig
@@ -55,6 +55,10 @@ class RunOptions:
     record_snapshots: bool = True
     record_frames: bool = False
     learning: bool = True
+    collect: bool = True  # with learning; off: servo with the model in use, no collection or training
+    replay_seeded_cycles: bool = False  # cycle i's world and approach error from (seed, i) alone
+    first_cycle: int = 0
+    until_servo_enabled: bool = False  # stop after the cycle in which servoing switched on
 
 
 @dataclass
@@ -186,6 +190,7 @@ class CycleRunner:
             self.plan,
             self.cell.safe_height_mm * MM,
             learning=self.options.learning,
+            collect=self.options.collect,
             frame_windows=self.views.windows if self.options.record_frames else None,
             frames_directory=lambda: run_dir / "frames" / f"{cycle_index[0]:04d}",
         )
@@ -217,10 +222,14 @@ class CycleRunner:
                          servo_enabled=bool(context and context.state.enabled))
             wall_start = time.monotonic()
             pacer = _TrainingPacer()
-            for index in range(self.options.insertions):
+            first = self.options.first_cycle
+            for index in range(first, first + self.options.insertions):
                 cycle_index[0] = index
                 for key, default in keys.CYCLE_KEYS_WITH_DEFAULTS.items():
                     client.set(key, default)
+                if self.options.replay_seeded_cycles:
+                    approach_rng = np.random.default_rng([seed, 1, index])
+                    self._restart_world(worker, np.random.default_rng([seed, 0, index]))
                 offset = sample_disc(approach_rng, self.options.initial_error_mm * MM)
                 client.set(keys.APPROACH_OFFSET, offset)
                 cycle_started = worker.call(lambda b: b.now())
@@ -252,6 +261,9 @@ class CycleRunner:
                 write_json_atomic(run_dir / "summary.json", summary)
                 if self.on_cycle is not None:
                     self.on_cycle(record, failed_snapshot)
+                if self.options.until_servo_enabled and context is not None and context.state.enabled and context.model:
+                    events.write("servo_enabled_stop", cycles=len(result.records))
+                    break
             summary["complete"] = True
             summary["aggregate"] = aggregate(result.records)
             summary["wall_time_s"] = round(time.monotonic() - wall_start, 3)
@@ -298,6 +310,14 @@ class CycleRunner:
             client.set(keys.data_count_key(name), 0)
             client.set(keys.data_required_key(name), 0)
         return client
+
+    def _restart_world(self, worker: BackendWorker, rng: np.random.Generator) -> None:
+        if not isinstance(worker.backend, ReplayableWorld):
+            raise BackendError(
+                f"{self.cell_path}: backend '{self.cell.backend_type}' cannot replay a seeded world; "
+                "paired trials need the simulator"
+            )
+        worker.call(lambda b: b.restart_world(rng))  # type: ignore[attr-defined]
 
     def _true_centre(self, worker: BackendWorker) -> np.ndarray | None:
         if not isinstance(worker.backend, SimulationTruth):
@@ -369,8 +389,27 @@ class CycleRunner:
             "grasp_attempts": int(client.get(keys.GRASP_ATTEMPTS) or 0),
             "collected_insertion": client.get(keys.COLLECTED),
             "cycle_time_s": round(now - cycle_started, 4),
+            "time_split_s": _time_split(success, started_s, client.get(keys.SEARCH_STARTED_S), inserted_s, iterations),
             "frames": client.get(keys.FRAMES_SAVED),
         }
+
+
+def _time_split(
+    success: bool, started_s: float | None, search_started_s: float | None, inserted_s: float | None,
+    iterations: list[dict[str, Any]],
+) -> dict[str, float] | None:
+    """Where an insertion's time went, on the cell clock: servo capture, inference and motion,
+    then spiral search (its moves and probes); `other` is the rest (gates, ticks)."""
+    if not success or started_s is None or search_started_s is None or inserted_s is None:
+        return None
+    split = {
+        "capture": sum(float(i.get("capture_s", 0.0)) for i in iterations),
+        "inference": sum(float(i.get("inference_s", 0.0)) for i in iterations),
+        "motion": sum(float(i.get("move_s", 0.0)) for i in iterations),
+        "spiral_search": inserted_s - search_started_s,
+    }
+    split["other"] = (inserted_s - started_s) - sum(split.values())
+    return {name: round(value, 4) for name, value in split.items()}
 
 
 class _TrainingPacer:

@@ -186,6 +186,12 @@ class SimBackend:
     def true_centered_tcp(self) -> Vector | None:
         return self._last_centered_tcp
 
+    def restart_world(self, rng: np.random.Generator) -> None:
+        if self._scene is None:
+            raise BackendError("sim backend: restart_world() before connect()")
+        self._rng = rng
+        self._new_board()
+
     def _remember_center(self, recipe: Recipe) -> None:
         assert self._board is not None and self._held is not None
         target = recipe.target

@@ -1,0 +1,224 @@
+"""`cell evaluate`: the paper's protocol (section IV) in one resumable run.
+
+Per component: make sure a servoing model is in use (configuring it through the cell if not),
+then run the same seeded trials twice, spiral search alone ("no_vs") and servoing then spiral
+search ("vs"). Trial i meets the same world (board, lighting, grasp) and the same sampled
+approach error in both modes: both come from (seed, i) alone. Every finished trial is appended to
+OUT/trials/<component>/<mode>.jsonl at once, so a rerun with the same OUT continues where it
+stopped."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from cell.cell_config import CellConfig
+from cell.errors import CellError
+from cell.evaluation_summary import configuration_report, summarize
+from cell.recipe import Recipe
+from cell.runner import CycleRunner, RunOptions
+from cell.servo_state import ServoState
+from cell.workspace import Workspace, write_json_atomic
+from models.inference import ServoModel
+from models.regressor import ModelError
+
+logger = logging.getLogger(__name__)
+
+MODES = ("no_vs", "vs")
+OPTIONS_FILE = "options.json"
+
+
+@dataclass(frozen=True)
+class EvaluationOptions:
+    trials: int = 10
+    error_radius_mm: float = 1.0
+    seed: int = 0
+    max_configuration_cycles: int = 200  # spiral cycles allowed while a new component configures itself
+    record_snapshots: bool = True
+
+
+class EvaluationProgress(Protocol):
+    def stage(self, component: str, text: str) -> None: ...
+
+    def trial(self, component: str, mode: str, record: dict[str, Any]) -> None: ...
+
+
+class EvaluationError(CellError):
+    pass
+
+
+@dataclass(frozen=True)
+class Component:
+    recipe: Recipe
+    path: Path
+
+
+class Evaluation:
+    def __init__(
+        self,
+        components: list[Component],
+        cell: CellConfig,
+        cell_path: Path,
+        workspace: Workspace,
+        out_dir: Path,
+        options: EvaluationOptions,
+        progress: EvaluationProgress | None = None,
+    ) -> None:
+        self.components = components
+        self.cell = cell
+        self.cell_path = cell_path
+        self.workspace = workspace
+        self.out_dir = out_dir
+        self.options = options
+        self.progress = progress
+
+    def run(self) -> dict[str, Any]:
+        self._check_options()
+        results: dict[str, Any] = {}
+        for component in self.components:
+            name = component.recipe.name
+            configuration = self._configure(component)
+            trials = {mode: self._run_mode(component, mode) for mode in MODES}
+            results[name] = {"configuration": configuration, "trials": trials}
+        report = summarize(results, self.options, self.cell_path, [c.recipe.name for c in self.components])
+        write_json_atomic(self.out_dir / "evaluation.json", report)
+        return report
+
+    # -- options ---------------------------------------------------------------------------
+    def _check_options(self) -> None:
+        """A rerun continues only the evaluation it belongs to: same seed, error radius and cell."""
+        wanted = {"seed": self.options.seed, "error_radius_mm": self.options.error_radius_mm, "cell": str(self.cell_path)}
+        path = self.out_dir / OPTIONS_FILE
+        if path.is_file():
+            try:
+                found = json.loads(path.read_text(encoding="utf-8"))
+            except (OSError, json.JSONDecodeError) as exc:
+                raise EvaluationError(f"{path}: unreadable ({exc}); use another --out") from None
+            different = {key: found.get(key) for key, value in wanted.items() if found.get(key) != value}
+            if different:
+                raise EvaluationError(
+                    f"{path}: this output directory belongs to an evaluation with {different}; "
+                    "rerun with those options to continue it, or choose another --out"
+                )
+        write_json_atomic(path, wanted)
+
+    # -- configuration ---------------------------------------------------------------------
+    def _servo_ready(self, component: Component) -> bool:
+        recipe = component.recipe
+        component_dir = self.workspace.component_dir(recipe.name)
+        try:
+            state = ServoState.load(component_dir, recipe.collection.insertions)
+        except ValueError as exc:
+            raise EvaluationError(str(exc)) from None
+        if not state.enabled or state.model is None:
+            return False
+        try:
+            from cell.dataset import CropParameters
+
+            ServoModel.load(
+                component_dir / state.model, CropParameters(recipe.servo.crop_size_px, recipe.servo.crop_span_mm),
+                recipe.appearance_hash(),
+            )
+        except ModelError as exc:
+            logger.warning("%s: the model in use cannot serve (%s); configuring again", recipe.name, exc)
+            return False
+        return True
+
+    def _configure(self, component: Component) -> dict[str, Any]:
+        recipe = component.recipe
+        component_dir = self.workspace.component_dir(recipe.name)
+        if self._servo_ready(component):
+            self._stage(recipe.name, "servoing model in use; no configuration needed")
+            return configuration_report(component_dir, configured_now=False, wall_s=None)
+        self._stage(recipe.name, "configuring: spiral search, data collection and training through the cell")
+        started = time.monotonic()
+        options = RunOptions(
+            insertions=self.options.max_configuration_cycles,
+            seed=self.options.seed,
+            initial_error_mm=0.0,
+            record_snapshots=self.options.record_snapshots,
+            learning=True,
+            until_servo_enabled=True,
+        )
+
+        def on_cycle(record: dict[str, Any], _snapshot: str | None) -> None:
+            collected = record.get("collected_insertion")
+            what = f"collected insertion {collected}" if collected is not None else "spiral search"
+            self._stage(recipe.name, f"configuring: cycle {record['index'] + 1}, {what}")
+
+        CycleRunner(recipe, component.path, self.cell, self.cell_path, self.workspace, options, on_cycle).run()
+        if not self._servo_ready(component):
+            raise EvaluationError(
+                f"{recipe.name}: servoing did not switch on within {self.options.max_configuration_cycles} cycles; "
+                f"see {component_dir / 'servo.json'} and the run's events.jsonl"
+            )
+        return configuration_report(component_dir, configured_now=True, wall_s=time.monotonic() - started)
+
+    # -- paired trials ---------------------------------------------------------------------
+    def _trial_file(self, name: str, mode: str) -> Path:
+        return self.out_dir / "trials" / name / f"{mode}.jsonl"
+
+    def _load_trials(self, path: Path) -> list[dict[str, Any]]:
+        records: list[dict[str, Any]] = []
+        if not path.is_file():
+            return records
+        for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                logger.warning("%s: line %d is incomplete (an interrupted write); that trial runs again", path, number)
+                break
+            if record.get("index") != len(records):
+                raise EvaluationError(f"{path}: line {number} holds trial {record.get('index')}, expected {len(records)}")
+            records.append(record)
+        return records[: self.options.trials]
+
+    def _run_mode(self, component: Component, mode: str) -> list[dict[str, Any]]:
+        name = component.recipe.name
+        path = self._trial_file(name, mode)
+        records = self._load_trials(path)
+        _rewrite(path, records)  # drops a torn last line before appending
+        missing = self.options.trials - len(records)
+        if missing <= 0:
+            self._stage(name, f"{mode}: {len(records)} trials already done")
+            return records
+        self._stage(name, f"{mode}: trials {len(records) + 1}-{self.options.trials}")
+        options = RunOptions(
+            insertions=missing,
+            seed=self.options.seed,
+            initial_error_mm=self.options.error_radius_mm,
+            record_snapshots=self.options.record_snapshots,
+            learning=mode == "vs",
+            collect=False,
+            replay_seeded_cycles=True,
+            first_cycle=len(records),
+        )
+        with path.open("a", encoding="utf-8") as stream:
+
+            def on_cycle(record: dict[str, Any], _snapshot: str | None) -> None:
+                stream.write(json.dumps(record) + "\n")
+                stream.flush()
+                os.fsync(stream.fileno())
+                records.append(record)
+                if self.progress is not None:
+                    self.progress.trial(name, mode, record)
+
+            CycleRunner(component.recipe, component.path, self.cell, self.cell_path, self.workspace, options, on_cycle).run()
+        return records
+
+    def _stage(self, component: str, text: str) -> None:
+        logger.debug("%s: %s", component, text)
+        if self.progress is not None:
+            self.progress.stage(component, text)
+
+
+def _rewrite(path: Path, records: list[dict[str, Any]]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in records), encoding="utf-8")
+    os.replace(tmp, path)
