@@ -100,3 +100,12 @@ class ReplayableWorld(Protocol):
     def restart_world(self, rng: np.random.Generator) -> None:
         """Draw all later world randomness from `rng`, starting with a new board now."""
         ...
+
+
+@runtime_checkable
+class FaultReporting(Protocol):
+    """A backend that can tell a failed cycle from a cell that cannot go on."""
+
+    def fault(self) -> str | None:
+        """Why the cell cannot go on (lost connection, protective stop, ...), or None."""
+        ...

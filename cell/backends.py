@@ -32,6 +32,7 @@ class BackendEntry:
 
 REGISTRY: dict[str, BackendEntry] = {
     "sim": BackendEntry("sim.config:SimBackendConfig", "sim.backend:create_sim_backend"),
+    "ur": BackendEntry("ur.config:URBackendConfig", "ur.backend:create_ur_backend"),
 }
 
 

@@ -319,6 +319,9 @@ class _EvaluationProgress:
         self._progress.console.print(line, highlight=False, markup=False)
         self._progress.update(self._task, advance=1, last=line)
 
+    def resumed(self, component: str, mode: str, trials: int) -> None:
+        self._progress.update(self._task, advance=trials, last=f"{component} {mode}: {trials} trials from an earlier run")
+
 
 @app.command()
 def evaluate(

@@ -47,6 +47,8 @@ class EvaluationProgress(Protocol):
 
     def trial(self, component: str, mode: str, record: dict[str, Any]) -> None: ...
 
+    def resumed(self, component: str, mode: str, trials: int) -> None: ...
+
 
 class EvaluationError(CellError):
     pass
@@ -183,6 +185,8 @@ class Evaluation:
         path = self._trial_file(name, mode)
         records = self._load_trials(path)
         _rewrite(path, records)  # drops a torn last line before appending
+        if records and self.progress is not None:
+            self.progress.resumed(name, mode, len(records))
         missing = self.options.trials - len(records)
         if missing <= 0:
             self._stage(name, f"{mode}: {len(records)} trials already done")

@@ -120,6 +120,7 @@ def plot(report: dict[str, Any], path: Path) -> None:
             axes.scatter(x, y, marker=markers[index % len(markers)], s=22, color=colours[mode], alpha=0.8,
                          label=f"{name.upper()} {MODE_LABELS[mode]}")
     axes.set_yscale("log")
+    axes.set_xlim(left=0.0)
     axes.set_xlabel("retrospective initial error (mm)")
     axes.set_ylabel("insertion time (s)")
     axes.grid(True, which="both", alpha=0.3)

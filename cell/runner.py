@@ -17,7 +17,7 @@ from behaviors import keys
 from behaviors.context import ServoContext
 from behaviors.snapshots import SNAPSHOT_FILE, SnapshotRecorder, render_snapshot
 from behaviors.tree import build_cycle_tree
-from cell.backend import ReplayableWorld, SimulationTruth
+from cell.backend import FaultReporting, ReplayableWorld, SimulationTruth
 from cell.backend_worker import BackendWorker
 from cell.backends import backend_settings, create_backend
 from cell.cell_config import CellConfig
@@ -261,6 +261,12 @@ class CycleRunner:
                 write_json_atomic(run_dir / "summary.json", summary)
                 if self.on_cycle is not None:
                     self.on_cycle(record, failed_snapshot)
+                fault = worker.backend.fault() if isinstance(worker.backend, FaultReporting) else None
+                if fault is not None:
+                    summary["fault"] = fault
+                    write_json_atomic(run_dir / "summary.json", summary)
+                    events.write("run_stopped", reason=fault, cycles_recorded=len(result.records))
+                    raise BackendError(f"{fault}; the run stopped after {len(result.records)} cycles, all recorded in {run_dir}")
                 if self.options.until_servo_enabled and context is not None and context.state.enabled and context.model:
                     events.write("servo_enabled_stop", cycles=len(result.records))
                     break

@@ -1,0 +1,47 @@
+# A real cell: UR e-series arm (ur_rtde), Robotiq 2F gripper (URCap socket), two table-mounted
+# cameras (OpenCV). Units: mm, degrees, seconds; the cell frame is the robot's base frame.
+# Replace the camera calibration with your own (README, "Running a real cell").
+name: ur-cell
+cameras:
+  - name: cam_left
+    intrinsics: {width: 2448, height: 2048, fx: 8000.0, fy: 8000.0, cx: 1224.0, cy: 1024.0}
+    extrinsics:
+      position_mm: [270.041, -185.601, 125.655]
+      quaternion_wxyz: [0.512432, -0.804357, 0.253613, -0.161569]
+    window_px: 320
+  - name: cam_right
+    intrinsics: {width: 2448, height: 2048, fx: 8000.0, fy: 8000.0, cx: 1224.0, cy: 1024.0}
+    extrinsics:
+      position_mm: [529.959, -185.601, 125.655]
+      quaternion_wxyz: [0.512432, -0.804357, -0.253613, 0.161569]
+    window_px: 320
+board:
+  position_mm: [400.0, 0.0, 20.0]   # top surface centre of the PCB in the fixture
+  yaw_deg: 0.0
+motion:                              # UR e-series linear moves
+  speed_mm_s: 250.0
+  acceleration_mm_s2: 1200.0
+  fine_speed_mm_s: 50.0              # in-plane moves near the board (spiral, servo)
+  fine_acceleration_mm_s2: 800.0
+safe_height_mm: 30.0
+reject_position_mm: [300.0, -150.0, 80.0]
+backend:
+  type: ur
+  robot:
+    host: 127.0.0.1            # the controller's address (127.0.0.1: the loopback test controller)
+    connect_timeout_s: 5.0
+    probe_speed_mm_s: 10.0     # guarded descent of each insertion attempt
+    probe_acceleration_mm_s2: 500.0
+    max_force_n: 25.0          # stop and fail above this, whatever a recipe asks
+    command_timeout_s: 30.0
+    stale_data_s: 0.5
+  gripper:
+    port: 63352                # Robotiq URCap socket server on the controller
+    speed: 255
+    force: 100
+  cameras:
+    cam_left: {source: /dev/video0}
+    cam_right: {source: /dev/video2}
+  travel_limits:
+    margin_mm: 2.0             # beyond servo.max_correction_mm + spiral.search_radius_mm around each hole
+    feeder_radius_mm: 5.0

@@ -1,0 +1,76 @@
+"""`cell evaluate` end to end on a tiny configuration: one component, two paired trials."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from cell.cli import app
+from tests.conftest import SIM_CELL
+from tests.test_autonomy import TINY
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+MODE_KEYS = {"insertions", "successes", "failures", "center_hits", "mean_time_s", "median_time_s", "max_time_s",
+             "mean_retrospective_error_mm", "mean_residual_after_servo_mm", "mean_time_split_s", "servo_used"}
+
+
+def evaluate(recipe: Path, workspace: Path, out: Path, *extra: str) -> tuple[int, str]:
+    result = CliRunner().invoke(app, [
+        "evaluate", str(recipe), "--cell", str(SIM_CELL), "--trials", "2", "--workspace", str(workspace),
+        "--out", str(out), "--no-snapshots", *extra,
+    ])
+    return result.exit_code, result.output
+
+
+def test_evaluate_configures_pairs_reports_and_resumes(write_recipe: Callable[..., Path], tmp_path: Path) -> None:
+    recipe = write_recipe("led", TINY)
+    workspace, out = tmp_path / "ws", tmp_path / "out"
+    code, output = evaluate(recipe, workspace, out)
+    assert code == 0, output
+
+    report = json.loads((out / "evaluation.json").read_text())
+    assert report["schema"] == 1 and report["protocol"]["trials_per_mode"] == 2
+    led = report["components"]["led"]
+    assert led["configuration"]["configured_now"] and led["configuration"]["collected_insertions"] == 3
+    assert led["configuration"]["collection_cell_s"] > 0 and len(led["configuration"]["trainings"]) == 1
+    for mode in ("no_vs", "vs"):
+        assert MODE_KEYS <= set(led[mode]) and MODE_KEYS <= set(report["overall"][mode])
+        assert [r["index"] for r in led["records"][mode]] == [0, 1]
+    assert led["vs"]["servo_used"] == 2 and led["no_vs"]["servo_used"] == 0
+    assert led["pairs_identical"] and report["overall"]["pairs_identical"] and not report["pair_mismatches"]
+    for plain, servoed in zip(led["records"]["no_vs"], led["records"]["vs"], strict=True):
+        assert plain["approach_offset_mm"] == servoed["approach_offset_mm"]
+        assert plain["true_initial_error_mm"] == servoed["true_initial_error_mm"]
+        assert len(servoed["servo_iterations"]) == 3 and servoed["residual_after_servo_mm"] is not None
+    split = led["vs"]["mean_time_split_s"]
+    assert split["capture"] > 0 and split["inference"] > 0 and split["motion"] > 0 and split["spiral_search"] > 0
+    assert sum(split.values()) == __import__("pytest").approx(led["vs"]["mean_time_s"], abs=1e-3)
+    assert report["paper"]["mean_time_s"]["no_vs"]["avg"] == 32.2
+
+    table = (out / "evaluation.md").read_text()
+    assert "| | LED | Avg |" in table and "\n| vs |" in table and "\n| no vs |" in table and "| paper vs |" in table
+    assert (out / "error_vs_time.png").read_bytes()[:8] == PNG_MAGIC
+
+    # An interrupted evaluation continues: drop the last trial of each mode and run again.
+    trials = out / "trials" / "led"
+    dropped = {}
+    for mode in ("no_vs", "vs"):
+        lines = (trials / f"{mode}.jsonl").read_text().splitlines()
+        dropped[mode] = json.loads(lines[-1])
+        (trials / f"{mode}.jsonl").write_text(lines[0] + "\n" + lines[1][: len(lines[1]) // 2])  # a torn write
+    runs_before = len(list((workspace / "led" / "runs").iterdir()))
+    code, output = evaluate(recipe, workspace, out)
+    assert code == 0, output
+    assert "trial 1:" not in output and "no_vs trial 2:" in output and "vs trial 2:" in output
+    assert len(list((workspace / "led" / "runs").iterdir())) == runs_before + 2, "no configuration, one run per mode"
+    again = json.loads((out / "evaluation.json").read_text())["components"]["led"]
+    assert not again["configuration"]["configured_now"]
+    redone = again["records"]["no_vs"][1]
+    assert redone["approach_offset_mm"] == dropped["no_vs"]["approach_offset_mm"]
+    assert redone["time_s"] == dropped["no_vs"]["time_s"] and redone["attempts"] == dropped["no_vs"]["attempts"]
+
+    code, output = evaluate(recipe, workspace, out, "--seed", "3")
+    assert code == 2 and "options.json" in output and "seed" in output

@@ -1,0 +1,162 @@
+"""The UR backend: the cell protocol over a UR arm (ur_rtde), a Robotiq gripper and OpenCV cameras."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cell.backend import Frame, InsertionAttempt, PixelWindow
+from cell.cell_config import CellConfig
+from cell.errors import BackendError, ConfigError
+from cell.geometry import MM, Pose, Vector, project_inplane
+from cell.plan import plan_for
+from cell.recipe import Recipe
+from ur.arm import URArm, descent_target
+from ur.cameras import OpenCVCamera, capture_all
+from ur.config import URBackendConfig
+from ur.robotiq import OBJECT_CLOSING_CONTACT, RobotiqGripper
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class AllowedZone:
+    """A vertical cylinder (around the insertion axis) the TCP may enter below the safe plane."""
+
+    name: str
+    centre: Vector
+    axis: Vector
+    radius_m: float
+
+    def contains(self, point: Vector) -> bool:
+        return float(np.linalg.norm(project_inplane(point - self.centre, self.axis))) <= self.radius_m
+
+
+def allowed_zones(cell: CellConfig, settings: URBackendConfig, recipes: Sequence[Recipe]) -> list[AllowedZone]:
+    zones = []
+    margin = settings.travel_limits.margin_mm
+    for recipe in recipes:
+        plan = plan_for(recipe, cell)
+        reach = recipe.servo.max_correction_mm + recipe.spiral.search_radius_mm + margin
+        zones.append(AllowedZone(f"{recipe.name} hole", plan.hole, plan.direction, reach * MM))
+        zones.append(AllowedZone(f"{recipe.name} feeder", plan.feeder_pick.position, np.array([0.0, 0.0, -1.0]),
+                                 settings.travel_limits.feeder_radius_mm * MM))
+    return zones
+
+
+class URBackend:
+    """Real cell. No I/O before connect(); every exit path disconnects."""
+
+    def __init__(self, cell: CellConfig, settings: URBackendConfig, recipes: Sequence[Recipe]) -> None:
+        self._cell = cell
+        self._settings = settings
+        self._arm = URArm(settings.robot)
+        gripper = settings.gripper
+        self._gripper = RobotiqGripper(gripper.host or settings.robot.host, gripper.port, gripper.timeout_s)
+        calibration = {camera.name: camera for camera in cell.cameras}
+        self._cameras = {name: OpenCVCamera(calibration[name], source) for name, source in settings.cameras.items()}
+        self._zones = allowed_zones(cell, settings, recipes)
+        self._safe_plane_z = (cell.board.position_mm[2] + cell.safe_height_mm) * MM - 1e-6
+        self._t0 = time.monotonic()
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def connect(self) -> None:
+        try:
+            self._arm.connect()
+            self._gripper.connect()
+            self._gripper.activate()
+            for camera in self._cameras.values():
+                camera.open()
+        except BaseException:
+            self.disconnect()
+            raise
+        self._t0 = time.monotonic()
+
+    def disconnect(self) -> None:
+        for close in (*(camera.close for camera in self._cameras.values()), self._gripper.disconnect, self._arm.disconnect):
+            try:
+                close()
+            except (BackendError, OSError, RuntimeError) as exc:
+                logger.warning("disconnect: %s", exc)
+
+    def fault(self) -> str | None:
+        return self._arm.fault
+
+    def stop(self) -> None:
+        self._arm.request_stop()
+
+    # -- clock -----------------------------------------------------------------------------
+    def now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def account_compute(self, seconds: float) -> None:
+        """The real clock runs by itself."""
+
+    # -- motion ----------------------------------------------------------------------------
+    def tcp_pose(self) -> Pose:
+        return self._arm.tcp_pose()
+
+    def _check_travel(self, target: Pose) -> None:
+        if target.position[2] >= self._safe_plane_z:
+            return
+        if any(zone.contains(target.position) for zone in self._zones):
+            return
+        where = np.round(target.position / MM, 3).tolist()
+        raise BackendError(
+            f"refused a move to {where} mm: below the safe plane and outside every hole's and feeder's travel zone "
+            "(backend.travel_limits)"
+        )
+
+    def move_linear(self, target: Pose, fine: bool = False) -> None:
+        self._check_travel(target)
+        motion = self._cell.motion
+        speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
+        accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
+        self._arm.move_linear(target, speed, accel)
+
+    def zero_force_sensor(self) -> None:
+        self._arm.zero_force_sensor()
+
+    def attempt_insertion(
+        self, start: Pose, direction: Vector, travel_m: float, depth_m: float, force_threshold_n: float
+    ) -> InsertionAttempt:
+        robot = self._settings.robot
+        bottom = descent_target(start, direction, travel_m + depth_m)
+        self._check_travel(bottom)
+        self.move_linear(start, fine=True)
+        contact = self._arm.guarded_move(
+            bottom, robot.probe_speed_mm_s * MM, robot.probe_acceleration_mm_s2 * MM, force_threshold_n
+        )
+        reached = float(np.dot(self._arm.tcp_pose().position - start.position, np.asarray(direction) / np.linalg.norm(direction)))
+        if contact is None:
+            return InsertionAttempt(True, 0.0, reached)
+        self.move_linear(start, fine=True)
+        return InsertionAttempt(False, contact, reached)
+
+    # -- gripper ---------------------------------------------------------------------------
+    def gripper_close(self) -> bool:
+        gripper = self._settings.gripper
+        return self._gripper.move(gripper.closed_position, gripper.speed, gripper.force) == OBJECT_CLOSING_CONTACT
+
+    def gripper_open(self) -> None:
+        gripper = self._settings.gripper
+        self._gripper.move(gripper.open_position, gripper.speed, gripper.force)
+
+    # -- cameras ---------------------------------------------------------------------------
+    def capture(self, windows: dict[str, PixelWindow]) -> dict[str, Frame]:
+        self._arm.check()
+        return capture_all(self._cameras, windows, self.now)
+
+
+def create_ur_backend(cell: CellConfig, settings: Any, recipes: Sequence[Recipe], rng: np.random.Generator) -> URBackend:
+    if not isinstance(settings, URBackendConfig):
+        raise ConfigError(cell.name, "backend", "the UR backend needs a UR backend section")
+    missing = [camera.name for camera in cell.cameras if camera.name not in settings.cameras]
+    if missing:
+        raise ConfigError(cell.name, "backend.cameras", f"no source for camera(s) {missing}; give each a device, file or URL")
+    return URBackend(cell, settings, recipes)

@@ -1,0 +1,99 @@
+"""Table-mounted cameras through OpenCV: a device, a video or stream, or a replayed set of images.
+
+Frames are full-sensor images in the calibrated resolution; the requested window is cut from
+them, so the crop code sees exactly what it sees in the simulator."""
+
+from __future__ import annotations
+
+import glob
+import logging
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from cell.backend import Frame, PixelWindow
+from cell.cell_config import CameraConfig
+from cell.errors import BackendError
+from ur.config import CameraSource
+
+logger = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+class OpenCVCamera:
+    def __init__(self, calibration: CameraConfig, source: CameraSource) -> None:
+        self.calibration = calibration
+        self.source = source
+        self._capture: Any = None
+        self._images: list[Path] = []
+        self._next_image = 0
+
+    @property
+    def name(self) -> str:
+        return self.calibration.name
+
+    def _describe(self) -> str:
+        return f"camera '{self.name}' (source {self.source.source!r})"
+
+    def open(self) -> None:
+        source = self.source.source
+        if isinstance(source, str) and Path(source).suffix.lower() in IMAGE_SUFFIXES:
+            self._images = [Path(p) for p in sorted(glob.glob(source))]
+            if not self._images:
+                raise BackendError(f"{self._describe()}: no image files match")
+            return
+        capture = cv2.VideoCapture(source)
+        if not capture.isOpened():
+            raise BackendError(f"{self._describe()}: OpenCV cannot open it; check the device index, path or URL")
+        intrinsics = self.calibration.intrinsics
+        capture.set(cv2.CAP_PROP_FRAME_WIDTH, intrinsics.width)
+        capture.set(cv2.CAP_PROP_FRAME_HEIGHT, intrinsics.height)
+        self._capture = capture
+
+    def close(self) -> None:
+        if self._capture is not None:
+            self._capture.release()
+            self._capture = None
+
+    def _read_bgr(self) -> NDArray[np.uint8]:
+        if self._images:
+            path = self._images[self._next_image % len(self._images)]
+            self._next_image += 1
+            image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if image is None:
+                raise BackendError(f"{self._describe()}: cannot read {path}")
+            return np.asarray(image, dtype=np.uint8)
+        if self._capture is None:
+            raise BackendError(f"{self._describe()}: capture before connect()")
+        self._capture.grab()  # drop the frame buffered before the arm came to rest
+        ok, image = self._capture.read()
+        if not ok or image is None:
+            raise BackendError(f"{self._describe()}: no frame (camera unplugged or stream ended?)")
+        return np.asarray(image, dtype=np.uint8)
+
+    def grab(self, window: PixelWindow, timestamp_s: float) -> Frame:
+        image = self._read_bgr()
+        intrinsics = self.calibration.intrinsics
+        if image.shape[1] != intrinsics.width or image.shape[0] != intrinsics.height:
+            raise BackendError(
+                f"{self._describe()}: frames are {image.shape[1]}x{image.shape[0]} px but the calibration says "
+                f"{intrinsics.width}x{intrinsics.height}; recalibrate or fix the camera's resolution"
+            )
+        x0, y0 = max(window.x0, 0), max(window.y0, 0)
+        cut = image[y0 : y0 + window.height, x0 : x0 + window.width]
+        if cut.shape[0] != window.height or cut.shape[1] != window.width:
+            raise BackendError(f"{self._describe()}: window {window} lies outside the sensor")
+        rgb = cv2.cvtColor(cut, cv2.COLOR_BGR2RGB)
+        return Frame(self.name, np.ascontiguousarray(rgb), window, timestamp_s)
+
+
+def capture_all(cameras: dict[str, OpenCVCamera], windows: dict[str, PixelWindow], clock: Any) -> dict[str, Frame]:
+    """One fresh frame from each named camera, taken with the arm at rest."""
+    unknown = set(windows) - set(cameras)
+    if unknown:
+        raise BackendError(f"no camera source configured for {sorted(unknown)} (backend.cameras)")
+    return {name: cameras[name].grab(window, clock()) for name, window in windows.items()}

@@ -1,0 +1,70 @@
+"""Settings of the UR backend (the `backend:` section of a real cell's config)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, ValidationInfo, field_validator
+
+from cell.config_loading import StrictModel
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+Port = Annotated[int, Field(ge=1, le=65535)]
+
+
+class RobotSettings(StrictModel):
+    """The UR controller: address, connection timeout and the guarded probe."""
+
+    host: str = Field(description="controller IP address or host name")
+    connect_timeout_s: Positive = 5.0
+    probe_speed_mm_s: Positive = 10.0
+    probe_acceleration_mm_s2: Positive = 500.0
+    max_force_n: Positive = Field(25.0, description="stop and fail above this force, whatever the recipe says")
+    command_timeout_s: Positive = Field(30.0, description="longest any single motion may take")
+    stale_data_s: Positive = Field(0.5, description="robot state older than this counts as a lost connection")
+
+
+class GripperSettings(StrictModel):
+    """Robotiq 2F gripper through its URCap's socket server (ASCII protocol, port 63352)."""
+
+    host: str | None = Field(None, description="default: the robot's host")
+    port: Port = 63352
+    timeout_s: Positive = 5.0
+    speed: Annotated[int, Field(ge=0, le=255)] = 255
+    force: Annotated[int, Field(ge=0, le=255)] = 100
+    closed_position: Annotated[int, Field(ge=0, le=255)] = 255
+    open_position: Annotated[int, Field(ge=0, le=255)] = 0
+
+
+class CameraSource(StrictModel):
+    """Where one camera's images come from: a device index, a device path, a video file or URL,
+    or a glob of image files (replayed in order, for tests and dry runs)."""
+
+    source: int | str
+
+    @field_validator("source")
+    @classmethod
+    def _resolve_files(cls, value: int | str, info: ValidationInfo) -> int | str:
+        base = (info.context or {}).get("base_dir")
+        if isinstance(value, str) and "://" not in value and not value.startswith("/dev/") and base is not None:
+            path = Path(value)
+            return str(path if path.is_absolute() else (Path(base) / path))
+        return value
+
+
+class TravelLimits(StrictModel):
+    """Below the safe plane (board + safe height) the TCP may only go near a nominal hole (within
+    the servo's and the spiral's reach plus this margin) or a feeder."""
+
+    margin_mm: NonNegative = 2.0
+    feeder_radius_mm: Positive = 5.0
+
+
+class URBackendConfig(StrictModel):
+    type: str = "ur"
+    robot: RobotSettings
+    gripper: GripperSettings = GripperSettings(host=None)
+    cameras: dict[str, CameraSource]
+    travel_limits: TravelLimits = TravelLimits()
