@@ -3,7 +3,7 @@
 Per component: make sure a servoing model is in use (configuring it through the cell if not),
 then run the same seeded trials twice, spiral search alone ("no_vs") and servoing then spiral
 search ("vs"). Trial i meets the same world (board, lighting, grasp) and the same sampled
-approach error in both modes: both come from (seed, i) alone. Every finished trial is appended to
+approach error in both modes: both come from (seed, i, component) alone. Every finished trial is appended to
 OUT/trials/<component>/<mode>.jsonl at once, so a rerun with the same OUT continues where it
 stopped."""
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,7 +57,7 @@ class RunOptions:
     record_frames: bool = False
     learning: bool = True
     collect: bool = True  # with learning; off: servo with the model in use, no collection or training
-    replay_seeded_cycles: bool = False  # cycle i's world and approach error from (seed, i) alone
+    replay_seeded_cycles: bool = False  # cycle i's world and approach error from (seed, i, component) alone
     first_cycle: int = 0
     until_servo_enabled: bool = False  # stop after the cycle in which servoing switched on
 
@@ -228,8 +229,9 @@ class CycleRunner:
                 for key, default in keys.CYCLE_KEYS_WITH_DEFAULTS.items():
                     client.set(key, default)
                 if self.options.replay_seeded_cycles:
-                    approach_rng = np.random.default_rng([seed, 1, index])
-                    self._restart_world(worker, np.random.default_rng([seed, 0, index]))
+                    component_key = zlib.crc32(self.recipe.name.encode())  # components do not share trials
+                    approach_rng = np.random.default_rng([seed, 1, index, component_key])
+                    self._restart_world(worker, np.random.default_rng([seed, 0, index, component_key]))
                 offset = sample_disc(approach_rng, self.options.initial_error_mm * MM)
                 client.set(keys.APPROACH_OFFSET, offset)
                 cycle_started = worker.call(lambda b: b.now())
