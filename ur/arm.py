@@ -173,7 +173,6 @@ class URArm:
         if not self._control.moveL(pose_to_vector(target), speed, acceleration, True):
             self._fail(f"the controller refused a move to {np.round(target.position / MM, 3).tolist()} mm")
         deadline = time.monotonic() + self.settings.command_timeout_s
-        started = time.monotonic()
         while True:
             time.sleep(POLL_S)
             self.check()
@@ -188,7 +187,7 @@ class URArm:
                 raise MotionStopped(f"{self.name}: move stopped on request")
             position = np.asarray(self._receive.getActualTCPPose()[:3], dtype=float)
             arrived = float(np.linalg.norm(position - target.position)) < REACHED_M
-            if arrived and self._control.getAsyncOperationProgress() < 0 and time.monotonic() - started > 2 * POLL_S:
+            if arrived and not self._control.getAsyncOperationProgressEx().isAsyncOperationRunning():
                 return None
             if time.monotonic() > deadline:
                 self._fail(f"move did not finish within {self.settings.command_timeout_s:.0f} s (robot.command_timeout_s)")

@@ -13,7 +13,7 @@ import numpy as np
 from cell.backend import Frame, InsertionAttempt, PixelWindow
 from cell.cell_config import CellConfig
 from cell.errors import BackendError, ConfigError
-from cell.geometry import MM, Pose, Vector, project_inplane
+from cell.geometry import MM, Pose, Vector, project_inplane, rotation_from_axis_angle, rotation_z
 from cell.plan import plan_for
 from cell.recipe import Recipe
 from ur.arm import URArm, descent_target
@@ -62,6 +62,9 @@ class URBackend:
         self._cameras = {name: OpenCVCamera(calibration[name], source) for name, source in settings.cameras.items()}
         self._zones = allowed_zones(cell, settings, recipes)
         self._safe_plane_z = (cell.board.position_mm[2] + cell.safe_height_mm) * MM - 1e-6
+        rx, ry, rz = np.deg2rad(settings.tool_rotation_xyz_deg)
+        self._part_from_tool = rotation_z(rz) @ rotation_from_axis_angle(np.array([0.0, 1.0, 0.0]), ry) @ \
+            rotation_from_axis_angle(np.array([1.0, 0.0, 0.0]), rx)
         self._t0 = time.monotonic()
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -98,8 +101,14 @@ class URBackend:
         """The real clock runs by itself."""
 
     # -- motion ----------------------------------------------------------------------------
+    def _to_robot(self, pose: Pose) -> Pose:
+        return Pose(pose.position, pose.rotation @ self._part_from_tool)
+
+    def _from_robot(self, pose: Pose) -> Pose:
+        return Pose(pose.position, pose.rotation @ self._part_from_tool.T)
+
     def tcp_pose(self) -> Pose:
-        return self._arm.tcp_pose()
+        return self._from_robot(self._arm.tcp_pose())
 
     def _check_travel(self, target: Pose) -> None:
         if target.position[2] >= self._safe_plane_z:
@@ -117,7 +126,7 @@ class URBackend:
         motion = self._cell.motion
         speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
         accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
-        self._arm.move_linear(target, speed, accel)
+        self._arm.move_linear(self._to_robot(target), speed, accel)
 
     def zero_force_sensor(self) -> None:
         self._arm.zero_force_sensor()
@@ -130,9 +139,9 @@ class URBackend:
         self._check_travel(bottom)
         self.move_linear(start, fine=True)
         contact = self._arm.guarded_move(
-            bottom, robot.probe_speed_mm_s * MM, robot.probe_acceleration_mm_s2 * MM, force_threshold_n
+            self._to_robot(bottom), robot.probe_speed_mm_s * MM, robot.probe_acceleration_mm_s2 * MM, force_threshold_n
         )
-        reached = float(np.dot(self._arm.tcp_pose().position - start.position, np.asarray(direction) / np.linalg.norm(direction)))
+        reached = float(np.dot(self.tcp_pose().position - start.position, np.asarray(direction) / np.linalg.norm(direction)))
         if contact is None:
             return InsertionAttempt(True, 0.0, reached)
         self.move_linear(start, fine=True)

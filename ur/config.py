@@ -65,6 +65,9 @@ class TravelLimits(StrictModel):
 class URBackendConfig(StrictModel):
     type: str = "ur"
     robot: RobotSettings
+    tool_rotation_xyz_deg: tuple[float, float, float] = Field(
+        (180.0, 0.0, 0.0), description="the robot's TCP frame relative to the part frame (fixed-axis x, y, z)"
+    )
     gripper: GripperSettings = GripperSettings(host=None)
     cameras: dict[str, CameraSource]
     travel_limits: TravelLimits = TravelLimits()

@@ -1,0 +1,204 @@
+"""The UR backend through the real ur_rtde client against the loopback controller (tests/loopback)."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from cell.backends import backend_settings, create_backend
+from cell.cell_config import load_cell_config
+from cell.cli import app
+from cell.errors import BackendError
+from cell.geometry import MM
+from cell.plan import plan_for
+from cell.recipe import Recipe, load_recipe
+from tests.conftest import COMPONENTS, ROOT
+from tests.loopback import LoopbackController
+from ur.arm import ArmFault, MotionStopped
+from ur.backend import URBackend
+
+pytest.importorskip("rtde_control")
+
+UR_CELL = ROOT / "configs" / "cells" / "ur.yaml"
+LED = COMPONENTS / "led.yaml"
+HOLE_OFFSET_MM = (0.22, -0.12)  # where the hole really is, relative to the nominal one
+
+
+def loopback_world(recipe: Recipe, cell_path: Path, time_scale: float = 8.0) -> dict[str, Any]:
+    """The loopback's board and feeder from the cell's nominal plan; the hole sits off by HOLE_OFFSET_MM."""
+    plan = plan_for(recipe, load_cell_config(cell_path))
+    contact, pick = plan.contact.position, plan.feeder_pick.position
+    return {
+        "initial_tcp": [*map(float, plan.above_hole.position), math.pi, 0.0, 0.0],
+        "board_z": float(contact[2]),
+        "holes": [{"x": float(contact[0]) + HOLE_OFFSET_MM[0] * MM, "y": float(contact[1]) + HOLE_OFFSET_MM[1] * MM,
+                   "radius": recipe.insertion_tolerance_mm / 2 * MM}],
+        "feeders": [{"x": float(pick[0]), "y": float(pick[1]), "z": float(pick[2]), "radius": 0.002}],
+        "stiffness_n_per_m": 20000.0,
+        "protective_stop_force_n": 150.0,
+        "time_scale": time_scale,
+    }
+
+
+@pytest.fixture
+def ur_cell(tmp_path: Path) -> Callable[..., Path]:
+    """A copy of configs/cells/ur.yaml pointed at a loopback address, cameras replaying image files."""
+
+    def write(host: str, robot: dict[str, Any] | None = None) -> Path:
+        data = yaml.safe_load(UR_CELL.read_text())
+        data["backend"]["robot"].update({"host": host, **(robot or {})})
+        for camera in data["cameras"]:
+            size = (camera["intrinsics"]["height"], camera["intrinsics"]["width"], 3)
+            image = np.full(size, 40, np.uint8)
+            cv2.circle(image, (size[1] // 2, size[0] // 2), 60, (0, 160, 200), -1)
+            cv2.imwrite(str(tmp_path / f"{camera['name']}-0.png"), image)
+            data["backend"]["cameras"][camera["name"]] = {"source": str(tmp_path / f"{camera['name']}-*.png")}
+        path = tmp_path / "ur.yaml"
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        return path
+
+    return write
+
+
+@pytest.fixture
+def connected(ur_cell: Callable[..., Path]) -> Iterator[tuple[URBackend, LoopbackController]]:
+    cell_path = ur_cell("127.78.0.5")
+    recipe = load_recipe(LED)
+    with LoopbackController("127.78.0.5", loopback_world(recipe, cell_path, time_scale=1.0)) as ctl:
+        cell = load_cell_config(cell_path)
+        backend = create_backend(cell, backend_settings(cell, cell_path), [recipe], np.random.default_rng(0))
+        assert isinstance(backend, URBackend)
+        backend.connect()
+        try:
+            yield backend, ctl
+        finally:
+            backend.disconnect()
+
+
+def run_cell(cell_path: Path, workspace: Path, *extra: str) -> tuple[int, str]:
+    result = CliRunner().invoke(app, ["run", str(LED), "--cell", str(cell_path), "--workspace", str(workspace), *extra])
+    return result.exit_code, result.output
+
+
+def summary_of(workspace: Path) -> dict[str, Any]:
+    runs = sorted((workspace / "led" / "runs").iterdir())
+    return json.loads((runs[-1] / "summary.json").read_text())
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_cell_run_inserts_by_spiral_search_through_ur_rtde(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell_path = ur_cell("127.78.0.1")
+    with LoopbackController("127.78.0.1", loopback_world(load_recipe(LED), cell_path)):
+        code, output = run_cell(cell_path, tmp_path / "ws", "--insertions", "2", "--no-learning", "--no-snapshots")
+    assert code == 0, output
+    summary = summary_of(tmp_path / "ws")
+    assert summary["backend"] == "ur" and summary["complete"]
+    for record in summary["records"]:
+        assert record["success"] and record["attempts"] > 1, "the hole is off by 0.25 mm: the spiral must search"
+        offset = np.hypot(*HOLE_OFFSET_MM)
+        assert abs(record["retrospective_error_mm"] - offset) < recipe_clearance_mm() + 0.01
+        assert record["true_initial_error_mm"] is None, "a real cell has no hidden truth"
+
+
+def recipe_clearance_mm() -> float:
+    return load_recipe(LED).insertion_tolerance_mm / 2
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_nothing_answering_fails_within_the_timeout_in_one_line(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
+    import socket
+
+    server = socket.socket()
+    server.bind(("127.78.0.2", 30004))
+    server.listen()  # accepts, never answers
+    try:
+        started = time.monotonic()
+        code, output = run_cell(ur_cell("127.78.0.2", {"connect_timeout_s": 1.0}), tmp_path / "ws", "--insertions", "1")
+    finally:
+        server.close()
+    assert code == 2 and "no answer within 1.0 s" in output and "Traceback" not in output
+    assert time.monotonic() - started < 10
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_grasp_reports_a_part_only_at_the_feeder(connected: tuple[URBackend, LoopbackController]) -> None:
+    backend, _ = connected
+    plan = plan_for(load_recipe(LED), load_cell_config(UR_CELL))
+    backend.move_linear(plan.above_hole)
+    assert not backend.gripper_close(), "nothing to grasp above the board"
+    backend.gripper_open()
+    backend.move_linear(plan.feeder_approach)
+    backend.move_linear(plan.feeder_pick, fine=True)
+    assert backend.gripper_close()
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_a_protective_stop_fails_the_move_and_is_reported(connected: tuple[URBackend, LoopbackController]) -> None:
+    backend, ctl = connected
+    plan = plan_for(load_recipe(LED), load_cell_config(UR_CELL))
+    far = plan.reject.with_position(plan.reject.position + np.array([0.0, 0.0, 0.05]))
+    threading.Timer(0.1, ctl.protective_stop).start()
+    with pytest.raises(ArmFault, match="protective stop"):
+        backend.move_linear(far)
+    assert backend.fault() is not None and "protective stop" in backend.fault()
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_a_stop_request_halts_the_arm_short_of_its_target(connected: tuple[URBackend, LoopbackController]) -> None:
+    backend, _ = connected
+    start = backend.tcp_pose()
+    target = start.with_position(start.position + np.array([0.0, 0.0, 0.08]))
+    threading.Timer(0.1, backend.stop).start()
+    with pytest.raises(MotionStopped):
+        backend.move_linear(target)
+    time.sleep(0.2)
+    assert backend.tcp_pose().position[2] < target.position[2] - 0.005 and backend.fault() is None
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_the_force_limit_stops_and_fails(ur_cell: Callable[..., Path]) -> None:
+    cell_path = ur_cell("127.78.0.6", {"max_force_n": 3.0})
+    recipe = load_recipe(LED)
+    with LoopbackController("127.78.0.6", loopback_world(recipe, cell_path)):
+        cell = load_cell_config(cell_path)
+        backend = create_backend(cell, backend_settings(cell, cell_path), [recipe], np.random.default_rng(0))
+        backend.connect()
+        try:
+            plan = plan_for(recipe, cell)
+            backend.move_linear(plan.hover)
+            with pytest.raises(ArmFault, match="force"):
+                plan.attempt_at(backend, plan.hover)  # the nominal hole is off: the pins meet the board
+        finally:
+            backend.disconnect()
+
+
+@pytest.mark.timeout(90, method="thread")
+def test_the_controller_dying_mid_run_stops_the_run_and_keeps_its_records(
+    ur_cell: Callable[..., Path], tmp_path: Path
+) -> None:
+    cell_path = ur_cell("127.78.0.7")
+    with LoopbackController("127.78.0.7", loopback_world(load_recipe(LED), cell_path), die_after_moves=40):
+        code, output = run_cell(cell_path, tmp_path / "ws", "--insertions", "5", "--no-learning", "--no-snapshots")
+    assert code == 2 and "connection lost" in output and "Traceback" not in output
+    summary = summary_of(tmp_path / "ws")
+    assert "connection lost" in summary["fault"] and not summary["complete"]
+    assert len(summary["records"]) < 5 and not summary["records"][-1]["success"]
+
+
+def test_connect_errors_name_the_controller(ur_cell: Callable[..., Path]) -> None:
+    cell_path = ur_cell("127.78.0.9")
+    cell = load_cell_config(cell_path)
+    backend = create_backend(cell, backend_settings(cell, cell_path), [load_recipe(LED)], np.random.default_rng(0))
+    with pytest.raises(BackendError, match="127.78.0.9: connection refused"):
+        backend.connect()
