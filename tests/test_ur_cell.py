@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -20,11 +19,11 @@ from cell.backends import backend_settings, create_backend
 from cell.cell_config import load_cell_config
 from cell.cli import app
 from cell.errors import BackendError
-from cell.geometry import MM
 from cell.plan import plan_for
 from cell.recipe import Recipe, load_recipe
 from tests.conftest import COMPONENTS, ROOT
 from tests.loopback import LoopbackController
+from tests.loopback.world import DEFAULT_HOLE_OFFSET_MM, world_for
 from ur.arm import ArmFault, MotionStopped
 from ur.backend import URBackend
 
@@ -32,23 +31,11 @@ pytest.importorskip("rtde_control")
 
 UR_CELL = ROOT / "configs" / "cells" / "ur.yaml"
 LED = COMPONENTS / "led.yaml"
-HOLE_OFFSET_MM = (0.22, -0.12)  # where the hole really is, relative to the nominal one
+HOLE_OFFSET_MM = DEFAULT_HOLE_OFFSET_MM  # where the hole really is, relative to the nominal one
 
 
 def loopback_world(recipe: Recipe, cell_path: Path, time_scale: float = 8.0) -> dict[str, Any]:
-    """The loopback's board and feeder from the cell's nominal plan; the hole sits off by HOLE_OFFSET_MM."""
-    plan = plan_for(recipe, load_cell_config(cell_path))
-    contact, pick = plan.contact.position, plan.feeder_pick.position
-    return {
-        "initial_tcp": [*map(float, plan.above_hole.position), math.pi, 0.0, 0.0],
-        "board_z": float(contact[2]),
-        "holes": [{"x": float(contact[0]) + HOLE_OFFSET_MM[0] * MM, "y": float(contact[1]) + HOLE_OFFSET_MM[1] * MM,
-                   "radius": recipe.insertion_tolerance_mm / 2 * MM}],
-        "feeders": [{"x": float(pick[0]), "y": float(pick[1]), "z": float(pick[2]), "radius": 0.002}],
-        "stiffness_n_per_m": 20000.0,
-        "protective_stop_force_n": 150.0,
-        "time_scale": time_scale,
-    }
+    return world_for(LED, cell_path, HOLE_OFFSET_MM, time_scale)
 
 
 @pytest.fixture

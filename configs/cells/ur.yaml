@@ -39,9 +39,9 @@ backend:
     port: 63352                # Robotiq URCap socket server on the controller
     speed: 255
     force: 100
-  cameras:
-    cam_left: {source: /dev/video0}
-    cam_right: {source: /dev/video2}
+  cameras:                     # a device index (0), a device (/dev/video0), a video file or URL, or images
+    cam_left: {source: ur-frames/cam_left-*.png}     # replayed stills for a dry run: use your cameras
+    cam_right: {source: ur-frames/cam_right-*.png}
   travel_limits:
     margin_mm: 2.0             # beyond servo.max_correction_mm + spiral.search_radius_mm around each hole
     feeder_radius_mm: 5.0

@@ -1045,7 +1045,12 @@ class LoopbackServer:
 def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--host", default="127.0.0.2", help="loopback address to bind every port on")
-    parser.add_argument("--world", type=Path, required=True, help="world description (JSON)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--world", type=Path, help="world description (JSON)")
+    source.add_argument("--cell", type=Path, help="build the world from this cell config and --recipe")
+    parser.add_argument("--recipe", type=Path, help="the component whose hole and feeder the world has (with --cell)")
+    parser.add_argument("--hole-offset-mm", type=float, nargs=2, default=None, help="true hole minus nominal (with --cell)")
+    parser.add_argument("--time-scale", type=float, default=1.0, help="motion runs this much faster (with --cell)")
     parser.add_argument("--die-after-moves", type=int, default=None, help="exit hard halfway through move N")
     parser.add_argument("--log", type=Path, default=None, help="debug log file (uploaded scripts are saved next to it)")
     return parser.parse_args(argv)
@@ -1067,7 +1072,15 @@ def _configure_logging(log_file: Path | None) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = _parse_args(argv)
     _configure_logging(args.log)
-    world = WorldConfig.from_dict(json.loads(args.world.read_text()))
+    if args.world is not None:
+        world = WorldConfig.from_dict(json.loads(args.world.read_text()))
+    else:
+        if args.recipe is None:
+            raise SystemExit("--cell needs --recipe")
+        from tests.loopback.world import DEFAULT_HOLE_OFFSET_MM, world_for
+
+        offset = tuple(args.hole_offset_mm) if args.hole_offset_mm else DEFAULT_HOLE_OFFSET_MM
+        world = WorldConfig.from_dict(world_for(args.recipe, args.cell, offset, args.time_scale))
     save_dir = args.log.parent if args.log else None
     server = LoopbackServer(args.host, world, args.die_after_moves, save_dir)
     stop = threading.Event()
