@@ -1,0 +1,45 @@
+"""Ports, versions and the numeric codes (safety modes, status bits, control-script commands) of the loopback UR."""
+
+from __future__ import annotations
+
+RTDE_PORT = 30004
+DASHBOARD_PORT = 29999
+SCRIPT_PORT = 30003
+GRIPPER_PORT = 63352
+
+CONTROLLER_VERSION = (5, 11, 1, 108318)
+POLYSCOPE_VERSION = "URSoftware 5.11.1.108318 (Dec 06 2021)"
+SERIAL_NUMBER = "20235500001"
+TICK_S = 0.002
+CONTROL_SCRIPT_MARKER = "def rtde_control():"
+HOME_Q = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+
+# Safety modes and status bits as the RTDE guide and ur_rtde number them.
+SAFETY_NORMAL = 1
+SAFETY_PROTECTIVE_STOP = 3
+SAFETY_ROBOT_EMERGENCY_STOP = 7
+STATUS_BIT_NORMAL = 1 << 0
+STATUS_BIT_PROTECTIVE = 1 << 2
+STATUS_BIT_ROBOT_EMERGENCY = 1 << 6
+STATUS_BIT_EMERGENCY = 1 << 7
+STATUS_BIT_STOPPED_BY_SAFETY = 1 << 10
+ROBOT_MODE_POWER_OFF = 3
+ROBOT_MODE_IDLE = 5
+ROBOT_MODE_RUNNING = 7
+RUNTIME_STOPPED = 1
+RUNTIME_PLAYING = 2
+JOINT_MODE_RUNNING = 253
+JOINT_MODE_POWER_OFF = 239
+
+# Commands of the ur_rtde control script (input_int_register_0).
+CMD_NONE = 0
+CMD_MOVEJ_IK = 2
+CMD_MOVEL = 3
+CMD_ZERO_FT = 8
+CMD_PROTECTIVE_STOP = 31
+CMD_STOPL = 33
+CMD_STOPJ = 34
+CMD_STOP_SCRIPT = 255
+REALTIME_CMDS = frozenset({6, 9, 10, 11, 24, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71})
+SCRIPT_READY = 1
+SCRIPT_DONE = 2

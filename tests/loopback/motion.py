@@ -1,0 +1,162 @@
+"""The loopback world and motion model: board holes and feeders, trapezoidal speed profiles, straight-line moves."""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Circle:
+    x: float
+    y: float
+    radius: float
+    z: float = 0.0
+
+    def contains(self, x: float, y: float, margin: float = 1e-9) -> bool:
+        return math.hypot(x - self.x, y - self.y) <= self.radius + margin
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The simulated cell, from the ``--world`` JSON file (metres, radians, seconds)."""
+
+    initial_tcp: list[float]
+    board_z: float = 0.0
+    holes: list[Circle] = field(default_factory=list)
+    feeders: list[Circle] = field(default_factory=list)
+    stiffness_n_per_m: float = 20000.0
+    protective_stop_force_n: float = 150.0
+    time_scale: float = 1.0
+    unlock_delay_s: float = 0.0
+    feeder_z_tolerance: float = 0.002
+    part_contact_pos: int = 227
+    max_output_hz: float = 500.0
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> WorldConfig:
+        scalars = {
+            "board_z": float,
+            "stiffness_n_per_m": float,
+            "protective_stop_force_n": float,
+            "time_scale": float,
+            "unlock_delay_s": float,
+            "feeder_z_tolerance": float,
+            "part_contact_pos": int,
+            "max_output_hz": float,
+        }
+        unknown = set(data) - set(scalars) - {"initial_tcp", "holes", "feeders"}
+        if unknown:
+            logger.warning("world keys ignored: %s", sorted(unknown))
+        tcp = [float(v) for v in data.get("initial_tcp", [0.3, 0.0, 0.2, 0.0, math.pi, 0.0])]
+        if len(tcp) != 6:
+            raise ValueError("initial_tcp needs 6 values")
+        holes = [Circle(float(h["x"]), float(h["y"]), float(h.get("radius", 0.0001))) for h in data.get("holes", [])]
+        feeders = [
+            Circle(float(f["x"]), float(f["y"]), float(f.get("radius", 0.002)), float(f.get("z", 0.0)))
+            for f in data.get("feeders", [])
+        ]
+        options = {key: kind(data[key]) for key, kind in scalars.items() if key in data}
+        world = cls(initial_tcp=tcp, holes=holes, feeders=feeders, **options)
+        if world.time_scale <= 0 or world.max_output_hz <= 0:
+            raise ValueError("time_scale and max_output_hz must be positive")
+        return world
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Distance along a line over time: from speed ``v0`` up to ``vmax`` with ``accel``, ending at rest at ``length``."""
+
+    length: float
+    v0: float
+    vmax: float
+    accel: float
+
+    def phases(self) -> tuple[float, float, float, float]:
+        """Peak speed and the durations of the accelerating, cruising and braking phases."""
+        if self.length <= 0 or self.accel <= 0:
+            return 0.0, 0.0, 0.0, 0.0
+        peak = max(min(self.vmax, math.sqrt(self.accel * self.length + 0.5 * self.v0**2)), self.v0)
+        t_acc = max(peak - self.v0, 0.0) / self.accel
+        s_acc = (self.v0 + peak) / 2 * t_acc
+        s_brake = peak**2 / (2 * self.accel)
+        t_cruise = max(self.length - s_acc - s_brake, 0.0) / peak if peak > 0 else 0.0
+        return peak, t_acc, t_cruise, peak / self.accel
+
+    @property
+    def duration(self) -> float:
+        _, t_acc, t_cruise, t_brake = self.phases()
+        return t_acc + t_cruise + t_brake
+
+    def at(self, t: float) -> tuple[float, float]:
+        """(distance, speed) ``t`` seconds after the start."""
+        peak, t_acc, t_cruise, t_brake = self.phases()
+        if t <= 0:
+            return 0.0, self.v0
+        if t < t_acc:
+            return self.v0 * t + 0.5 * self.accel * t * t, self.v0 + self.accel * t
+        s_acc = (self.v0 + peak) / 2 * t_acc
+        if t < t_acc + t_cruise:
+            return s_acc + peak * (t - t_acc), peak
+        tb = t - t_acc - t_cruise
+        if tb < t_brake:
+            return min(
+                s_acc + peak * t_cruise + peak * tb - 0.5 * self.accel * tb * tb, self.length
+            ), peak - self.accel * tb
+        return self.length, 0.0
+
+
+def distance(a: list[float], b: list[float]) -> float:
+    return math.dist(a, b)
+
+
+@dataclass
+class Motion:
+    """A straight-line move (or the braking of one) in simulated time."""
+
+    start: list[float]
+    target: list[float]
+    profile: Profile
+    t0: float
+    move_number: int = 0
+    is_async: bool = False
+    is_stop: bool = False
+
+    @classmethod
+    def linear(cls, start: list[float], target: list[float], speed: float, accel: float, t0: float) -> Motion:
+        length = distance(start[:3], target[:3]) or distance(start[3:], target[3:])
+        return cls(list(start), list(target), Profile(length, 0.0, max(speed, 1e-6), max(accel, 1e-6)), t0)
+
+    def fraction(self, t: float) -> float:
+        if self.profile.length <= 0:
+            return 1.0
+        return min(self.profile.at(t - self.t0)[0] / self.profile.length, 1.0)
+
+    def pose(self, t: float) -> list[float]:
+        f = self.fraction(t)
+        return [a + (b - a) * f for a, b in zip(self.start, self.target, strict=True)]
+
+    def velocity(self, t: float) -> list[float]:
+        if self.profile.length <= 0:
+            return [0.0] * 6
+        speed = self.profile.at(t - self.t0)[1]
+        return [(b - a) / self.profile.length * speed for a, b in zip(self.start, self.target, strict=True)]
+
+    def finished(self, t: float) -> bool:
+        return t - self.t0 >= self.profile.duration
+
+    def braking(self, t: float, decel: float) -> Motion:
+        """The motion that brings this one to rest from where it is at ``t`` with deceleration ``decel``."""
+        speed = self.profile.at(t - self.t0)[1]
+        here = self.pose(t)
+        if speed <= 0 or self.profile.length <= 0:
+            return Motion(here, here, Profile(0.0, 0.0, 1.0, 1.0), t, self.move_number, self.is_async, True)
+        decel = max(decel, 1e-6)
+        length = speed**2 / (2 * decel)
+        unit = [(b - a) / self.profile.length for a, b in zip(self.start, self.target, strict=True)]
+        end = [h + u * length for h, u in zip(here, unit, strict=True)]
+        return Motion(here, end, Profile(length, speed, speed, decel), t, self.move_number, self.is_async, True)
