@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -114,16 +115,19 @@ def _ratio(no_vs: float | None, vs: float | None) -> float | None:
     return no_vs / vs if no_vs is not None and vs else None
 
 
+def _readable_json(directory: Path, pattern: str) -> Iterator[tuple[Path, dict[str, Any]]]:
+    for path in sorted(directory.glob(pattern)):
+        try:
+            yield path, json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            logger.warning("%s: unreadable (%s); left out of the configuration time", path, exc)
+
+
 def configuration_report(component_dir: Path, configured_now: bool, wall_s: float | None) -> dict[str, Any]:
     """How long this component took to configure itself, from what the workspace recorded: the
     collecting cycles on the cell clock, every training on the wall clock."""
     collection_cycles, collection_s, spiral_cycles = 0, 0.0, 0
-    for summary_path in sorted((component_dir / "runs").glob("*/summary.json")):
-        try:
-            summary = json.loads(summary_path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
-            logger.warning("%s: unreadable (%s); left out of the configuration time", summary_path, exc)
-            continue
+    for _, summary in _readable_json(component_dir / "runs", "*/summary.json"):
         if not summary.get("learning", False):
             continue
         for record in summary.get("records", []):
@@ -133,12 +137,7 @@ def configuration_report(component_dir: Path, configured_now: bool, wall_s: floa
             elif not record.get("servo_used"):
                 spiral_cycles += 1
     trainings = []
-    for metrics_path in sorted((component_dir / "models").glob("*/metrics.json")):
-        try:
-            metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
-            logger.warning("%s: unreadable (%s); left out of the configuration time", metrics_path, exc)
-            continue
+    for metrics_path, metrics in _readable_json(component_dir / "models", "*/metrics.json"):
         trainings.append({"model": metrics_path.parent.name, "train_seconds": metrics.get("train_seconds"),
                           "val_rmse_mm": metrics.get("val_rmse_mm"), "epochs_run": metrics.get("epochs_run")})
     state_path = component_dir / "servo.json"
