@@ -37,8 +37,11 @@ LABEL_ORIGIN = f"{CYCLE}/label_origin"  # TCP position (m, hover height) the col
 COLLECTED = f"{CYCLE}/collected_insertion"
 SERVO_ITERATIONS = f"{CYCLE}/servo_iterations"
 SERVO_REFUSED = f"{CYCLE}/servo_refused"
+MONITOR_VERDICT = f"{CYCLE}/monitor_verdict"  # the drift monitor's figures after this cycle's insertion
 
-CYCLE_KEYS_WITH_DEFAULTS.update({LABEL_ORIGIN: None, COLLECTED: None, SERVO_ITERATIONS: None, SERVO_REFUSED: None})
+CYCLE_KEYS_WITH_DEFAULTS.update(
+    {LABEL_ORIGIN: None, COLLECTED: None, SERVO_ITERATIONS: None, SERVO_REFUSED: None, MONITOR_VERDICT: None}
+)
 
 
 def data_count_key(component: str) -> str:

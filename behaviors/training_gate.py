@@ -21,10 +21,10 @@ logger = logging.getLogger(__name__)
 
 
 def train_config(context: ServoContext) -> TrainConfig:
-    return train_config_for(context.recipe)
+    return train_config_for(context.recipe, context.state.validation_from)
 
 
-def train_config_for(recipe: Recipe) -> TrainConfig:
+def train_config_for(recipe: Recipe, validation_from: int | None = None) -> TrainConfig:
     training = recipe.training
     return TrainConfig(
         component=recipe.name,
@@ -39,6 +39,7 @@ def train_config_for(recipe: Recipe) -> TrainConfig:
         patience=training.patience,
         max_minutes=training.max_minutes,
         validation_insertions=training.validation_insertions,
+        validation_from=validation_from,
         seed=training.seed,
     )
 

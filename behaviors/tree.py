@@ -12,6 +12,7 @@ from py_trees.composites import Parallel, Selector, Sequence
 from behaviors.collect import CollectData, NeedsData, RefineCenter
 from behaviors.frames import RecordFrames
 from behaviors.gates import ReportRejected, ServoEnabled
+from behaviors.monitor import MonitorServo
 from behaviors.motion import CloseGripper, MoveAboveHole, MoveTo, OpenGripper, fixed, retreat_along
 from behaviors.servo import VisualServo
 from behaviors.spiral_search import SpiralSearch
@@ -93,7 +94,7 @@ def build_cycle_tree(
         frames = RecordFrames("RecordFrames", frame_windows, frames_directory)
         insert_children.append(py_trees.decorators.FailureIsSuccess("FramesOptional", frames))
     if learning and collect:
-        insert_children.append(collect_branch(recipe, plan))
+        insert_children += [MonitorServo("MonitorServo", plan), collect_branch(recipe, plan)]
     insert = Selector(
         "Insert",
         memory=True,

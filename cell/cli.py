@@ -58,6 +58,7 @@ def run(
     frames: Annotated[bool, typer.Option(help="save both camera frames after each insertion")] = False,
     snapshots: Annotated[bool, typer.Option(help="record a tree snapshot every tick")] = True,
     learning: Annotated[bool, typer.Option(help="collect data, train and servo (off: spiral search only)")] = True,
+    shift: Annotated[list[str] | None, typer.Option(help="sim only: change the world unannounced, KIND@N (camera_moved, lighting, supplier_change; from grasp N on)")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Run N cell cycles of one component and write RUN_DIR/summary.json."""
@@ -71,7 +72,8 @@ def run(
         loaded_recipe = load_recipe(recipe)
         loaded_cell = load_cell_config(cell)
         options = RunOptions(
-            insertions, seed, initial_error_mm, record_snapshots=snapshots, record_frames=frames, learning=learning
+            insertions, seed, initial_error_mm, record_snapshots=snapshots, record_frames=frames, learning=learning,
+            shifts=tuple(shift or ()),
         )
         progress = Progress(
             TextColumn(f"[bold]{loaded_recipe.name}[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -212,7 +214,7 @@ def train(
         component_dir = Workspace(workspace).component_dir(loaded.name)
         dataset = Dataset(component_dir / "dataset")
         insertions = len(dataset.insertion_ids())
-        config = train_config_for(loaded)
+        config = train_config_for(loaded, ServoState.load(component_dir, loaded.collection.insertions).validation_from)
         if max_minutes is not None:
             config = config.model_copy(update={"max_minutes": max_minutes})
         model_dir = component_dir / "models" / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"
@@ -248,6 +250,26 @@ def train(
         (model_dir / "report.json").write_text(json.dumps(report_data, indent=2) + "\n", encoding="utf-8")
     except (CellError, DatasetError, ModelError, ValueError) as exc:
         _fail(str(exc))
+
+
+@app.command()
+def status(
+    workspace: Annotated[Path, typer.Argument(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+) -> None:
+    """Per component: data collected, model in use, validation error, drift monitor, servoing on/off."""
+    from rich.table import Table
+
+    from cell.status import component_status
+
+    if not workspace.is_dir():
+        _fail(f"{workspace}: no such workspace")
+    rows = [component_status(path) for path in sorted(workspace.iterdir()) if (path / "servo.json").is_file() or (path / "dataset").is_dir()]
+    if not rows:
+        _fail(f"{workspace}: no components here yet (run `cell run RECIPE --workspace {workspace}`)")
+    table = Table("component", "servoing", "data", "model", "val RMSE", "monitor", "last decision")
+    for row in rows:
+        table.add_row(*row.cells())
+    out.print(table)
 
 
 @app.command(name="model-report")

@@ -138,6 +138,25 @@ class Training(StrictModel):
     rmse_threshold_mm: PositiveMm = 0.05
 
 
+class Monitor(StrictModel):
+    """When the servoing model no longer fits the cell (drift), judged over the last `window`
+    servoed insertions: too few inserted at the first spiral point, compared with what the
+    model's validation error predicts, or servoed positions too far from where the spiral found
+    the hole."""
+
+    window: Annotated[int, Field(ge=2)] = 10
+    min_observations: Annotated[int, Field(ge=1)] = 5
+    min_first_point_ratio: Annotated[float, Field(gt=0, le=1)] = 0.6  # of the predicted first-point rate
+    max_mean_offset_mm: PositiveMm | None = None  # default: a quarter of the insertion tolerance
+    recollect_insertions: Annotated[int, Field(ge=1)] = 5
+
+    @model_validator(mode="after")
+    def _window_holds_enough(self) -> Monitor:
+        if self.min_observations > self.window:
+            raise ValueError(f"min_observations {self.min_observations} exceeds window {self.window}")
+        return self
+
+
 class Recipe(StrictModel):
     name: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]*$")]
     description: str = ""
@@ -150,6 +169,7 @@ class Recipe(StrictModel):
     servo: Servo = Servo()
     collection: Collection = Collection()
     training: Training = Training()
+    monitor: Monitor = Monitor()
 
     @model_validator(mode="after")
     def _geometry_is_possible(self) -> Recipe:

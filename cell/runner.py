@@ -24,7 +24,7 @@ from cell.backends import backend_settings, create_backend
 from cell.cell_config import CellConfig
 from cell.crops import servo_views
 from cell.dataset import Dataset, DatasetError
-from cell.errors import BackendError, CellError
+from cell.errors import BackendError, CellError, ConfigError
 from cell.geometry import MM, Pose, project_inplane, sample_disc
 from cell.plan import plan_for
 from cell.recipe import Recipe, check_board_layout, load_recipe
@@ -60,6 +60,7 @@ class RunOptions:
     replay_seeded_cycles: bool = False  # cycle i's world and approach error from (seed, i, component) alone
     first_cycle: int = 0
     until_servo_enabled: bool = False  # stop after the cycle in which servoing switched on
+    shifts: tuple[str, ...] = ()  # simulator only: world changes as KIND@N (sim.config.parse_shift)
 
 
 @dataclass
@@ -172,8 +173,21 @@ class CycleRunner:
             state.enabled = False
         return context
 
+    def _with_shifts(self, settings: Any) -> Any:
+        if not self.options.shifts:
+            return settings
+        if not hasattr(settings, "shifts"):
+            raise ConfigError(self.cell_path, "backend.type", f"--shift needs a simulated cell, not '{self.cell.backend_type}'")
+        from sim.config import parse_shift
+
+        try:
+            extra = [parse_shift(text) for text in self.options.shifts]
+        except ValueError as exc:
+            raise CellError(str(exc)) from None
+        return settings.model_copy(update={"shifts": [*settings.shifts, *extra]})
+
     def run(self) -> RunResult:
-        settings = backend_settings(self.cell, self.cell_path)
+        settings = self._with_shifts(backend_settings(self.cell, self.cell_path))
         recipes = board_recipes(settings, self.recipe, self.recipe_path)
         seed = self.options.seed
         backend = create_backend(self.cell, settings, recipes, np.random.default_rng([seed, 0]))
@@ -399,6 +413,7 @@ class CycleRunner:
             "cycle_time_s": round(now - cycle_started, 4),
             "time_split_s": _time_split(success, started_s, client.get(keys.SEARCH_STARTED_S), inserted_s, iterations),
             "frames": client.get(keys.FRAMES_SAVED),
+            "monitor": client.get(keys.MONITOR_VERDICT),
         }
 
 

@@ -20,6 +20,9 @@ class ServoState:
     required_insertions: int = 0
     trained_on_insertions: int = 0
     last_training_failed_at: int | None = None  # dataset size when training last crashed
+    validation_from: int | None = None  # after drift: validate on insertions from this id on (the new ones)
+    monitor: list[dict[str, Any]] = field(default_factory=list)  # the drift monitor's recent observations
+    monitor_verdict: dict[str, Any] | None = None
     history: list[dict[str, Any]] = field(default_factory=list)
 
     @classmethod
@@ -50,8 +53,21 @@ def apply_training_result(
         state.enabled = True
         state.val_rmse_mm = val_rmse_mm
         state.model = str(checkpoint.relative_to(component_dir))
+        state.validation_from = None
+        state.monitor, state.monitor_verdict = [], None
         state.history.append({"event": "servo_enabled", **entry})
         return "enabled"
     state.required_insertions = insertions + more_insertions
     state.history.append({"event": "more_data_requested", "required": state.required_insertions, **entry})
     return "more_data"
+
+
+def disable_for_drift(state: ServoState, insertions: int, recollect: int, verdict: dict[str, Any]) -> None:
+    """Servoing off; collect `recollect` more insertions; validate the next model on those alone."""
+    state.enabled = False
+    state.required_insertions = insertions + recollect
+    state.validation_from = insertions
+    state.monitor_verdict = verdict
+    state.monitor = []
+    state.history.append({"event": "drift_detected", "insertions": insertions, "required": state.required_insertions,
+                          "model": state.model, **verdict})

@@ -18,16 +18,25 @@ class Split:
     validation_ids: list[int]
 
 
-def split_by_insertion(insertion_ids: list[int], validation_count: int, seed: int) -> Split:
+def split_by_insertion(
+    insertion_ids: list[int], validation_count: int, seed: int, validation_from: int | None = None
+) -> Split:
     """Whole insertions go to validation, chosen by a seeded draw, so the gate measures
-    generalization to new insertions."""
+    generalization to new insertions; with `validation_from`, only from the insertions collected
+    since (after drift, the gate must judge the model on the cell as it is now)."""
+    candidates = [i for i in insertion_ids if validation_from is None or i >= validation_from]
+    if validation_from is not None and len(candidates) < validation_count:
+        raise DatasetError(
+            f"{len(candidates)} insertions collected since insertion {validation_from}; validating on the new "
+            f"data needs {validation_count}"
+        )
     if len(insertion_ids) < validation_count + 1:
         raise DatasetError(
             f"{len(insertion_ids)} insertions collected; training needs at least {validation_count + 1} "
             f"({validation_count} held out for validation)"
         )
     rng = np.random.default_rng(seed)
-    chosen = rng.choice(np.asarray(insertion_ids), size=validation_count, replace=False)
+    chosen = rng.choice(np.asarray(candidates), size=validation_count, replace=False)
     validation = sorted(int(i) for i in chosen)
     return Split([i for i in insertion_ids if i not in validation], validation)
 

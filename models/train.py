@@ -42,6 +42,7 @@ class TrainConfig(BaseModel):
     patience: int = 5
     max_minutes: float = 11.0
     validation_insertions: int = 2
+    validation_from: int | None = None
     seed: int = 0
     threads: int = 2
     augment: bool = True
@@ -92,7 +93,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
     crop = CropParameters(config.crop_size_px, config.crop_span_mm)
     dataset = Dataset(dataset_dir)
     samples = dataset.samples(crop)
-    split = split_by_insertion(dataset.insertion_ids(), config.validation_insertions, config.seed)
+    split = split_by_insertion(dataset.insertion_ids(), config.validation_insertions, config.seed, config.validation_from)
     train_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.train_ids], crop)
     val_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.validation_ids], crop)
     model = build_regressor(config.architecture, config.weights)  # type: ignore[arg-type]

@@ -13,9 +13,9 @@ import numpy as np
 from cell.backend import Frame, InsertionAttempt, PixelWindow
 from cell.cell_config import CellConfig
 from cell.errors import BackendError, ConfigError
-from cell.geometry import MM, Pose, Vector
+from cell.geometry import MM, Pose, Vector, rotation_from_axis_angle
 from cell.recipe import Recipe
-from sim.config import SimBackendConfig
+from sim.config import Shift, SimBackendConfig
 from sim.contact import centering_correction, hole_centres, pins_fit
 from sim.motion import trapezoid_time
 from sim.scene import FixtureScene
@@ -55,6 +55,9 @@ class SimBackend:
         self._last_centered_tcp: Vector | None = None
         self.rejected_parts = 0
         self.dropped_parts = 0
+        self._grasps = 0
+        self._pending_shifts = sorted(settings.shifts, key=lambda shift: shift.after_grasps)
+        self._light_shift: Shift | None = None
 
     # -- lifecycle -------------------------------------------------------------------------
     def connect(self) -> None:
@@ -136,6 +139,8 @@ class SimBackend:
             self._new_board()
         self._held = HeldPart(recipe, sample_in_hand(self._settings.uncertainty, self._rng))
         self._gripper_tool = recipe.name
+        self._grasps += 1
+        self._apply_due_shifts()
         self._remember_center(recipe)
         return True
 
@@ -174,13 +179,36 @@ class SimBackend:
         self._scene.place(self._gripper_tool, self._tcp, parts)
         assert self._lighting is not None
         flicker = 1.0 + self._render_rng.normal(0.0, 0.01)
-        self._scene.set_lighting(self._lighting.ambient * flicker, self._lighting.key * flicker, self._lighting.tint)
+        ambient, key, tint = self._lighting.ambient * flicker, self._lighting.key * flicker, self._lighting.tint
+        if self._light_shift is not None:
+            shift = self._light_shift
+            ambient, key = ambient * shift.ambient_scale, key * shift.key_scale
+            tint = (tint[0] * shift.tint[0], tint[1] * shift.tint[1], tint[2] * shift.tint[2])
+        self._scene.set_lighting(ambient, key, tint)
         calibration = {cam.name: cam for cam in self._cell.cameras}
         frames = {}
         for name, window in windows.items():
             image = self._scene.render(name, self._cameras[name], calibration[name].intrinsics, window)
             frames[name] = Frame(name, image, window, self._time_s)
         return frames
+
+    # -- world changes the controller is not told about --------------------------------------
+    def _apply_due_shifts(self) -> None:
+        while self._pending_shifts and self._pending_shifts[0].after_grasps < self._grasps:
+            shift = self._pending_shifts.pop(0)
+            logger.info("sim: world shift '%s' from grasp %d on", shift.kind, self._grasps)
+            if shift.kind == "camera_moved":
+                name = shift.camera or self._cell.cameras[0].name
+                if name not in self._cameras:
+                    raise BackendError(f"sim backend: shift names unknown camera '{name}'")
+                pose = self._cameras[name]
+                axis = np.random.default_rng([self._settings.cell_seed, 7]).normal(size=3)
+                rotation = rotation_from_axis_angle(axis, math.radians(shift.rotation_deg))
+                self._cameras[name] = Pose(pose.position + np.asarray(shift.translation_mm) * MM, rotation @ pose.rotation)
+            elif shift.kind == "lighting":
+                self._light_shift = shift
+            elif self._scene is not None and self._held is not None:
+                self._scene.replace_part_appearance(self._held.recipe, shift.body_color, shift.body_scale)
 
     # -- truth (never used by the controller) ----------------------------------------------
     def true_centered_tcp(self) -> Vector | None:

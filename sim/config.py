@@ -58,6 +58,33 @@ class BoardGeometry(StrictModel):
     color: tuple[float, float, float] = (0.05, 0.32, 0.12)
 
 
+class Shift(StrictModel):
+    """A change of the world the controller is not told about, from the `after_grasps`-th grasp on:
+    a camera that moved, other lighting, or another supplier's part (colour, body size)."""
+
+    kind: Literal["camera_moved", "lighting", "supplier_change"]
+    after_grasps: Annotated[int, Field(ge=0)] = 0
+    camera: str | None = None  # camera_moved: which one (default: the first)
+    translation_mm: tuple[float, float, float] = (3.0, 0.0, 0.0)
+    rotation_deg: float = 0.5  # about a fixed, seeded axis
+    ambient_scale: Positive = 0.5  # lighting
+    key_scale: Positive = 0.5
+    tint: tuple[Positive, Positive, Positive] = (1.0, 0.85, 0.7)
+    body_color: tuple[float, float, float] | None = (0.85, 0.85, 0.8)  # supplier_change
+    body_scale: Positive = 1.0
+
+
+SHIFT_KINDS = ("camera_moved", "lighting", "supplier_change")
+
+
+def parse_shift(text: str) -> Shift:
+    """`KIND@N` (e.g. `camera_moved@20`): the scenario's defaults from the N-th grasp on."""
+    kind, _, after = text.partition("@")
+    if kind not in SHIFT_KINDS or not after.isdigit():
+        raise ValueError(f"--shift '{text}': expected KIND@N with KIND one of {', '.join(SHIFT_KINDS)} and N a grasp count")
+    return Shift(kind=kind, after_grasps=int(after))  # type: ignore[arg-type]
+
+
 class SimBackendConfig(StrictModel):
     type: Literal["sim"]
     cell_seed: Annotated[int, Field(ge=0)] = 0  # this simulated cell's own, constant calibration errors
@@ -69,6 +96,7 @@ class SimBackendConfig(StrictModel):
     time_model: TimeModel = TimeModel()
     uncertainty: Uncertainty = Uncertainty()
     lighting: Lighting = Lighting()
+    shifts: list[Shift] = Field(default_factory=list, description="changes of the world during a run")
 
     @field_validator("board_recipes")
     @classmethod

@@ -107,6 +107,13 @@ class FixtureScene:
         self._board = builder.build_kinematic(name="pcb")
         self._board.set_pose(_sapien_pose(cell_from_board))
 
+    def replace_part_appearance(self, recipe: Recipe, color: Sequence[float] | None, scale: float) -> None:
+        """Another supplier's part: same pins, another body colour or size."""
+        size = tuple(v * scale for v in recipe.body.size_mm)
+        body = recipe.body.model_copy(update={"color": tuple(color) if color is not None else recipe.body.color, "size_mm": size})
+        self.scene.remove_actor(self._parts[recipe.name])
+        self._parts[recipe.name] = self._build_part(recipe.model_copy(update={"body": body}))
+
     def _build_part(self, recipe: Recipe) -> Any:
         builder = self.scene.create_actor_builder()
         body = recipe.body

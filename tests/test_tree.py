@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -78,8 +79,10 @@ def test_move_leaf_returns_running_without_blocking_and_stops_on_preemption() ->
         leaf.tick_once()
         assert leaf.status == Status.RUNNING
         gated.gate.set()
-        worker.wait_for_activity(2.0)
-        leaf.tick_once()
+        deadline = time.monotonic() + 5.0  # the preempted move may finish first and wake the worker's waiters
+        while leaf.status == Status.RUNNING and time.monotonic() < deadline:
+            worker.wait_for_activity(0.5)
+            leaf.tick_once()
         assert leaf.status == Status.SUCCESS
         assert np.allclose(sim.tcp_pose().position, plan.feeder_approach.position)
     finally:

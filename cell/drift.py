@@ -1,0 +1,67 @@
+"""The drift monitor's rule: does the servoing model still fit the cell?
+
+Every servoed insertion ends with a spiral search, which tells retrospectively how far the servoed
+position was from a position that inserts (`offset_mm`, 0 when the first point inserted). With a
+model whose per-axis validation error is s, the servoed position's in-plane error is about
+Rayleigh-distributed, so the first point inserts (error within the clearance radius c) with
+probability 1 - exp(-c^2 / (2 s^2)). Drift is declared over the last `window` servoed insertions
+when the observed first-point rate falls below `min_first_point_ratio` times that prediction, or the
+mean offset exceeds `max_mean_offset_mm`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from cell.recipe import Monitor
+
+
+@dataclass(frozen=True)
+class Observation:
+    cycle: int
+    offset_mm: float
+    first_point: bool
+
+
+@dataclass(frozen=True)
+class Verdict:
+    drift: bool
+    observations: int
+    first_point_rate: float | None
+    expected_first_point_rate: float
+    min_first_point_rate: float
+    mean_offset_mm: float | None
+    max_mean_offset_mm: float
+    reason: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {key: (round(value, 5) if isinstance(value, float) else value) for key, value in asdict(self).items()}
+
+
+def expected_first_point_rate(val_rmse_mm: float, insertion_tolerance_mm: float) -> float:
+    clearance = insertion_tolerance_mm / 2
+    if val_rmse_mm <= 0:
+        return 1.0
+    return 1.0 - math.exp(-(clearance**2) / (2 * val_rmse_mm**2))
+
+
+def judge(
+    observations: list[Observation], settings: Monitor, val_rmse_mm: float, insertion_tolerance_mm: float
+) -> Verdict:
+    recent = observations[-settings.window :]
+    expected = expected_first_point_rate(val_rmse_mm, insertion_tolerance_mm)
+    min_rate = settings.min_first_point_ratio * expected
+    max_offset = settings.max_mean_offset_mm if settings.max_mean_offset_mm is not None else insertion_tolerance_mm / 4
+    if not recent:
+        return Verdict(False, 0, None, expected, min_rate, None, max_offset, "no servoed insertions yet")
+    rate = sum(1 for o in recent if o.first_point) / len(recent)
+    mean_offset = sum(o.offset_mm for o in recent) / len(recent)
+    figures = f"first point {rate:.0%} (expected {expected:.0%}, limit {min_rate:.0%}), mean offset {mean_offset:.3f} mm (limit {max_offset:.3f} mm) over {len(recent)}"
+    if len(recent) < settings.min_observations:
+        return Verdict(False, len(recent), rate, expected, min_rate, mean_offset, max_offset, f"watching: {figures}")
+    if rate < min_rate:
+        return Verdict(True, len(recent), rate, expected, min_rate, mean_offset, max_offset, f"drift: {figures}")
+    if mean_offset > max_offset:
+        return Verdict(True, len(recent), rate, expected, min_rate, mean_offset, max_offset, f"drift: {figures}")
+    return Verdict(False, len(recent), rate, expected, min_rate, mean_offset, max_offset, f"fits: {figures}")

@@ -1,0 +1,59 @@
+"""The drift monitor's decision rule (cell/drift.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+from cell.drift import Observation, expected_first_point_rate, judge
+from cell.recipe import Monitor
+
+SETTINGS = Monitor(window=10, min_observations=5, min_first_point_ratio=0.6, recollect_insertions=5)
+LED_TOLERANCE_MM = 0.2
+
+
+def observations(hits: list[bool], offset_mm: float = 0.09) -> list[Observation]:
+    return [Observation(i, 0.0 if hit else offset_mm, hit) for i, hit in enumerate(hits)]
+
+
+def test_the_prediction_follows_the_validation_error() -> None:
+    assert expected_first_point_rate(0.013, LED_TOLERANCE_MM) > 0.999
+    assert expected_first_point_rate(0.1, LED_TOLERANCE_MM) == pytest.approx(1 - 2.718281828 ** -0.5, rel=1e-6)
+    assert expected_first_point_rate(0.05, 0.2) > expected_first_point_rate(0.05, 0.1)
+
+
+def test_no_verdict_before_enough_observations() -> None:
+    verdict = judge(observations([False] * 4), SETTINGS, 0.013, LED_TOLERANCE_MM)
+    assert not verdict.drift and verdict.observations == 4 and verdict.reason.startswith("watching")
+
+
+def test_a_good_model_fits_and_occasional_misses_are_tolerated() -> None:
+    verdict = judge(observations([True] * 7 + [False] + [True] * 2), SETTINGS, 0.013, LED_TOLERANCE_MM)
+    assert not verdict.drift and verdict.first_point_rate == pytest.approx(0.9)
+
+
+def test_too_few_first_point_hits_is_drift() -> None:
+    verdict = judge(observations([True] * 5 + [False] * 5), SETTINGS, 0.013, LED_TOLERANCE_MM)
+    assert verdict.drift and verdict.first_point_rate == pytest.approx(0.5) and verdict.min_first_point_rate > 0.59
+
+
+def test_only_the_window_counts() -> None:
+    old_misses_then_hits = observations([False] * 10 + [True] * 10)
+    assert not judge(old_misses_then_hits, SETTINGS, 0.013, LED_TOLERANCE_MM).drift
+
+
+def test_large_offsets_are_drift_even_when_the_first_point_often_hits() -> None:
+    hits = [Observation(i, 0.0, True) for i in range(6)] + [Observation(6 + i, 0.4, False) for i in range(2)]
+    verdict = judge(hits, SETTINGS, 0.013, LED_TOLERANCE_MM)
+    assert verdict.first_point_rate == pytest.approx(0.75) and verdict.mean_offset_mm == pytest.approx(0.1)
+    assert verdict.drift and verdict.max_mean_offset_mm == pytest.approx(LED_TOLERANCE_MM / 4)
+
+
+def test_a_weak_model_is_expected_to_miss_more() -> None:
+    hits = observations([True] * 5 + [False] * 5)
+    assert judge(hits, SETTINGS, 0.013, LED_TOLERANCE_MM).drift
+    assert not judge(hits, SETTINGS.model_copy(update={"max_mean_offset_mm": 0.1}), 0.09, LED_TOLERANCE_MM).drift
+
+
+def test_the_recipe_rejects_a_window_smaller_than_its_minimum() -> None:
+    with pytest.raises(ValueError, match="min_observations"):
+        Monitor(window=3, min_observations=5)
