@@ -189,3 +189,18 @@ def test_connect_errors_name_the_controller(ur_cell: Callable[..., Path]) -> Non
     backend = create_backend(cell, backend_settings(cell, cell_path), [load_recipe(LED)], np.random.default_rng(0))
     with pytest.raises(BackendError, match="127.78.0.9: connection refused"):
         backend.connect()
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_a_fault_during_collection_keeps_every_committed_insertion(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell_path = ur_cell("127.78.0.8")
+    workspace = tmp_path / "ws"
+    with LoopbackController("127.78.0.8", loopback_world(load_recipe(LED), cell_path), die_after_moves=300):
+        code, output = run_cell(cell_path, workspace, "--insertions", "3", "--no-snapshots")
+    assert code == 2 and "connection lost" in output
+    from cell.dataset import Dataset
+
+    dataset = Dataset(workspace / "led" / "dataset").open()
+    assert dataset.insertion_ids() == [0], "the insertion collected before the fault is kept, the torn one is not"
+    assert len(dataset.samples()) == 200
+    assert summary_of(workspace)["records"][0]["collected_insertion"] == 0

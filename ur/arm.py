@@ -114,9 +114,12 @@ class URArm:
         self._control = self._receive = None
 
     # -- state -----------------------------------------------------------------------------
-    def _fail(self, message: str) -> None:
+    def _fail(self, message: str, stop: bool = True) -> None:
+        """Record the fault and raise; `stop`: send stopL first (never to a controller that went away:
+        a command to a vanished controller blocks for minutes)."""
         self.fault = f"{self.name}: {message}"
-        self._try_stop()
+        if stop:
+            self._try_stop()
         raise ArmFault(self.fault)
 
     def check(self) -> None:
@@ -125,12 +128,12 @@ class URArm:
         if receive is None or self._control is None:
             raise ArmFault(f"{self.name}: not connected")
         if not receive.isConnected() or not self._control.isConnected():
-            self._fail("connection lost")
+            self._fail("connection lost", stop=False)
         stamp, now = float(receive.getTimestamp()), time.monotonic()
         if self._last_timestamp is None or stamp != self._last_timestamp[0]:
             self._last_timestamp = (stamp, now)
         elif now - self._last_timestamp[1] > self.settings.stale_data_s:
-            self._fail(f"no fresh robot state for {now - self._last_timestamp[1]:.1f} s (connection lost?)")
+            self._fail(f"no fresh robot state for {now - self._last_timestamp[1]:.1f} s (connection lost?)", stop=False)
         if receive.isEmergencyStopped():
             self._fail("emergency stop; release it and restart the program on the teach pendant")
         if receive.isProtectiveStopped():
@@ -154,7 +157,8 @@ class URArm:
 
     def _try_stop(self) -> None:
         try:
-            if self._control is not None and self._control.isConnected():
+            connected = self._receive is not None and self._receive.isConnected()
+            if connected and self._control is not None and self._control.isConnected():
                 self._control.stopL(2.0)
         except RuntimeError as exc:
             logger.warning("%s: stopL: %s", self.name, exc)
