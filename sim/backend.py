@@ -207,6 +207,8 @@ class SimBackend:
                 self._cameras[name] = Pose(pose.position + np.asarray(shift.translation_mm) * MM, rotation @ pose.rotation)
             elif shift.kind == "lighting":
                 self._light_shift = shift
+                if self._scene is not None and shift.lamp_intensity > 0:
+                    self._scene.add_lamp(shift.lamp_direction, [shift.lamp_intensity * t for t in shift.tint])
             elif self._scene is not None and self._held is not None:
                 self._scene.replace_part_appearance(self._held.recipe, shift.body_color, shift.body_scale)
 

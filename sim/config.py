@@ -67,9 +67,11 @@ class Shift(StrictModel):
     camera: str | None = None  # camera_moved: which one (default: the first)
     translation_mm: tuple[float, float, float] = (3.0, 0.0, 0.0)
     rotation_deg: float = 0.5  # about a fixed, seeded axis
-    ambient_scale: Positive = 0.5  # lighting
-    key_scale: Positive = 0.5
-    tint: tuple[Positive, Positive, Positive] = (1.0, 0.85, 0.7)
+    ambient_scale: Positive = 0.12  # lighting (default: the cell's lamp failed, room light only)
+    key_scale: Positive = 0.1
+    tint: tuple[Positive, Positive, Positive] = (1.0, 1.0, 1.0)
+    lamp_intensity: Annotated[float, Field(ge=0)] = 0.0  # a new lamp from the side, of this colour (x tint)
+    lamp_direction: tuple[float, float, float] = (-0.8, 0.6, -0.5)
     body_color: tuple[float, float, float] | None = (0.85, 0.85, 0.8)  # supplier_change
     body_scale: Positive = 1.0
 

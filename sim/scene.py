@@ -158,6 +158,9 @@ class FixtureScene:
         for name, actor in self._parts.items():
             actor.set_pose(_sapien_pose(parts.get(name, PARKED)))
 
+    def add_lamp(self, direction: Sequence[float], rgb: Sequence[float]) -> None:
+        self.scene.add_directional_light(list(direction), list(rgb))
+
     def set_lighting(self, ambient: float, key: float, tint: Sequence[float]) -> None:
         self.scene.set_ambient_light([ambient * t for t in tint])
         self._key_light.color = [key * t for t in tint]
