@@ -217,8 +217,8 @@ def test_pushing_past_the_force_limit_is_a_protective_stop(own_arm: Arm) -> None
     arm = own_arm
     assert arm.move(0.12, 0.20, 0.001)
     assert not arm.move(0.12, 0.20, -0.05, speed=0.05)
-    assert arm.receive.isProtectiveStopped()
-    assert arm.pose()[2] == pytest.approx(0.0, abs=1e-9)
+    assert wait_for(lambda: bool(arm.receive.isProtectiveStopped()), 1.0), "receive may trail control by a cycle"
+    assert wait_for(lambda: abs(arm.pose()[2]) < 1e-9, 1.0)
 
 
 @pytest.mark.timeout(60, method="thread")
