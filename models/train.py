@@ -154,7 +154,9 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
             stale = 0
         else:
             stale += 1
-        if stale >= config.patience:
+        # While the learning rate is still high the validation error jumps about: early stopping only
+        # judges the second half of the planned schedule.
+        if stale >= config.patience and epoch + 1 >= math.ceil(planned_epochs / 2):
             stop_reason = "early_stopping"
             break
         if time.monotonic() - started > config.max_minutes * 60:

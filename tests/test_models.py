@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -63,10 +64,11 @@ def test_training_writes_a_checkpoint_that_loads_and_predicts(tmp_path: Path) ->
 
 def test_early_stopping_ends_training_when_validation_stops_improving(tmp_path: Path) -> None:
     dataset = synthetic_dataset(tmp_path / "dataset", random_labels=True)
-    metadata = train(dataset.root, tmp_path / "model", config(max_epochs=30, patience=1, learning_rate=3e-3))
+    metadata = train(dataset.root, tmp_path / "model", config(max_epochs=16, patience=1, learning_rate=3e-3))
     assert metadata["stop_reason"] == "early_stopping"
-    assert metadata["epochs_run"] < 30
-    assert metadata["epochs_run"] == metadata["best_epoch"] + 2  # one epoch without improvement, then stop
+    assert 8 <= metadata["epochs_run"] < 16, "not before half the planned schedule, while the learning rate is high"
+    history = [h["val_rmse_y"] for h in json.loads((tmp_path / "model" / "metrics.json").read_text())["history"]]
+    assert history[-1] >= min(history[:-1]), "it stopped on an epoch without improvement"
 
 
 def test_bad_model_files_are_refused_clearly(tmp_path: Path) -> None:
