@@ -152,11 +152,11 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
             best = {"val_rmse_y": val_rmse_y, "epoch": epoch}
             best_state = copy.deepcopy(model.state_dict())
             stale = 0
-        else:
+        elif epoch + 1 > math.ceil(planned_epochs / 2):
+            # While the learning rate is still high the validation error jumps about: only epochs in
+            # the second half of the planned schedule count against the patience.
             stale += 1
-        # While the learning rate is still high the validation error jumps about: early stopping only
-        # judges the second half of the planned schedule.
-        if stale >= config.patience and epoch + 1 >= math.ceil(planned_epochs / 2):
+        if stale >= config.patience:
             stop_reason = "early_stopping"
             break
         if time.monotonic() - started > config.max_minutes * 60:
