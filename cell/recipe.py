@@ -146,7 +146,7 @@ class Monitor(StrictModel):
 
     window: Annotated[int, Field(ge=2)] = 10
     min_observations: Annotated[int, Field(ge=1)] = 5
-    min_first_point_ratio: Annotated[float, Field(gt=0, le=1)] = 0.6  # of the predicted first-point rate
+    min_first_point_ratio: Annotated[float, Field(ge=0, le=1)] = 0.6  # of the predicted first-point rate (0: off)
     max_mean_offset_mm: PositiveMm | None = None  # default: a quarter of the insertion tolerance
     recollect_insertions: Annotated[int, Field(ge=1)] = 5
 

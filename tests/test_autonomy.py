@@ -16,6 +16,8 @@ TINY = {
     "servo": {"crop_size_px": 48, "crop_span_mm": 5.0},
     "collection": {"insertions": 3, "samples_per_insertion": 8, "more_insertions": 1, "refine_steps": 4},
     "training": {"max_epochs": 1, "batch_size": 8, "validation_insertions": 1, "rmse_threshold_mm": 50.0},
+    # the one-epoch model servoes poorly: a monitor that never declares drift keeps these tests on their subject
+    "monitor": {"min_first_point_ratio": 0.0, "max_mean_offset_mm": 100.0},
 }
 
 

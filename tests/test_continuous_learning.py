@@ -23,7 +23,9 @@ STRICT_MONITOR = {"window": 3, "min_observations": 3, "max_mean_offset_mm": 0.00
 def test_drift_switches_servoing_off_relearns_on_new_data_and_switches_it_back_on(
     write_recipe: Callable[..., Path], tmp_path: Path
 ) -> None:
-    recipe = write_recipe("led", {**TINY, "monitor": STRICT_MONITOR})
+    # corrections the poor model may make are bounded so that the spiral (1.5 mm) still covers the hole
+    servo = {**TINY["servo"], "max_correction_mm": 0.5}
+    recipe = write_recipe("led", {**TINY, "servo": servo, "monitor": STRICT_MONITOR})
     workspace = tmp_path / "ws"
     result = CliRunner().invoke(app, [
         "run", str(recipe), "--cell", str(SIM_CELL), "--insertions", "16", "--initial-error-mm", "0.3",

@@ -96,7 +96,7 @@ def test_unknown_backend_and_bad_backend_field(write_cell: Callable[..., Path]) 
     with pytest.raises(ConfigError) as info:
         backend_settings(load_cell_config(path), path)
     assert info.value.field == "backend.type"
-    assert "unknown backend 'teleport' (known: sim)" in info.value.message
+    assert "unknown backend 'teleport' (known: sim, ur)" in info.value.message
     path = write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 2.0}}}, name="bad.yaml")
     with pytest.raises(ConfigError) as info:
         backend_settings(load_cell_config(path), path)
