@@ -20,7 +20,7 @@ from cell.cell_config import load_cell_config
 from cell.cli import app
 from cell.errors import BackendError
 from cell.plan import plan_for
-from cell.recipe import Recipe, load_recipe
+from cell.recipe import load_recipe
 from tests.conftest import COMPONENTS, ROOT
 from tests.loopback import LoopbackController
 from tests.loopback.world import DEFAULT_HOLE_OFFSET_MM, world_for
@@ -34,7 +34,7 @@ LED = COMPONENTS / "led.yaml"
 HOLE_OFFSET_MM = DEFAULT_HOLE_OFFSET_MM  # where the hole really is, relative to the nominal one
 
 
-def loopback_world(recipe: Recipe, cell_path: Path, time_scale: float = 8.0) -> dict[str, Any]:
+def loopback_world(cell_path: Path, time_scale: float = 8.0) -> dict[str, Any]:
     return world_for(LED, cell_path, HOLE_OFFSET_MM, time_scale)
 
 
@@ -62,7 +62,7 @@ def ur_cell(tmp_path: Path) -> Callable[..., Path]:
 def connected(ur_cell: Callable[..., Path]) -> Iterator[tuple[URBackend, LoopbackController]]:
     cell_path = ur_cell("127.78.0.5")
     recipe = load_recipe(LED)
-    with LoopbackController("127.78.0.5", loopback_world(recipe, cell_path, time_scale=1.0)) as ctl:
+    with LoopbackController("127.78.0.5", loopback_world(cell_path, time_scale=1.0)) as ctl:
         cell = load_cell_config(cell_path)
         backend = create_backend(cell, backend_settings(cell, cell_path), [recipe], np.random.default_rng(0))
         assert isinstance(backend, URBackend)
@@ -86,7 +86,7 @@ def summary_of(workspace: Path) -> dict[str, Any]:
 @pytest.mark.timeout(120, method="thread")
 def test_cell_run_inserts_by_spiral_search_through_ur_rtde(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
     cell_path = ur_cell("127.78.0.1")
-    with LoopbackController("127.78.0.1", loopback_world(load_recipe(LED), cell_path)):
+    with LoopbackController("127.78.0.1", loopback_world(cell_path)):
         code, output = run_cell(cell_path, tmp_path / "ws", "--insertions", "2", "--no-learning", "--no-snapshots")
     assert code == 0, output
     summary = summary_of(tmp_path / "ws")
@@ -157,7 +157,7 @@ def test_a_stop_request_halts_the_arm_short_of_its_target(connected: tuple[URBac
 def test_the_force_limit_stops_and_fails(ur_cell: Callable[..., Path]) -> None:
     cell_path = ur_cell("127.78.0.6", {"max_force_n": 3.0})
     recipe = load_recipe(LED)
-    with LoopbackController("127.78.0.6", loopback_world(recipe, cell_path)):
+    with LoopbackController("127.78.0.6", loopback_world(cell_path)):
         cell = load_cell_config(cell_path)
         backend = create_backend(cell, backend_settings(cell, cell_path), [recipe], np.random.default_rng(0))
         backend.connect()
@@ -175,7 +175,7 @@ def test_the_controller_dying_mid_run_stops_the_run_and_keeps_its_records(
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:
     cell_path = ur_cell("127.78.0.7")
-    with LoopbackController("127.78.0.7", loopback_world(load_recipe(LED), cell_path), die_after_moves=40):
+    with LoopbackController("127.78.0.7", loopback_world(cell_path), die_after_moves=40):
         code, output = run_cell(cell_path, tmp_path / "ws", "--insertions", "5", "--no-learning", "--no-snapshots")
     assert code == 2 and "connection lost" in output and "Traceback" not in output
     summary = summary_of(tmp_path / "ws")
@@ -195,7 +195,7 @@ def test_connect_errors_name_the_controller(ur_cell: Callable[..., Path]) -> Non
 def test_a_fault_during_collection_keeps_every_committed_insertion(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
     cell_path = ur_cell("127.78.0.8")
     workspace = tmp_path / "ws"
-    with LoopbackController("127.78.0.8", loopback_world(load_recipe(LED), cell_path), die_after_moves=300):
+    with LoopbackController("127.78.0.8", loopback_world(cell_path), die_after_moves=300):
         code, output = run_cell(cell_path, workspace, "--insertions", "3", "--no-snapshots")
     assert code == 2 and "connection lost" in output
     from cell.dataset import Dataset
