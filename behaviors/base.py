@@ -1,9 +1,15 @@
-"""A leaf that runs one backend job off the tick thread and polls it (update never blocks)."""
+"""Leaves that run backend jobs off the tick thread and poll them (update never blocks).
+
+A leaf writes its work as a generator, `steps()`: each `yield job` hands one job to the backend
+worker and resumes with the job's result once it has finished; `return Status.X` ends the leaf.
+Phases are straight-line code, a job that raises fails the leaf with its reason, and a leaf that
+is preempted stops its motion and closes the generator once the running job is done (so its
+`finally` and `except` blocks run after the backend has let go of whatever the job used)."""
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from concurrent.futures import Future
 from typing import Any
 
@@ -11,33 +17,27 @@ import py_trees
 from py_trees.common import Access, Status
 
 from behaviors import keys
-from cell.backend import CellBackend
-from cell.backend_worker import BackendWorker
+from core.backend import CellBackend
+from core.backend_worker import BackendWorker
 
 logger = logging.getLogger(__name__)
 
-
-class _Pending:
-    """The job is still running."""
-
-
-class _Failed:
-    """The job raised; the leaf has recorded why."""
-
-
-PENDING = _Pending()
-FAILED = _Failed()
+Job = Callable[[CellBackend], Any]
+Steps = Generator[Job, Any, Status]
 
 
 class BackendAction(py_trees.behaviour.Behaviour):
-    """Subclasses give `job()` (runs on the backend thread) and `finish(result)` (on the tick)."""
+    """Subclasses give `steps()`, or for a single job `job()` (runs on the backend thread) and
+    `finish(result)` (on the tick)."""
 
     running_message = "in progress"
 
     def __init__(self, name: str) -> None:
         super().__init__(name)
         self._worker: BackendWorker | None = None
+        self._steps: Steps | None = None
         self._future: Future[Any] | None = None
+        self._outcome: Status | None = None
         self.blackboard = self.attach_blackboard_client(name=name)
         self.blackboard.register_key(keys.FAILURE_REASON, access=Access.WRITE)
 
@@ -47,51 +47,78 @@ class BackendAction(py_trees.behaviour.Behaviour):
             raise RuntimeError(f"{self.name}: setup() needs worker=BackendWorker(...)")
         self._worker = worker
 
-    def job(self) -> Callable[[CellBackend], Any]:
-        raise NotImplementedError
+    def steps(self) -> Steps:
+        result = yield self.job()
+        return self.finish(result)
+
+    def job(self) -> Job:
+        raise NotImplementedError(f"{type(self).__name__} gives neither steps() nor job()")
 
     def finish(self, result: Any) -> Status:
+        self.feedback_message = "done"
         return Status.SUCCESS
 
     def initialise(self) -> None:
         if self._worker is None:
             raise RuntimeError(f"{self.name}: setup() was not called")
         self.feedback_message = self.running_message
-        self._future = self._worker.submit(self.job())
+        self._outcome = None
+        self._steps = self.steps()
+        steps = self._steps
+        self._advance(lambda: next(steps))
 
-    def poll_job(self) -> Any:
-        """The finished job's result; PENDING while it runs; FAILED (reason recorded) if it raised
-        or none was submitted."""
-        if self._future is None:
-            self.fail(f"{self.name}: no job was started (was setup() called?)")
-            return FAILED
-        if not self._future.done():
-            return PENDING
-        future, self._future = self._future, None
+    def _advance(self, resume: Callable[[], Job]) -> None:
+        """Run the generator to its next job (submitted) or to its end (the outcome)."""
+        assert self._worker is not None
         try:
-            return future.result()
+            job = resume()
+        except StopIteration as stop:
+            self._steps, self._future = None, None
+            self._outcome = stop.value if isinstance(stop.value, Status) else Status.SUCCESS
+            return
+        except Exception as exc:  # the leaf's own code failed (say, a file it writes): the leaf fails with why
+            logger.error("%s failed: %s", self.name, exc, exc_info=exc)
+            self._steps, self._future = None, None
+            self.fail(f"{self.name}: {type(exc).__name__}: {exc}")
+            self._outcome = Status.FAILURE
+            return
+        self._future = self._worker.submit(job)
+
+    def update(self) -> Status:
+        if self._outcome is not None:
+            return self._outcome
+        if self._future is None or self._steps is None:
+            self.fail(f"{self.name}: no job was started (was setup() called?)")
+            return Status.FAILURE
+        if not self._future.done():
+            return Status.RUNNING
+        future, steps = self._future, self._steps
+        self._future = None
+        try:
+            result = future.result()
         except Exception as exc:  # the backend's error becomes this leaf's failure, with its reason
             logger.error("%s failed: %s", self.name, exc)
             logger.debug("%s: traceback", self.name, exc_info=exc)
+            self._steps = None
+            steps.close()
             self.fail(f"{self.name}: {type(exc).__name__}: {exc}")
-            return FAILED
-
-    def update(self) -> Status:
-        result = self.poll_job()
-        if result is PENDING:
-            return Status.RUNNING
-        if result is FAILED:
             return Status.FAILURE
-        self.feedback_message = "done"
-        return self.finish(result)
+        self._advance(lambda: steps.send(result))
+        return self._outcome if self._outcome is not None else Status.RUNNING
 
     def fail(self, reason: str) -> None:
         self.feedback_message = reason
         self.blackboard.set(keys.FAILURE_REASON, reason)
 
     def terminate(self, new_status: Status) -> None:
-        if new_status == Status.INVALID and self._future is not None and not self._future.done():
-            self._future.cancel()
+        steps, future = self._steps, self._future
+        self._steps, self._future = None, None
+        if steps is None:
+            return
+        if future is not None and not future.done():
+            future.cancel()
             if self._worker is not None:
                 self._worker.backend.stop()
-        self._future = None
+            future.add_done_callback(lambda _: steps.close())
+        else:
+            steps.close()

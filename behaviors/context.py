@@ -1,4 +1,8 @@
-"""What the learning leaves share: crops, dataset, model slot and the training supervisor."""
+"""What the learning leaves share for one component: crops, dataset, servoing state, model, trainer.
+
+The context is the one source of truth of the component's servoing: whether it is on is derived
+from the persisted state and the loaded model together, and every change goes through a method
+here (the runner records `status()` in the snapshots whenever it changes)."""
 
 from __future__ import annotations
 
@@ -8,15 +12,15 @@ from typing import Any
 
 import numpy as np
 
-from cell.backend import CellBackend, PixelWindow
-from cell.cell_config import CameraConfig
-from cell.crops import CropGeometry, cut_crop
-from cell.dataset import CropParameters, Dataset
-from cell.recipe import Recipe
-from cell.servo_state import ServoState
-from cell.training import TrainingSupervisor
-from cell.workspace import EventLog
-from models.inference import ServoModel
+from core.backend import CellBackend, PixelWindow
+from core.cell_config import CameraConfig
+from core.crops import CropGeometry, cut_crop
+from core.dataset import CropParameters, Dataset
+from core.predictor import ModelLoader, Predictor
+from core.recipe import Recipe
+from core.servo_state import GateDecision, ServoState, disable_for_drift
+from core.training import Trainer
+from core.workspace import EventLog
 
 
 @dataclass
@@ -30,16 +34,56 @@ class ServoContext:
     component_dir: Path
     dataset: Dataset
     state: ServoState
-    supervisor: TrainingSupervisor
+    trainer: Trainer
+    load_model: ModelLoader
     sample_rng: np.random.Generator
     events: EventLog | None = None
-    model: ServoModel | None = None
+    predictor: Predictor | None = None
     collection_enabled: bool = True
     notes: list[str] = field(default_factory=list)
 
     @property
     def crop_parameters(self) -> CropParameters:
-        return CropParameters(self.recipe.servo.crop_size_px, self.recipe.servo.crop_span_mm)
+        return CropParameters.of(self.recipe)
+
+    @property
+    def servoing(self) -> bool:
+        return self.state.enabled and self.predictor is not None
+
+    @property
+    def collected(self) -> int:
+        return len(self.dataset.insertion_ids()) if self.collection_enabled else 0
+
+    @property
+    def required(self) -> int:
+        return self.state.required_insertions if self.collection_enabled else 0
+
+    @property
+    def needs_data(self) -> bool:
+        return self.collected < self.required
+
+    def status(self) -> dict[str, Any]:
+        """The component's learning state, as the snapshots record it."""
+        return {
+            "servoing": self.servoing,
+            "model": self.state.model,
+            "val_rmse_mm": self.state.val_rmse_mm,
+            "insertions": self.collected,
+            "required": self.required,
+            "training": self.trainer.running,
+            "relearning_from": self.state.validation_from,
+        }
+
+    def apply(self, decision: GateDecision) -> None:
+        """A finished training's verdict (from `core.servo_state.judge_training`)."""
+        if decision.outcome == "enabled":
+            self.predictor = decision.predictor
+
+    def disable_for_drift(self, verdict: dict[str, Any]) -> None:
+        """Servoing off, more data and a model validated on it (the state is saved)."""
+        disable_for_drift(self.state, len(self.dataset.insertion_ids()), self.recipe.monitor.recollect_insertions, verdict)
+        self.predictor = None
+        self.state.save(self.component_dir)
 
     def capture_crops(self, backend: CellBackend) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Expose all cameras once, cut each camera's canonical crop (runs on the backend thread)."""

@@ -10,7 +10,7 @@ from py_trees.common import Access, Status
 
 from behaviors import keys
 from behaviors.base import BackendAction
-from cell.backend import CellBackend, Frame, PixelWindow
+from core.backend import CellBackend, Frame, PixelWindow
 
 
 class RecordFrames(BackendAction):

@@ -1,4 +1,6 @@
-"""Blackboard keys shared by the leaves and the cycle runner (one place, explicit names)."""
+"""Blackboard keys of one cell cycle, shared by the leaves and the cycle runner (one place, explicit names).
+
+A component's servoing state is not on the blackboard: it lives in its `ServoContext` alone."""
 
 from __future__ import annotations
 
@@ -14,6 +16,12 @@ ATTEMPTS = f"{CYCLE}/attempts"
 GRASP_ATTEMPTS = f"{CYCLE}/grasp_attempts"
 FAILURE_REASON = f"{CYCLE}/failure_reason"
 FRAMES_SAVED = f"{CYCLE}/frames_saved"
+LABEL_ORIGIN = f"{CYCLE}/label_origin"  # TCP position (m, hover height) the collected labels refer to
+COLLECTED = f"{CYCLE}/collected_insertion"
+SERVO_ITERATIONS = f"{CYCLE}/servo_iterations"
+SERVO_REFUSED = f"{CYCLE}/servo_refused"
+MONITOR_VERDICT = f"{CYCLE}/monitor_verdict"  # the drift monitor's figures after this cycle's insertion
+LEARNING_FAILURE = f"{CYCLE}/learning_failure"  # why learning failed after a successful insertion
 
 CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
     APPROACH_OFFSET: None,
@@ -27,30 +35,10 @@ CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
     GRASP_ATTEMPTS: 0,
     FAILURE_REASON: None,
     FRAMES_SAVED: None,
+    LABEL_ORIGIN: None,
+    COLLECTED: None,
+    SERVO_ITERATIONS: None,
+    SERVO_REFUSED: None,
+    MONITOR_VERDICT: None,
+    LEARNING_FAILURE: None,
 }
-
-
-def servo_enabled_key(component: str) -> str:
-    return f"/servo/{component}/enabled"
-
-LABEL_ORIGIN = f"{CYCLE}/label_origin"  # TCP position (m, hover height) the collected labels refer to
-COLLECTED = f"{CYCLE}/collected_insertion"
-SERVO_ITERATIONS = f"{CYCLE}/servo_iterations"
-SERVO_REFUSED = f"{CYCLE}/servo_refused"
-MONITOR_VERDICT = f"{CYCLE}/monitor_verdict"  # the drift monitor's figures after this cycle's insertion
-
-CYCLE_KEYS_WITH_DEFAULTS.update(
-    {LABEL_ORIGIN: None, COLLECTED: None, SERVO_ITERATIONS: None, SERVO_REFUSED: None, MONITOR_VERDICT: None}
-)
-
-
-def data_count_key(component: str) -> str:
-    return f"/data/{component}/insertions"
-
-
-def data_required_key(component: str) -> str:
-    return f"/data/{component}/required"
-
-
-def training_status_key(component: str) -> str:
-    return f"/servo/{component}/training"

@@ -10,15 +10,15 @@ from py_trees.common import Access, Status
 
 from behaviors import keys
 from behaviors.context import ServoContext, context_from
-from cell.drift import Observation, judge
-from cell.geometry import MM, project_inplane
-from cell.plan import CyclePlan
-from cell.servo_state import disable_for_drift
+from core.drift import Observation, judge
+from core.geometry import MM, project_inplane
+from core.plan import CyclePlan
 
 
 class MonitorServo(py_trees.behaviour.Behaviour):
-    """Always SUCCESS (never blocks): records how far the servoed position was from where the spiral
-    inserted and, on drift, turns servoing off and asks for new data (DESIGN: continuous learning)."""
+    """Never blocks: records how far the servoed position was from where the spiral inserted and, on
+    drift, turns servoing off and asks for new data (README: drift monitoring). SUCCESS unless its
+    state cannot be saved (FAILURE with the reason: a learning failure, not an insertion failure)."""
 
     def __init__(self, name: str, plan: CyclePlan) -> None:
         super().__init__(name)
@@ -28,20 +28,16 @@ class MonitorServo(py_trees.behaviour.Behaviour):
         for key in (keys.SEARCH_START, keys.INSERTED_AT, keys.ATTEMPTS, keys.SERVO_ITERATIONS):
             self.blackboard.register_key(key, access=Access.READ)
         self.blackboard.register_key(keys.MONITOR_VERDICT, access=Access.WRITE)
+        self.blackboard.register_key(keys.FAILURE_REASON, access=Access.WRITE)
 
     def setup(self, **kwargs: Any) -> None:
         self._context = context_from(self.name, kwargs)
-        name = self._context.recipe.name
-        self._enabled_key, self._required_key = keys.servo_enabled_key(name), keys.data_required_key(name)
-        self.blackboard.register_key(self._enabled_key, access=Access.WRITE)
-        self.blackboard.register_key(self._required_key, access=Access.WRITE)
 
     def update(self) -> Status:
+        assert self._context is not None, f"{self.name}: setup() was not called"
         context = self._context
-        if context is None:
-            return Status.FAILURE
         iterations = self.blackboard.get(keys.SERVO_ITERATIONS)
-        if not iterations or not context.state.enabled:
+        if not iterations or not context.servoing:
             self.feedback_message = "no servoing this cycle"
             return Status.SUCCESS
         start, inserted = self.blackboard.get(keys.SEARCH_START), self.blackboard.get(keys.INSERTED_AT)
@@ -56,13 +52,16 @@ class MonitorServo(py_trees.behaviour.Behaviour):
         state.monitor_verdict = figures
         self.blackboard.set(keys.MONITOR_VERDICT, figures)
         self.feedback_message = verdict.reason
-        if verdict.drift:
-            count = len(context.dataset.insertion_ids())
-            disable_for_drift(state, count, recipe.monitor.recollect_insertions, figures)
-            context.model = None
-            self.blackboard.set(self._enabled_key, False)
-            self.blackboard.set(self._required_key, state.required_insertions)
-            context.event("drift_detected", insertions=count, required=state.required_insertions, **figures)
-            self.feedback_message = f"{verdict.reason}: servoing off, collecting {recipe.monitor.recollect_insertions} more"
-        state.save(context.component_dir)
+        try:
+            if verdict.drift:
+                context.disable_for_drift(figures)
+                context.event("drift_detected", insertions=context.collected, required=state.required_insertions, **figures)
+                self.feedback_message = f"{verdict.reason}: servoing off, collecting {recipe.monitor.recollect_insertions} more"
+            else:
+                state.save(context.component_dir)
+        except OSError as exc:
+            reason = f"{self.name}: could not save the servo state: {exc}"
+            self.feedback_message = reason
+            self.blackboard.set(keys.FAILURE_REASON, reason)
+            return Status.FAILURE
         return Status.SUCCESS

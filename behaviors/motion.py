@@ -10,9 +10,9 @@ from py_trees.common import Access, Status
 
 from behaviors import keys
 from behaviors.base import BackendAction
-from cell.backend import CellBackend
-from cell.geometry import Pose
-from cell.plan import CyclePlan
+from core.backend import CellBackend, InsertionAttempt
+from core.geometry import Pose
+from core.plan import CyclePlan
 
 PoseFn = Callable[[CellBackend], Pose]
 
@@ -112,4 +112,27 @@ class CloseGripper(BackendAction):
             self.fail(f"grasp failed: the gripper closed on nothing (attempt {attempt})")
             return Status.FAILURE
         self.feedback_message = f"holding the part (attempt {attempt})"
+        return Status.SUCCESS
+
+
+class ReinsertPart(BackendAction):
+    """After a learning step failed with the part out of its hole: put it back where the spiral
+    inserted it (one guarded attempt there); FAILURE when it does not go in."""
+
+    def __init__(self, name: str, plan: CyclePlan) -> None:
+        super().__init__(name)
+        self._plan = plan
+        self.running_message = "re-inserting the part"
+        self.blackboard.register_key(keys.INSERTED_AT, access=Access.READ)
+
+    def job(self) -> Callable[[CellBackend], Any]:
+        point = Pose(np.asarray(self.blackboard.get(keys.INSERTED_AT), dtype=float), self._plan.hover.rotation)
+        plan = self._plan
+        return lambda backend: plan.attempt_at(backend, point)
+
+    def finish(self, result: InsertionAttempt) -> Status:
+        if not result.inserted:
+            self.fail(f"{self.name}: the part did not go back into its hole after the learning step failed")
+            return Status.FAILURE
+        self.feedback_message = "part back in its hole"
         return Status.SUCCESS

@@ -10,12 +10,12 @@ import numpy as np
 from py_trees.common import Access, Status
 
 from behaviors import keys
-from behaviors.base import FAILED, PENDING, BackendAction
+from behaviors.base import BackendAction, Job, Steps
 from behaviors.context import ServoContext, context_from
-from cell.backend import CellBackend
-from cell.geometry import MM, Pose
-from cell.plan import CyclePlan
-from cell.servo_geometry import denormalize, solve_inplane_error
+from core.backend import CellBackend
+from core.geometry import MM, Pose
+from core.plan import CyclePlan
+from core.servo_geometry import denormalize, solve_inplane_error
 
 
 class VisualServo(BackendAction):
@@ -29,11 +29,6 @@ class VisualServo(BackendAction):
         self._n_iters = n_iters
         self._max_correction_m = max_correction_mm * MM
         self._context: ServoContext | None = None
-        self._iteration = 0
-        self._phase = "predict"
-        self._records: list[dict[str, Any]] = []
-        self._tcp: Pose | None = None
-        self._start: Pose | None = None
         self.blackboard.register_key(keys.SEARCH_START, access=Access.WRITE)
         self.blackboard.register_key(keys.SERVO_ITERATIONS, access=Access.WRITE)
         self.blackboard.register_key(keys.SERVO_REFUSED, access=Access.WRITE)
@@ -42,12 +37,13 @@ class VisualServo(BackendAction):
         super().setup(**kwargs)
         self._context = context_from(self.name, kwargs)
 
-    def _predict_job(self) -> Callable[[CellBackend], Any]:
+    def _predict_job(self) -> Job:
         context = self._context
         assert context is not None
+        predictor = context.predictor
 
         def predict(backend: CellBackend) -> tuple[Pose, np.ndarray, dict[str, float], float, float]:
-            if context.model is None:
+            if predictor is None:
                 raise RuntimeError("servoing is enabled but no model is loaded")
             tcp = backend.tcp_pose()
             capture_started = backend.now()
@@ -55,7 +51,7 @@ class VisualServo(BackendAction):
             capture_s = backend.now() - capture_started
             started = time.perf_counter()
             names = list(crops)
-            y = context.model.predict([crops[name] for name in names])
+            y = predictor.predict([crops[name] for name in names])
             q = [
                 float(denormalize(float(y_j), context.crops[name].focal_px, context.crops[name].size_px, context.crops[name].depth_m))
                 for name, y_j in zip(names, y, strict=True)
@@ -67,38 +63,29 @@ class VisualServo(BackendAction):
 
         return predict
 
-    def initialise(self) -> None:
-        self._iteration, self._phase, self._records = 0, "predict", []
-        self._start = None
+    def steps(self) -> Steps:
         self.blackboard.set(keys.SERVO_REFUSED, False)
-        self.feedback_message = "iteration 1: capturing"
-        self._future = self._worker.submit(self._predict_job()) if self._worker is not None else None
-
-    def update(self) -> Status:
-        result = self.poll_job()  # a backend or model error fails the leaf: spiral search takes over
-        if result is PENDING:
-            return Status.RUNNING
-        if result is FAILED:
-            return Status.FAILURE
-        if self._phase == "predict":
-            tcp, correction, q_mm, capture_s, compute_s = result
-            self._tcp = tcp
+        records: list[dict[str, Any]] = []
+        start: Pose | None = None
+        target: Pose | None = None
+        for iteration in range(1, self._n_iters + 1):
+            self.feedback_message = f"iteration {iteration}: capturing"
+            tcp, correction, q_mm, capture_s, compute_s = yield self._predict_job()
             magnitude = float(np.linalg.norm(correction))
-            record = {
-                "iteration": self._iteration + 1,
+            record: dict[str, Any] = {
+                "iteration": iteration,
                 "q_mm": {k: round(v, 5) for k, v in q_mm.items()},
                 "correction_mm": [round(float(v) / MM, 5) for v in correction],
                 "correction_norm_mm": round(magnitude / MM, 5),
                 "capture_s": round(capture_s, 5),
                 "inference_s": round(compute_s, 5),
             }
-            if self._start is None:
-                self._start = tcp
-            total = float(np.linalg.norm(tcp.position + correction - self._start.position))
+            start = tcp if start is None else start
+            total = float(np.linalg.norm(tcp.position + correction - start.position))
             if magnitude > self._max_correction_m or total > self._max_correction_m:
                 record["refused"] = True
-                self._records.append(record)
-                self.blackboard.set(keys.SERVO_ITERATIONS, list(self._records))
+                records.append(record)
+                self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
                 self.blackboard.set(keys.SERVO_REFUSED, True)
                 self.blackboard.set(keys.SEARCH_START, tcp)
                 self.fail(
@@ -108,26 +95,16 @@ class VisualServo(BackendAction):
                 return Status.FAILURE
             target = tcp.with_position(tcp.position + correction)
             record["tcp_after_mm"] = [round(float(v) / MM, 5) for v in target.position]
-            self._records.append(record)
-            self.blackboard.set(keys.SERVO_ITERATIONS, list(self._records))
-            self._phase = "move"
-            self._future = self._worker.submit(_timed_move(target))  # type: ignore[union-attr]
-            self._tcp = target
-            self.feedback_message = f"iteration {self._iteration + 1}: moving {magnitude / MM:.3f} mm"
-            return Status.RUNNING
-        self._records[-1]["move_s"] = round(float(result), 5)
-        self.blackboard.set(keys.SERVO_ITERATIONS, list(self._records))
-        self._iteration += 1
-        if self._iteration >= self._n_iters:
-            assert self._tcp is not None
-            self.blackboard.set(keys.SEARCH_START, self._tcp)
-            last = self._records[-1]["correction_norm_mm"]
-            self.feedback_message = f"{self._n_iters} iterations, last correction {last:.4f} mm"
-            return Status.SUCCESS
-        self._phase = "predict"
-        self._future = self._worker.submit(self._predict_job())  # type: ignore[union-attr]
-        self.feedback_message = f"iteration {self._iteration + 1}: capturing"
-        return Status.RUNNING
+            records.append(record)
+            self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
+            self.feedback_message = f"iteration {iteration}: moving {magnitude / MM:.3f} mm"
+            move_s = yield _timed_move(target)
+            record["move_s"] = round(float(move_s), 5)
+            self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
+        assert target is not None
+        self.blackboard.set(keys.SEARCH_START, target)
+        self.feedback_message = f"{self._n_iters} iterations, last correction {records[-1]['correction_norm_mm']:.4f} mm"
+        return Status.SUCCESS
 
 
 def _timed_move(target: Pose) -> Callable[[CellBackend], float]:

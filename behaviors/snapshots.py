@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -13,7 +13,7 @@ import py_trees
 from py_trees.behaviour import Behaviour
 from py_trees.common import Status
 
-from cell.geometry import Pose
+from core.geometry import Pose
 
 SNAPSHOT_FILE = "snapshots.jsonl"
 _RECORDED_ACTIVITIES = {"INITIALISED", "WRITE", "UNSET"}
@@ -71,11 +71,16 @@ _CODE_STATUS = {code: status.value for status, code in _STATUS_CODE.items()}
 
 class SnapshotRecorder:
     """Call `record()` after every tick. On file, the tree's structure is written once and each
-    tick stores one status letter per node plus the feedback of nodes that are not INVALID."""
+    tick stores one status letter per node plus the feedback of nodes that are not INVALID, and
+    `components` (what `watch()` returns: each component's learning state) when it has changed."""
 
-    def __init__(self, root: Behaviour, stream: IO[str] | None = None) -> None:
+    def __init__(
+        self, root: Behaviour, stream: IO[str] | None = None, watch: Callable[[], dict[str, Any]] | None = None
+    ) -> None:
         self._root = root
         self._stream = stream
+        self._watch = watch
+        self._watched: dict[str, Any] | None = None
         self._structure = tree_structure(root)
         py_trees.blackboard.Blackboard.enable_activity_stream(maximum_size=10000)
         if stream is not None:
@@ -117,6 +122,10 @@ class SnapshotRecorder:
             "blackboard": changes,
             **(extra or {}),
         }
+        if self._watch is not None:
+            watched = json_value(self._watch())
+            if watched != self._watched:
+                compact["components"] = self._watched = watched
         if self._stream is not None:
             self._stream.write(json.dumps(compact) + "\n")
             self._stream.flush()
@@ -185,6 +194,8 @@ def render_snapshot(snapshot: dict[str, Any]) -> str:
         if node["feedback"]:
             line += f" -- {node['feedback']}"
         lines.append(line)
+    if "components" in snapshot:
+        lines.append(f"components changed: {json.dumps(snapshot['components'])}")
     if "truth" in snapshot:
         lines.append(f"simulator truth: {json.dumps(snapshot['truth'])}")
     if snapshot["blackboard"]:

@@ -11,15 +11,15 @@ from py_trees.composites import Parallel, Selector, Sequence
 
 from behaviors.collect import CollectData, NeedsData, RefineCenter
 from behaviors.frames import RecordFrames
-from behaviors.gates import ReportRejected, ServoEnabled
+from behaviors.gates import NoteLearningFailure, ReportRejected, ServoEnabled
 from behaviors.monitor import MonitorServo
-from behaviors.motion import CloseGripper, MoveAboveHole, MoveTo, OpenGripper, fixed, retreat_along
+from behaviors.motion import CloseGripper, MoveAboveHole, MoveTo, OpenGripper, ReinsertPart, fixed, retreat_along
 from behaviors.servo import VisualServo
 from behaviors.spiral_search import SpiralSearch
 from behaviors.training_gate import TrainingGate
-from cell.backend import PixelWindow
-from cell.plan import CyclePlan
-from cell.recipe import Recipe
+from core.backend import PixelWindow
+from core.plan import CyclePlan
+from core.recipe import Recipe
 
 
 def grasp_from_feeder(recipe: Recipe, plan: CyclePlan) -> Behaviour:
@@ -38,7 +38,7 @@ def grasp_from_feeder(recipe: Recipe, plan: CyclePlan) -> Behaviour:
 
 
 def servo_branch(recipe: Recipe, plan: CyclePlan, learning: bool) -> Behaviour:
-    children: list[Behaviour] = [ServoEnabled("ServoEnabled", recipe.name)]
+    children: list[Behaviour] = [ServoEnabled("ServoEnabled")]
     if learning:
         children.append(VisualServo("VisualServo", plan, recipe.servo.n_iters, recipe.servo.max_correction_mm))
     gated = Sequence("VisualServo?", memory=True, children=children)
@@ -46,7 +46,7 @@ def servo_branch(recipe: Recipe, plan: CyclePlan, learning: bool) -> Behaviour:
 
 
 def collect_branch(recipe: Recipe, plan: CyclePlan) -> Behaviour:
-    enough = py_trees.decorators.Inverter("HaveEnoughData", NeedsData("NeedsData", recipe.name))
+    enough = py_trees.decorators.Inverter("HaveEnoughData", NeedsData("NeedsData"))
     collection = recipe.collection
     collect = Sequence(
         "CollectData",
@@ -59,9 +59,24 @@ def collect_branch(recipe: Recipe, plan: CyclePlan) -> Behaviour:
     return Selector("Collect", memory=True, children=[enough, collect])
 
 
-def reject_part(plan: CyclePlan, safe_height_m: float) -> Behaviour:
+def learn_branch(recipe: Recipe, plan: CyclePlan, safe_height_m: float) -> Behaviour:
+    """After a successful insertion: monitor the servoing and collect data. A failure here never
+    undoes the insertion: the part goes back into its hole (or, if it will not, to the reject bin)."""
+    learning = Sequence("Learning", memory=True, children=[MonitorServo("MonitorServo", plan), collect_branch(recipe, plan)])
+    keep = Sequence(
+        "KeepInserted",
+        memory=True,
+        children=[
+            NoteLearningFailure("NoteLearningFailure"),
+            Selector("PartBackInHole", memory=True, children=[ReinsertPart("ReinsertPart", plan), reject_part(plan, safe_height_m, "RejectAfterLearning")]),
+        ],
+    )
+    return Selector("Learn", memory=True, children=[learning, keep])
+
+
+def reject_part(plan: CyclePlan, safe_height_m: float, name: str = "RejectPart") -> Behaviour:
     return Sequence(
-        "RejectPart",
+        name,
         memory=True,
         children=[
             MoveTo("RetractFromBoard", retreat_along(plan, safe_height_m)),
@@ -81,10 +96,11 @@ def build_cycle_tree(
     frame_windows: Mapping[str, PixelWindow] | None = None,
     frames_directory: Callable[[], Path] | None = None,
 ) -> Behaviour:
-    """One cell cycle: grasp, approach, (servo), spiral search, (collect), release; reject on failure.
+    """One cell cycle: grasp, approach, (servo), spiral search, (learn), release; reject on failure.
 
-    With `learning`, leaves need setup(servo=...) and, with `collect` too, the cycle collects data
-    while the component needs it and the training gate runs beside the cycle."""
+    With `learning`, leaves need setup(servo=...) and, with `collect` too, the cycle monitors the
+    servoing and collects data while the component needs it after each insertion, and the training
+    gate runs beside the cycle."""
     insert_children: list[Behaviour] = [
         MoveAboveHole("MoveAboveHole", plan),
         servo_branch(recipe, plan, learning),
@@ -93,8 +109,6 @@ def build_cycle_tree(
     if frame_windows is not None and frames_directory is not None:
         frames = RecordFrames("RecordFrames", frame_windows, frames_directory)
         insert_children.append(py_trees.decorators.FailureIsSuccess("FramesOptional", frames))
-    if learning and collect:
-        insert_children += [MonitorServo("MonitorServo", plan), collect_branch(recipe, plan)]
     insert = Selector(
         "Insert",
         memory=True,
@@ -105,11 +119,14 @@ def build_cycle_tree(
         memory=True,
         children=[OpenGripper("ReleasePart"), MoveTo("Retract", retreat_along(plan, safe_height_m))],
     )
-    cycle = Sequence(f"Cycle[{recipe.name}]", memory=True, children=[grasp_from_feeder(recipe, plan), insert, release])
+    steps = [grasp_from_feeder(recipe, plan), insert]
+    if learning and collect:
+        steps.append(learn_branch(recipe, plan, safe_height_m))
+    cycle = Sequence(f"Cycle[{recipe.name}]", memory=True, children=[*steps, release])
     if not (learning and collect):
         return cycle
     return Parallel(
         f"Cell[{recipe.name}]",
         policy=py_trees.common.ParallelPolicy.SuccessOnSelected([cycle]),
-        children=[cycle, TrainingGate("TrainingGate", recipe.name)],
+        children=[cycle, TrainingGate("TrainingGate")],
     )

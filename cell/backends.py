@@ -3,25 +3,19 @@
 from __future__ import annotations
 
 import importlib
-from collections.abc import Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import pydantic
 
-from cell.backend import CellBackend
-from cell.cell_config import CellConfig
-from cell.config_loading import validation_error_to_config_error
-from cell.errors import ConfigError
-from cell.recipe import Recipe
-
-
-class BackendFactory(Protocol):
-    def __call__(
-        self, cell: CellConfig, settings: Any, recipes: Sequence[Recipe], rng: np.random.Generator
-    ) -> CellBackend: ...
+from core.backend import BackendFactory, BackendRequest, CellBackend
+from core.cell_config import CellConfig
+from core.config_loading import validation_error_to_config_error
+from core.errors import ConfigError
+from core.recipe import Recipe
 
 
 @dataclass(frozen=True)
@@ -61,7 +55,10 @@ def backend_settings(cell: CellConfig, cell_path: Path) -> pydantic.BaseModel:
 
 
 def create_backend(
-    cell: CellConfig, settings: pydantic.BaseModel, recipes: Sequence[Recipe], rng: np.random.Generator
+    cell: CellConfig, cell_path: Path, recipes: Mapping[Path, Recipe], rng: np.random.Generator,
+    world_changes: tuple[str, ...] = (),
 ) -> CellBackend:
+    """Validate the backend's section and build it with its own factory."""
+    settings = backend_settings(cell, cell_path)
     factory: BackendFactory = _resolve(REGISTRY[cell.backend_type].factory)
-    return factory(cell, settings, recipes, rng)
+    return factory(BackendRequest(cell, cell_path, settings, dict(recipes), rng, world_changes))

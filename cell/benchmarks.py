@@ -8,16 +8,15 @@ from typing import Any
 
 import numpy as np
 
-from cell.backend_worker import BackendWorker
-from cell.backends import backend_settings, create_backend
-from cell.cell_config import CellConfig
-from cell.crops import cut_crop, servo_views
-from cell.dataset import CropParameters
-from cell.plan import plan_for
-from cell.recipe import Recipe
-from cell.runner import board_recipes
-from cell.servo_geometry import denormalize, solve_inplane_error
-from models.inference import ServoModel
+from cell.backends import create_backend
+from core.backend_worker import BackendWorker
+from core.cell_config import CellConfig
+from core.crops import cut_crop, servo_views
+from core.plan import plan_for
+from core.predictor import Predictor
+from core.recipe import Recipe
+from core.servo_geometry import denormalize, solve_inplane_error
+from models.inference import load_for_recipe
 
 
 def _stats(samples: list[float]) -> dict[str, float]:
@@ -32,12 +31,11 @@ def _hold_part_above_hole(backend: Any, plan: Any) -> None:
     backend.move_linear(plan.hover)
 
 
-def servo_latency(recipe: Recipe, recipe_path: Path, cell: CellConfig, cell_path: Path, model: ServoModel | None,
+def servo_latency(recipe: Recipe, recipe_path: Path, cell: CellConfig, cell_path: Path, model: Predictor | None,
                   iterations: int = 50) -> dict[str, Any]:
     """Wall time of one servo iteration's parts: render both cameras (sim), cut both crops, one
     batched forward pass over both crops, least squares. Robot motion is not included."""
-    settings = backend_settings(cell, cell_path)
-    backend = create_backend(cell, settings, board_recipes(settings, recipe, recipe_path), np.random.default_rng(0))
+    backend = create_backend(cell, cell_path, {recipe_path: recipe}, np.random.default_rng(0))
     plan = plan_for(recipe, cell)
     views = servo_views(cell, recipe, plan)
     cameras, crops, windows = views.cameras, views.crops, views.windows
@@ -46,14 +44,15 @@ def servo_latency(recipe: Recipe, recipe_path: Path, cell: CellConfig, cell_path
 
         import torch
 
+        from core.dataset import CropParameters
         from models.regressor import Y_SCALE, build_regressor
 
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "untrained.pt"
-            metadata = {"architecture": recipe.training.architecture, "y_scale": Y_SCALE,
-                        "crop": {"size_px": recipe.servo.crop_size_px, "span_mm": recipe.servo.crop_span_mm}}
+            metadata = {"architecture": recipe.training.architecture, "y_scale": Y_SCALE, "recipe_hash": recipe.appearance_hash(),
+                        "crop": CropParameters.of(recipe).as_dict()}
             torch.save({"metadata": metadata, "state_dict": build_regressor(recipe.training.architecture).state_dict()}, path)
-            model = ServoModel.load(path, CropParameters(recipe.servo.crop_size_px, recipe.servo.crop_span_mm))
+            model = load_for_recipe(path, recipe)
     worker = BackendWorker(backend)
     worker.start()
     try:

@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.logging import RichHandler
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from cell.errors import CellError
+from core.errors import CellError
 
 DEFAULT_CELL = Path("configs/cells/sim.yaml")
 DEFAULT_WORKSPACE = Path("workspace")
@@ -63,17 +63,17 @@ def run(
 ) -> None:
     """Run N cell cycles of one component and write RUN_DIR/summary.json."""
     _configure_logging(verbose)
-    from cell.cell_config import load_cell_config
-    from cell.recipe import load_recipe
     from cell.runner import CycleRunner, RunInterrupted, RunOptions
-    from cell.workspace import Workspace
+    from core.cell_config import load_cell_config
+    from core.recipe import load_recipe
+    from core.workspace import Workspace
 
     try:
         loaded_recipe = load_recipe(recipe)
         loaded_cell = load_cell_config(cell)
         options = RunOptions(
             insertions, seed, initial_error_mm, record_snapshots=snapshots, record_frames=frames, learning=learning,
-            shifts=tuple(shift or ()),
+            world_changes=tuple(shift or ()),
         )
         progress = Progress(
             TextColumn(f"[bold]{loaded_recipe.name}[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -114,16 +114,14 @@ def check(
     recipes: Annotated[list[Path], typer.Argument(help="recipes to validate", show_default=False)],
     cell: CellOpt = DEFAULT_CELL,
 ) -> None:
-    """Validate recipes and the cell config; print each component's insertion tolerance."""
+    """Validate recipes and the cell config (with its backend's own section); print each component's insertion tolerance."""
     from cell.backends import backend_settings
-    from cell.cell_config import load_cell_config
-    from cell.recipe import check_board_layout, load_recipe
+    from core.cell_config import load_cell_config
+    from core.recipe import load_recipe
 
     try:
         loaded_cell = load_cell_config(cell)
-        settings = backend_settings(loaded_cell, cell)
-        on_board = {Path(path): load_recipe(Path(path)) for path in getattr(settings, "board_recipes", [])}
-        check_board_layout(on_board)
+        backend_settings(loaded_cell, cell)
         out.print(f"{cell}: ok ({loaded_cell.backend_type} backend, {len(loaded_cell.cameras)} cameras)", highlight=False)
         for path in recipes:
             recipe = load_recipe(path)
@@ -140,10 +138,10 @@ def check(
 def tree(recipe: RecipeArg, cell: CellOpt = DEFAULT_CELL) -> None:
     """Print the cell-cycle tree of a component (no robot needed)."""
     from behaviors.tree import build_cycle_tree
-    from cell.cell_config import load_cell_config
-    from cell.geometry import MM
-    from cell.plan import plan_for
-    from cell.recipe import load_recipe
+    from core.cell_config import load_cell_config
+    from core.geometry import MM
+    from core.plan import plan_for
+    from core.recipe import load_recipe
 
     try:
         loaded_recipe, loaded_cell = load_recipe(recipe), load_cell_config(cell)
@@ -199,14 +197,14 @@ def train(
 ) -> None:
     """Train the servoing model from the collected data (no robot) and apply the servo gate."""
     _configure_logging(verbose)
-    from behaviors.training_gate import train_config_for
-    from cell.dataset import Dataset, DatasetError
     from cell.model_report import evaluate_checkpoint
-    from cell.recipe import load_recipe
-    from cell.servo_state import ServoState, apply_training_result
-    from cell.workspace import Workspace
-    from models.regressor import ModelError
-    from models.train import CHECKPOINT
+    from core.dataset import Dataset, DatasetError
+    from core.errors import ModelError
+    from core.recipe import load_recipe
+    from core.servo_state import ServoState, judge_training
+    from core.training import CHECKPOINT, TrainingOutcome, train_config_for
+    from core.workspace import Workspace
+    from models.inference import load_for_recipe
     from models.train import train as run_training
 
     try:
@@ -214,7 +212,8 @@ def train(
         component_dir = Workspace(workspace).component_dir(loaded.name)
         dataset = Dataset(component_dir / "dataset")
         insertions = len(dataset.insertion_ids())
-        config = train_config_for(loaded, ServoState.load(component_dir, loaded.collection.insertions).validation_from)
+        state = ServoState.load(component_dir, loaded.collection.insertions)
+        config = train_config_for(loaded, state.validation_from)
         if max_minutes is not None:
             config = config.model_copy(update={"max_minutes": max_minutes})
         model_dir = component_dir / "models" / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"
@@ -229,18 +228,17 @@ def train(
             out.file.flush()
 
         metadata = run_training(dataset.root, model_dir, config, report)
-        state = ServoState.load(component_dir, loaded.collection.insertions)
-        decision = apply_training_result(
-            state, component_dir, insertions, float(metadata["val_rmse_mm"]), loaded.training.rmse_threshold_mm,
-            loaded.collection.more_insertions, model_dir / CHECKPOINT,
-        )
-        state.save(component_dir)
-        verdict = "servoing enabled" if decision == "enabled" else f"needs more data (up to {state.required_insertions} insertions)"
+        outcome = TrainingOutcome(True, model_dir, metadata, f"validation RMSE {metadata['val_rmse_mm']:.4f} mm")
+        decision = judge_training(state, component_dir, loaded, insertions, outcome, load_for_recipe)
+        verdict = {
+            "enabled": "servoing enabled",
+            "more_data": f"needs more data (up to {state.required_insertions} insertions)",
+        }.get(decision.outcome, f"refused: {decision.message}")
         out.print(
             f"{loaded.name}: validation RMSE {metadata['val_rmse_mm']:.4f} mm (threshold {loaded.training.rmse_threshold_mm} mm): {verdict}",
             highlight=False,
         )
-        report_data = evaluate_checkpoint(component_dir, model_dir / CHECKPOINT, dataset_crop(loaded))
+        report_data = evaluate_checkpoint(component_dir, model_dir / CHECKPOINT, loaded)
         if report_data["rmse_vs_truth_mm"] is not None:
             out.print(
                 f"{loaded.name}: held-out RMSE of q against the simulator's truth {report_data['rmse_vs_truth_mm']:.4f} mm "
@@ -279,12 +277,12 @@ def model_report(
     checkpoint: Annotated[Path | None, typer.Option(help="a model.pt (default: the one in use)")] = None,
 ) -> None:
     """Accuracy of a model on its held-out insertions (against labels, and the sim's truth)."""
-    from cell.dataset import DatasetError
     from cell.model_report import evaluate_checkpoint
-    from cell.recipe import load_recipe
-    from cell.servo_state import ServoState
-    from cell.workspace import Workspace
-    from models.regressor import ModelError
+    from core.dataset import DatasetError
+    from core.errors import ModelError
+    from core.recipe import load_recipe
+    from core.servo_state import ServoState
+    from core.workspace import Workspace
 
     try:
         loaded = load_recipe(recipe)
@@ -295,7 +293,7 @@ def model_report(
                 _fail(f"{component_dir}: no model in use yet; pass --checkpoint")
                 return
             checkpoint = component_dir / state.model
-        out.print(json.dumps(evaluate_checkpoint(component_dir, checkpoint, dataset_crop(loaded)), indent=2), highlight=False)
+        out.print(json.dumps(evaluate_checkpoint(component_dir, checkpoint, loaded), indent=2), highlight=False)
     except (CellError, DatasetError, ModelError, ValueError) as exc:
         _fail(str(exc))
 
@@ -309,18 +307,18 @@ def benchmark_servo(
 ) -> None:
     """Servo-iteration latency: render, crops, one batched forward pass for all cameras, solve."""
     from cell.benchmarks import servo_latency
-    from cell.cell_config import load_cell_config
-    from cell.recipe import load_recipe
-    from cell.servo_state import ServoState
-    from cell.workspace import Workspace
-    from models.inference import ServoModel
-    from models.regressor import ModelError
+    from core.cell_config import load_cell_config
+    from core.errors import ModelError
+    from core.recipe import load_recipe
+    from core.servo_state import ServoState
+    from core.workspace import Workspace
+    from models.inference import load_for_recipe
 
     try:
         loaded, loaded_cell = load_recipe(recipe), load_cell_config(cell)
         component_dir = Workspace(workspace).component_dir(loaded.name)
         state = ServoState.load(component_dir, loaded.collection.insertions)
-        model = ServoModel.load(component_dir / state.model, dataset_crop(loaded)) if state.model else None
+        model = load_for_recipe(component_dir / state.model, loaded) if state.model else None
         result = servo_latency(loaded, recipe, loaded_cell, cell, model, iterations)
     except (CellError, ModelError, ValueError) as exc:
         _fail(str(exc))
@@ -362,12 +360,12 @@ def evaluate(
     Configures a component through the cell first when it has no servoing model; writes
     OUT/evaluation.json, OUT/evaluation.md (Table I) and OUT/error_vs_time.png (Fig. 7)."""
     _configure_logging(verbose)
-    from cell.cell_config import load_cell_config
     from cell.evaluation import MODES, Component, Evaluation, EvaluationOptions
     from cell.evaluation_report import write_reports
-    from cell.recipe import load_recipe
     from cell.runner import RunInterrupted
-    from cell.workspace import Workspace
+    from core.cell_config import load_cell_config
+    from core.recipe import load_recipe
+    from core.workspace import Workspace
 
     paths = recipes or PAPER_RECIPES
     try:
@@ -406,12 +404,6 @@ def evaluate(
     )
     if not overall["pairs_identical"]:
         console.print(f"[bold red]warning:[/] some trials differ between the modes: see pair_mismatches in {out_dir / 'evaluation.json'}")
-
-
-def dataset_crop(recipe: Any) -> Any:
-    from cell.dataset import CropParameters
-
-    return CropParameters(recipe.servo.crop_size_px, recipe.servo.crop_span_mm)
 
 
 def main() -> None:  # pragma: no cover

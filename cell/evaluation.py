@@ -17,15 +17,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from cell.cell_config import CellConfig
-from cell.errors import CellError
 from cell.evaluation_summary import configuration_report, summarize
-from cell.recipe import Recipe
 from cell.runner import CycleRunner, RunOptions
-from cell.servo_state import ServoState
-from cell.workspace import Workspace, write_json_atomic
-from models.inference import ServoModel
-from models.regressor import ModelError
+from core.cell_config import CellConfig
+from core.errors import CellError, ModelError
+from core.recipe import Recipe
+from core.servo_state import ServoState
+from core.workspace import Workspace, write_json_atomic
+from models.inference import load_for_recipe
 
 logger = logging.getLogger(__name__)
 
@@ -120,12 +119,7 @@ class Evaluation:
         if not state.enabled or state.model is None:
             return False
         try:
-            from cell.dataset import CropParameters
-
-            ServoModel.load(
-                component_dir / state.model, CropParameters(recipe.servo.crop_size_px, recipe.servo.crop_span_mm),
-                recipe.appearance_hash(),
-            )
+            load_for_recipe(component_dir / state.model, recipe)
         except ModelError as exc:
             logger.warning("%s: the model in use cannot serve (%s); configuring again", recipe.name, exc)
             return False

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from cell.runner import aggregate
+from cell.records import aggregate
 
 logger = logging.getLogger(__name__)
 

@@ -9,17 +9,19 @@ from typing import Any
 
 import numpy as np
 
-from cell.dataset import CropParameters, Dataset, DatasetError
+from core.dataset import CropParameters, Dataset, DatasetError
+from core.recipe import Recipe
 from models.data import load_tensors
-from models.inference import ServoModel
+from models.inference import load_for_recipe
 
 
 def _rmse(values: list[float]) -> float | None:
     return float(np.sqrt(np.mean(np.square(values)))) if values else None
 
 
-def evaluate_checkpoint(component_dir: Path, checkpoint: Path, crop: CropParameters) -> dict[str, Any]:
-    model = ServoModel.load(checkpoint, crop)
+def evaluate_checkpoint(component_dir: Path, checkpoint: Path, recipe: Recipe) -> dict[str, Any]:
+    crop = CropParameters.of(recipe)
+    model = load_for_recipe(checkpoint, recipe)
     dataset = Dataset(component_dir / "dataset")
     held_out = [int(i) for i in model.metadata["validation_insertions"]]
     samples = [s for s in dataset.samples(crop) if s.insertion in held_out]

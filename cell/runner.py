@@ -8,7 +8,7 @@ import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import py_trees
@@ -18,21 +18,19 @@ from behaviors import keys
 from behaviors.context import ServoContext
 from behaviors.snapshots import SNAPSHOT_FILE, SnapshotRecorder, render_snapshot
 from behaviors.tree import build_cycle_tree
-from cell.backend import FaultReporting, ReplayableWorld, SimulationTruth
-from cell.backend_worker import BackendWorker
-from cell.backends import backend_settings, create_backend
-from cell.cell_config import CellConfig
-from cell.crops import servo_views
-from cell.dataset import Dataset, DatasetError
-from cell.errors import BackendError, CellError, ConfigError
-from cell.geometry import MM, Pose, project_inplane, sample_disc
-from cell.plan import plan_for
-from cell.recipe import Recipe, check_board_layout, load_recipe
-from cell.servo_state import ServoState
-from cell.training import TrainingSupervisor
-from cell.workspace import EventLog, Workspace, write_json_atomic
-from models.inference import ServoModel
-from models.regressor import ModelError
+from cell.backends import create_backend
+from cell.learning import open_servo_context
+from cell.records import TruthFigures, aggregate, cycle_record
+from core.backend import FaultReporting, ReplayableWorld
+from core.backend_worker import BackendWorker
+from core.cell_config import CellConfig
+from core.crops import servo_views
+from core.errors import BackendError
+from core.geometry import MM, sample_disc
+from core.plan import plan_for
+from core.recipe import Recipe
+from core.truth import ProvidesTruth, TruthRecorder
+from core.workspace import EventLog, Workspace, write_json_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -60,7 +58,7 @@ class RunOptions:
     replay_seeded_cycles: bool = False  # cycle i's world and approach error from (seed, i, component) alone
     first_cycle: int = 0
     until_servo_enabled: bool = False  # stop after the cycle in which servoing switched on
-    shifts: tuple[str, ...] = ()  # simulator only: world changes as KIND@N (sim.config.parse_shift)
+    world_changes: tuple[str, ...] = ()  # a simulated world's scripted changes, KIND@N (`--shift`)
 
 
 @dataclass
@@ -70,68 +68,15 @@ class RunResult:
     failed_snapshots: list[str] = field(default_factory=list)
 
 
-def board_recipes(settings: Any, recipe: Recipe, recipe_path: Path) -> list[Recipe]:
-    """The run's recipe plus every other footprint the (simulated) board carries, checked for
-    pads on top of each other."""
-    others = {Path(path): load_recipe(Path(path)) for path in getattr(settings, "board_recipes", [])}
-    others = {path: other for path, other in others.items() if other.name != recipe.name}
-    check_board_layout({**others, recipe_path: recipe})  # the run's recipe last: it is the one blamed
-    return [recipe, *others.values()]
-
-
-def _mean(values: list[float]) -> float | None:
-    return float(np.mean(values)) if values else None
-
-
-def aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:
-    result = _aggregate(records)
-    servoed = [r for r in records if r.get("servo_used")]
-    if servoed:
-        result["with_servo"] = {
-            **_aggregate(servoed),
-            "mean_residual_after_servo_mm": _mean(
-                [r["residual_after_servo_mm"] for r in servoed if r["residual_after_servo_mm"] is not None]
-            ),
-            "refused": sum(1 for r in servoed if r.get("servo_refused")),
-        }
-        result["without_servo"] = _aggregate([r for r in records if not r.get("servo_used")])
-    return result
-
-
-def _aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:
-    successes = [r for r in records if r["success"]]
-    return {
-        "insertions": len(records),
-        "successes": len(successes),
-        "failures": len(records) - len(successes),
-        "center_hits": sum(1 for r in records if r["center_hit"]),
-        "mean_time_s": _mean([r["time_s"] for r in successes]),
-        "median_time_s": float(np.median([r["time_s"] for r in successes])) if successes else None,
-        "max_time_s": max((r["time_s"] for r in successes), default=None),
-        "mean_attempts": _mean([float(r["attempts"]) for r in successes]),
-        "mean_retrospective_error_mm": _mean([r["retrospective_error_mm"] for r in successes]),
-        "mean_true_initial_error_mm": _mean(
-            [r["true_initial_error_mm"] for r in records if r["true_initial_error_mm"] is not None]
-        ),
-    }
-
-
-def _inplane_mm(vector: np.ndarray, direction: np.ndarray) -> float:
-    return float(np.linalg.norm(project_inplane(vector, direction))) / MM
+OnCycle = Callable[[dict[str, Any], str | None], None]
 
 
 class CycleRunner:
-    """Owns backend, worker, tree, training supervisor and recorders for one `cell run`."""
+    """One `cell run`: N cycles of one component on a backend built from the cell config."""
 
     def __init__(
-        self,
-        recipe: Recipe,
-        recipe_path: Path,
-        cell: CellConfig,
-        cell_path: Path,
-        workspace: Workspace,
-        options: RunOptions,
-        on_cycle: Callable[[dict[str, Any], str | None], None] | None = None,
+        self, recipe: Recipe, recipe_path: Path, cell: CellConfig, cell_path: Path, workspace: Workspace,
+        options: RunOptions, on_cycle: OnCycle | None = None,
     ) -> None:
         self.recipe = recipe
         self.recipe_path = recipe_path
@@ -140,299 +85,219 @@ class CycleRunner:
         self.workspace = workspace
         self.options = options
         self.on_cycle = on_cycle
-        self.plan = plan_for(recipe, cell)
-        self.views = servo_views(cell, recipe, self.plan)
-
-    def _servo_context(self, events: EventLog, seed: int) -> ServoContext:
-        recipe, component_dir = self.recipe, self.workspace.component_dir(self.recipe.name)
-        try:
-            state = ServoState.load(component_dir, recipe.collection.insertions)
-        except ValueError as exc:
-            raise CellError(str(exc)) from None
-        context = ServoContext(
-            recipe=recipe, cameras=self.views.cameras, crops=self.views.crops, windows=self.views.windows,
-            component_dir=component_dir, dataset=Dataset(component_dir / "dataset").open(), state=state,
-            supervisor=TrainingSupervisor(component_dir), sample_rng=np.random.default_rng([seed, 2]), events=events,
-        )
-        try:
-            context.dataset.samples(context.crop_parameters)
-        except DatasetError as exc:
-            logger.error("%s: %s; collection and training are off, the cell keeps inserting with spiral search", recipe.name, exc)
-            context.collection_enabled = False
-            context.notes.append(str(exc))
-        if state.enabled and state.model is not None:
-            try:
-                context.model = ServoModel.load(component_dir / state.model, context.crop_parameters, recipe.appearance_hash())
-                events.write("model_loaded", model=state.model, val_rmse_mm=state.val_rmse_mm)
-            except ModelError as exc:
-                logger.error("%s: %s; servoing stays off until a new model passes the gate", recipe.name, exc)
-                context.notes.append(str(exc))
-                state.enabled = False
-                state.trained_on_insertions = 0
-        elif state.enabled:
-            state.enabled = False
-        return context
-
-    def _with_shifts(self, settings: Any) -> Any:
-        if not self.options.shifts:
-            return settings
-        if not hasattr(settings, "shifts"):
-            raise ConfigError(self.cell_path, "backend.type", f"--shift needs a simulated cell, not '{self.cell.backend_type}'")
-        from sim.config import parse_shift
-
-        try:
-            extra = [parse_shift(text) for text in self.options.shifts]
-        except ValueError as exc:
-            raise CellError(str(exc)) from None
-        return settings.model_copy(update={"shifts": [*settings.shifts, *extra]})
 
     def run(self) -> RunResult:
-        settings = self._with_shifts(backend_settings(self.cell, self.cell_path))
-        recipes = board_recipes(settings, self.recipe, self.recipe_path)
-        seed = self.options.seed
-        backend = create_backend(self.cell, settings, recipes, np.random.default_rng([seed, 0]))
-        approach_rng = np.random.default_rng([seed, 1])
-        run_dir = self.workspace.new_run_dir(self.recipe.name, seed)
-        result = RunResult(run_dir)
-        events = EventLog(run_dir / "events.jsonl")
-        context = self._servo_context(events, seed) if self.options.learning else None
-        snapshot_stream = (run_dir / SNAPSHOT_FILE).open("w", encoding="utf-8") if self.options.record_snapshots else None
-        worker = BackendWorker(backend)
-        worker.start()
-        cycle_index = [0]
-        root = build_cycle_tree(
-            self.recipe,
-            self.plan,
-            self.cell.safe_height_mm * MM,
-            learning=self.options.learning,
-            collect=self.options.collect,
-            frame_windows=self.views.windows if self.options.record_frames else None,
-            frames_directory=lambda: run_dir / "frames" / f"{cycle_index[0]:04d}",
-        )
-        tree = py_trees.trees.BehaviourTree(root)
-        summary: dict[str, Any] = {
-            "component": self.recipe.name,
-            "recipe": str(self.recipe_path),
-            "cell": str(self.cell_path),
-            "backend": self.cell.backend_type,
-            "seed": seed,
-            "insertions_requested": self.options.insertions,
-            "initial_error_mm": self.options.initial_error_mm,
-            "insertion_tolerance_mm": self.recipe.insertion_tolerance_mm,
-            "spiral_tolerance_mm": self.recipe.spiral.tolerance_mm,
-            "learning": self.options.learning,
-            "notes": list(context.notes) if context else [],
-            "complete": False,
-            "records": result.records,
-        }
+        run = _Run(self)
         try:
-            try:
-                worker.call(lambda b: b.connect(), timeout_s=CONNECT_TIMEOUT_S)
-            except TimeoutError:
-                raise BackendError(f"{self.cell_path}: backend '{self.cell.backend_type}' did not connect within {CONNECT_TIMEOUT_S:.0f} s") from None
-            tree.setup(timeout=CONNECT_TIMEOUT_S, worker=worker, servo=context)
-            client = self._blackboard(context)
-            recorder = SnapshotRecorder(root, snapshot_stream)
-            events.write("run_started", component=self.recipe.name, seed=seed, run_dir=str(run_dir),
-                         servo_enabled=bool(context and context.state.enabled))
-            wall_start = time.monotonic()
-            pacer = _TrainingPacer()
+            run.connect()
             first = self.options.first_cycle
             for index in range(first, first + self.options.insertions):
-                cycle_index[0] = index
-                for key, default in keys.CYCLE_KEYS_WITH_DEFAULTS.items():
-                    client.set(key, default)
-                if self.options.replay_seeded_cycles:
-                    component_key = zlib.crc32(self.recipe.name.encode())  # components do not share trials
-                    approach_rng = np.random.default_rng([seed, 1, index, component_key])
-                    self._restart_world(worker, np.random.default_rng([seed, 0, index, component_key]))
-                offset = sample_disc(approach_rng, self.options.initial_error_mm * MM)
-                client.set(keys.APPROACH_OFFSET, offset)
-                cycle_started = worker.call(lambda b: b.now())
-                truth_iterations = 0
-                while True:
-                    tree.tick()
-                    extra = None
-                    iterations = client.get(keys.SERVO_ITERATIONS) or []
-                    if len(iterations) != truth_iterations:
-                        truth_iterations = len(iterations)
-                        extra = self._servo_truth(worker, iterations)
-                    snapshot = recorder.record(tree.count, index, worker.backend.now(), time.monotonic() - wall_start, extra)
-                    if root.status != Status.RUNNING:
-                        break
-                    worker.wait_for_activity(IDLE_TICK_S)
-                    if context is not None:
-                        pacer.pace(context.supervisor.running, worker.backend.now())
-                record = self._record(index, client, worker, cycle_started, offset, root.status)
-                if context is not None and record["collected_insertion"] is not None:
-                    self._write_truth(worker, context, int(record["collected_insertion"]))
-                result.records.append(record)
-                events.write("cycle_finished", **{k: v for k, v in record.items()})
-                failed_snapshot = None
-                if root.status == Status.FAILURE:
-                    failed_snapshot = render_snapshot(snapshot)
-                    result.failed_snapshots.append(failed_snapshot)
-                    logger.warning("cycle %d failed: %s", index, record["failure_reason"])
-                summary["aggregate"] = aggregate(result.records)
-                write_json_atomic(run_dir / "summary.json", summary)
-                if self.on_cycle is not None:
-                    self.on_cycle(record, failed_snapshot)
-                fault = worker.backend.fault() if isinstance(worker.backend, FaultReporting) else None
-                if fault is not None:
-                    summary["fault"] = fault
-                    write_json_atomic(run_dir / "summary.json", summary)
-                    events.write("run_stopped", reason=fault, cycles_recorded=len(result.records))
-                    raise BackendError(f"{fault}; the run stopped after {len(result.records)} cycles, all recorded in {run_dir}")
-                if self.options.until_servo_enabled and context is not None and context.state.enabled and context.model:
-                    events.write("servo_enabled_stop", cycles=len(result.records))
+                run.cycle(index)
+                if self.options.until_servo_enabled and run.context is not None and run.context.servoing:
+                    run.events.write("servo_enabled_stop", cycles=len(run.result.records))
                     break
-            summary["complete"] = True
-            summary["aggregate"] = aggregate(result.records)
-            summary["wall_time_s"] = round(time.monotonic() - wall_start, 3)
-            if context is not None:
-                summary["servo"] = {"enabled": context.state.enabled, "model": context.state.model,
-                                    "val_rmse_mm": context.state.val_rmse_mm,
-                                    "dataset_insertions": len(context.dataset.insertion_ids())}
-            write_json_atomic(run_dir / "summary.json", summary)
-            events.write("run_finished", **summary["aggregate"])
+            run.complete()
         except KeyboardInterrupt:
-            summary["interrupted"] = True
-            write_json_atomic(run_dir / "summary.json", summary)
-            events.write("run_interrupted", cycles_recorded=len(result.records))
-            raise RunInterrupted(run_dir, len(result.records)) from None
+            run.mark_interrupted()
+            raise RunInterrupted(run.result.run_dir, len(run.result.records)) from None
         finally:
-            tree.shutdown()
-            if context is not None and context.supervisor.running:
-                logger.warning("%s: the run ended during training; training restarts on the next run", self.recipe.name)
-                events.write("training_stopped", reason="run ended")
-                context.supervisor.stop()
+            run.close()
+        return run.result
+
+
+class _Run:
+    """Everything one run owns (backend worker, tree, recorders, learning context), from start to close."""
+
+    def __init__(self, runner: CycleRunner) -> None:
+        self.runner, self.options, recipe = runner, runner.options, runner.recipe
+        seed = self.options.seed
+        self.plan = plan_for(recipe, runner.cell)
+        self.views = servo_views(runner.cell, recipe, self.plan)
+        backend = create_backend(runner.cell, runner.cell_path, {runner.recipe_path: recipe},
+                                 np.random.default_rng([seed, 0]), self.options.world_changes)
+        self.approach_rng = np.random.default_rng([seed, 1])
+        self.result = RunResult(runner.workspace.new_run_dir(recipe.name, seed))
+        run_dir = self.result.run_dir
+        self.events = EventLog(run_dir / "events.jsonl")
+        self.context: ServoContext | None = None
+        if self.options.learning:
             try:
-                worker.call(lambda b: b.disconnect(), timeout_s=30.0)
-            finally:
-                worker.shutdown()
-                events.close()
-                if snapshot_stream is not None:
-                    snapshot_stream.close()
-        return result
-
-    def _blackboard(self, context: ServoContext | None) -> Any:
-        client = py_trees.blackboard.Client(name="CycleRunner")
+                self.context = open_servo_context(recipe, self.views, runner.workspace, self.events, np.random.default_rng([seed, 2]))
+            except BaseException:
+                self.events.close()
+                raise
+        self.truth: TruthRecorder | None = backend.truth_recorder(self.plan) if isinstance(backend, ProvidesTruth) else None
+        self.worker = BackendWorker(backend)
+        self.worker.start()
+        self.cycle_index = 0
+        self.root = build_cycle_tree(
+            recipe, self.plan, runner.cell.safe_height_mm * MM, learning=self.options.learning, collect=self.options.collect,
+            frame_windows=self.views.windows if self.options.record_frames else None,
+            frames_directory=lambda: run_dir / "frames" / f"{self.cycle_index:04d}",
+        )
+        self.tree = py_trees.trees.BehaviourTree(self.root)
+        self.snapshot_stream: IO[str] | None = (
+            (run_dir / SNAPSHOT_FILE).open("w", encoding="utf-8") if self.options.record_snapshots else None
+        )
+        self.summary: dict[str, Any] = {
+            "component": recipe.name, "recipe": str(runner.recipe_path), "cell": str(runner.cell_path),
+            "backend": runner.cell.backend_type, "seed": seed, "insertions_requested": self.options.insertions,
+            "initial_error_mm": self.options.initial_error_mm, "insertion_tolerance_mm": recipe.insertion_tolerance_mm,
+            "spiral_tolerance_mm": recipe.spiral.tolerance_mm, "learning": self.options.learning,
+            "notes": list(self.context.notes) if self.context else [], "complete": False, "records": self.result.records,
+        }
+        self.client = py_trees.blackboard.Client(name="CycleRunner")
         for key in keys.CYCLE_KEYS_WITH_DEFAULTS:
-            client.register_key(key, access=Access.WRITE)
-        name = self.recipe.name
-        for key in (keys.servo_enabled_key(name), keys.data_count_key(name), keys.data_required_key(name)):
-            client.register_key(key, access=Access.WRITE)
-        client.set(keys.servo_enabled_key(name), bool(context and context.state.enabled and context.model))
-        if context is not None:
-            count = len(context.dataset.insertion_ids()) if context.collection_enabled else 0
-            required = context.state.required_insertions if context.collection_enabled else 0
-            client.set(keys.data_count_key(name), count)
-            client.set(keys.data_required_key(name), required)
-        else:
-            client.set(keys.data_count_key(name), 0)
-            client.set(keys.data_required_key(name), 0)
-        return client
+            self.client.register_key(key, access=Access.WRITE)
+        self.pacer = _TrainingPacer()
+        self.wall_start = time.monotonic()
 
-    def _restart_world(self, worker: BackendWorker, rng: np.random.Generator) -> None:
-        if not isinstance(worker.backend, ReplayableWorld):
+    def connect(self) -> None:
+        cell_path, backend_type = self.runner.cell_path, self.runner.cell.backend_type
+        try:
+            self.worker.call(lambda b: b.connect(), timeout_s=CONNECT_TIMEOUT_S)
+        except TimeoutError:
+            raise BackendError(f"{cell_path}: backend '{backend_type}' did not connect within {CONNECT_TIMEOUT_S:.0f} s") from None
+        self.tree.setup(timeout=CONNECT_TIMEOUT_S, worker=self.worker, servo=self.context)
+        context, name = self.context, self.runner.recipe.name
+        watch = (lambda: {name: context.status()}) if context is not None else None
+        self.recorder = SnapshotRecorder(self.root, self.snapshot_stream, watch)
+        self.events.write("run_started", component=name, seed=self.options.seed, run_dir=str(self.result.run_dir),
+                          servo_enabled=bool(context and context.servoing))
+        self.wall_start = time.monotonic()
+
+    # -- one cycle ---------------------------------------------------------------------------
+    def _begin_cycle(self, index: int) -> np.ndarray:
+        """Reset the cycle's blackboard, restart a replayed world, draw the approach offset."""
+        self.cycle_index = index
+        for key, default in keys.CYCLE_KEYS_WITH_DEFAULTS.items():
+            self.client.set(key, default)
+        if self.options.replay_seeded_cycles:
+            seed, component_key = self.options.seed, zlib.crc32(self.runner.recipe.name.encode())  # components do not share trials
+            self.approach_rng = np.random.default_rng([seed, 1, index, component_key])
+            self._restart_world(np.random.default_rng([seed, 0, index, component_key]))
+        offset = sample_disc(self.approach_rng, self.options.initial_error_mm * MM)
+        self.client.set(keys.APPROACH_OFFSET, offset)
+        return offset
+
+    def _tick_until_done(self, index: int) -> dict[str, Any]:
+        truth_iterations = 0
+        while True:
+            self.tree.tick()
+            iterations = self.client.get(keys.SERVO_ITERATIONS) or []
+            extra = None
+            if len(iterations) != truth_iterations:
+                truth_iterations = len(iterations)
+                extra = self._servo_truth(iterations[-1]) if iterations else None
+            snapshot = self.recorder.record(self.tree.count, index, self.worker.backend.now(),
+                                            time.monotonic() - self.wall_start, extra)
+            if self.root.status != Status.RUNNING:
+                return snapshot
+            self.worker.wait_for_activity(IDLE_TICK_S)
+            if self.context is not None:
+                self.pacer.pace(self.context.trainer.running, self.worker.backend.now())
+
+    def cycle(self, index: int) -> None:
+        offset = self._begin_cycle(index)
+        cycle_started = self.worker.call(lambda b: b.now())
+        snapshot = self._tick_until_done(index)
+        record = cycle_record(
+            index, self.root.status, self.client.get, self.plan.direction, offset,
+            self.worker.call(lambda b: b.now()) - cycle_started, self._truth_figures(),
+        ).as_dict()
+        if self.context is not None and record["collected_insertion"] is not None:
+            self._write_label_truth(self.context, int(record["collected_insertion"]))
+        self._finish_cycle(record, snapshot)
+
+    def _finish_cycle(self, record: dict[str, Any], snapshot: dict[str, Any]) -> None:
+        result = self.result
+        result.records.append(record)
+        self.events.write("cycle_finished", **record)
+        failed_snapshot = None
+        if self.root.status == Status.FAILURE:
+            failed_snapshot = render_snapshot(snapshot)
+            result.failed_snapshots.append(failed_snapshot)
+            logger.warning("cycle %d failed: %s", record["index"], record["failure_reason"])
+        elif record["learning_failure"]:
+            logger.warning("cycle %d: inserted, but learning failed: %s", record["index"], record["learning_failure"])
+        self.summary["aggregate"] = aggregate(result.records)
+        write_json_atomic(result.run_dir / "summary.json", self.summary)
+        if self.runner.on_cycle is not None:
+            self.runner.on_cycle(record, failed_snapshot)
+        backend = self.worker.backend
+        fault = backend.fault() if isinstance(backend, FaultReporting) else None
+        if fault is not None:
+            self.summary["fault"] = fault
+            write_json_atomic(result.run_dir / "summary.json", self.summary)
+            self.events.write("run_stopped", reason=fault, cycles_recorded=len(result.records))
+            raise BackendError(f"{fault}; the run stopped after {len(result.records)} cycles, all recorded in {result.run_dir}")
+
+    # -- the simulator's truth, for the records only -------------------------------------------
+    def _restart_world(self, rng: np.random.Generator) -> None:
+        if not isinstance(self.worker.backend, ReplayableWorld):
             raise BackendError(
-                f"{self.cell_path}: backend '{self.cell.backend_type}' cannot replay a seeded world; "
+                f"{self.runner.cell_path}: backend '{self.runner.cell.backend_type}' cannot replay a seeded world; "
                 "paired trials need the simulator"
             )
-        worker.call(lambda b: b.restart_world(rng))  # type: ignore[attr-defined]
+        self.worker.call(lambda b: b.restart_world(rng))  # type: ignore[attr-defined]
 
-    def _true_centre(self, worker: BackendWorker) -> np.ndarray | None:
-        if not isinstance(worker.backend, SimulationTruth):
+    def _truth_error(self, position: np.ndarray) -> float | None:
+        truth = self.truth
+        return None if truth is None else self.worker.call(lambda _: truth.error_mm(position))
+
+    def _servo_truth(self, last: dict[str, Any]) -> dict[str, Any] | None:
+        if "tcp_after_mm" not in last:
             return None
-        return worker.call(lambda b: b.true_centered_tcp())  # type: ignore[attr-defined,no-any-return]
-
-    def _servo_truth(self, worker: BackendWorker, iterations: list[dict[str, Any]]) -> dict[str, Any] | None:
-        centre = self._true_centre(worker)
-        last = iterations[-1] if iterations else None
-        if centre is None or last is None or "tcp_after_mm" not in last:
+        residual = self._truth_error(np.asarray(last["tcp_after_mm"]) * MM)
+        if residual is None:
             return None
-        after = np.asarray(last["tcp_after_mm"]) * MM
-        return {"truth": {"servo_iteration": last["iteration"], "residual_mm": round(_inplane_mm(after - centre, self.plan.direction), 5)}}
+        return {"truth": {"servo_iteration": last["iteration"], "residual_mm": round(residual, 5)}}
 
-    def _write_truth(self, worker: BackendWorker, context: ServoContext, insertion: int) -> None:
-        """For evaluation only (the sim's truth beside the labels; training never reads it)."""
-        centre = self._true_centre(worker)
-        if centre is None:
+    def _truth_figures(self) -> TruthFigures:
+        approach, search_start = self.client.get(keys.APPROACH_START), self.client.get(keys.SEARCH_START)
+        if self.truth is None or approach is None:
+            return TruthFigures()
+        servoed = bool(self.client.get(keys.SERVO_ITERATIONS)) and search_start is not None
+        return TruthFigures(self._truth_error(approach.position), self._truth_error(search_start.position) if servoed else None)
+
+    def _write_label_truth(self, context: ServoContext, insertion: int) -> None:
+        truth = self.truth
+        if truth is None:
             return
         labels = context.dataset.labels(insertion)
-        origin = np.asarray(labels["label_origin_mm"]) * MM
-        entries = []
-        for entry in labels["samples"]:
-            geometry = context.crops[entry["camera"]]
-            position = origin + np.asarray(entry["offset_mm"]) * MM
-            q_true = float((centre - position) @ geometry.error_direction)
-            entries.append({"sample": entry["sample"], "camera": entry["camera"], "q_true_mm": q_true / MM,
-                            "y_true": q_true * geometry.focal_px / (geometry.size_px * geometry.depth_m)})
-        truth = {"true_centre_mm": [float(v) / MM for v in centre],
-                 "label_origin_error_mm": _inplane_mm(origin - centre, self.plan.direction), "samples": entries}
-        write_json_atomic(context.dataset.insertions_dir / f"{insertion:06d}" / "truth.json", truth)
+        directory = context.dataset.insertions_dir / f"{insertion:06d}"
+        self.worker.call(lambda _: truth.write_label_truth(directory, labels, context.crops))
 
-    def _record(
-        self, index: int, client: Any, worker: BackendWorker, cycle_started: float, offset: np.ndarray, status: Status
-    ) -> dict[str, Any]:
-        approach: Pose | None = client.get(keys.APPROACH_START)
-        search_start: Pose | None = client.get(keys.SEARCH_START)
-        inserted_at = client.get(keys.INSERTED_AT)
-        started_s, inserted_s = client.get(keys.INSERTION_STARTED_S), client.get(keys.INSERTED_S)
-        success = status == Status.SUCCESS and inserted_at is not None
-        attempts = int(client.get(keys.ATTEMPTS) or 0)
-        iterations = client.get(keys.SERVO_ITERATIONS) or []
-        direction = self.plan.direction
-        retrospective = None
-        if success and approach is not None:
-            retrospective = _inplane_mm(inserted_at - approach.position, direction)
-        true_error = residual = None
-        centre = self._true_centre(worker) if approach is not None else None
-        if centre is not None and approach is not None:
-            true_error = _inplane_mm(approach.position - centre, direction)
-            if iterations and search_start is not None:
-                residual = _inplane_mm(search_start.position - centre, direction)
-        now = worker.call(lambda b: b.now())
-        return {
-            "index": index,
-            "success": success,
-            "outcome": "inserted" if success else ("grasp_failed" if approach is None else "rejected"),
-            "failure_reason": None if success else client.get(keys.FAILURE_REASON),
-            "time_s": round(inserted_s - started_s, 4) if success else None,
-            "attempts": attempts,
-            "servo_used": bool(iterations),
-            "servo_refused": bool(client.get(keys.SERVO_REFUSED)),
-            "servo_iterations": iterations,
-            "residual_after_servo_mm": None if residual is None else round(residual, 5),
-            "center_hit": success and attempts == 1,
-            "retrospective_error_mm": None if retrospective is None else round(retrospective, 5),
-            "true_initial_error_mm": None if true_error is None else round(true_error, 5),
-            "approach_offset_mm": [round(float(v) / MM, 5) for v in offset],
-            "grasp_attempts": int(client.get(keys.GRASP_ATTEMPTS) or 0),
-            "collected_insertion": client.get(keys.COLLECTED),
-            "cycle_time_s": round(now - cycle_started, 4),
-            "time_split_s": _time_split(success, started_s, client.get(keys.SEARCH_STARTED_S), inserted_s, iterations),
-            "frames": client.get(keys.FRAMES_SAVED),
-            "monitor": client.get(keys.MONITOR_VERDICT),
-        }
+    # -- the end ----------------------------------------------------------------------------
+    def complete(self) -> None:
+        summary, context = self.summary, self.context
+        summary["complete"] = True
+        summary["aggregate"] = aggregate(self.result.records)
+        summary["wall_time_s"] = round(time.monotonic() - self.wall_start, 3)
+        if context is not None:
+            summary["servo"] = {"enabled": context.servoing, "model": context.state.model,
+                                "val_rmse_mm": context.state.val_rmse_mm, "dataset_insertions": len(context.dataset.insertion_ids())}
+        write_json_atomic(self.result.run_dir / "summary.json", summary)
+        self.events.write("run_finished", **summary["aggregate"])
 
+    def mark_interrupted(self) -> None:
+        self.summary["interrupted"] = True
+        write_json_atomic(self.result.run_dir / "summary.json", self.summary)
+        self.events.write("run_interrupted", cycles_recorded=len(self.result.records))
 
-def _time_split(
-    success: bool, started_s: float | None, search_started_s: float | None, inserted_s: float | None,
-    iterations: list[dict[str, Any]],
-) -> dict[str, float] | None:
-    """Where an insertion's time went, on the cell clock: servo capture, inference and motion,
-    then spiral search (its moves and probes); `other` is the rest (gates, ticks)."""
-    if not success or started_s is None or search_started_s is None or inserted_s is None:
-        return None
-    split = {
-        "capture": sum(float(i.get("capture_s", 0.0)) for i in iterations),
-        "inference": sum(float(i.get("inference_s", 0.0)) for i in iterations),
-        "motion": sum(float(i.get("move_s", 0.0)) for i in iterations),
-        "spiral_search": inserted_s - search_started_s,
-    }
-    split["other"] = (inserted_s - started_s) - sum(split.values())
-    return {name: round(value, 4) for name, value in split.items()}
+    def close(self) -> None:
+        self.tree.shutdown()
+        if self.context is not None and self.context.trainer.running:
+            logger.warning("%s: the run ended during training; training restarts on the next run", self.runner.recipe.name)
+            self.events.write("training_stopped", reason="run ended")
+            self.context.trainer.stop()
+        try:
+            self.worker.call(lambda b: b.disconnect(), timeout_s=30.0)
+        finally:
+            self.worker.shutdown()
+            self.events.close()
+            if self.snapshot_stream is not None:
+                self.snapshot_stream.close()
 
 
 class _TrainingPacer:

@@ -7,23 +7,16 @@ import logging
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
+
+from core.training import METRICS, TrainConfig, TrainingOutcome
 
 logger = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class TrainingOutcome:
-    ok: bool
-    model_dir: Path
-    metrics: dict[str, Any] | None
-    message: str
-
-
 class TrainingSupervisor:
-    """Starts `python -m models.train` for one component and reports when it ends.
+    """Starts `python -m models.train` for one component and reports when it ends (a `core.training.Trainer`).
 
     Owned by the cycle runner, not by a leaf: training outlives the cycles it runs beside."""
 
@@ -33,13 +26,17 @@ class TrainingSupervisor:
         self._log: IO[bytes] | None = None
         self._model_dir: Path | None = None
         self.started_wall: float | None = None
-        self.started_on_insertions = 0
+        self._started_on_insertions = 0
 
     @property
     def running(self) -> bool:
         return self._process is not None
 
-    def start(self, config_json: str, insertions: int) -> Path:
+    @property
+    def started_on_insertions(self) -> int:
+        return self._started_on_insertions
+
+    def start(self, config: TrainConfig, insertions: int) -> Path:
         if self._process is not None:
             raise RuntimeError("training is already running")
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -47,11 +44,11 @@ class TrainingSupervisor:
         model_dir.mkdir(parents=True, exist_ok=True)
         self._log = (model_dir / "training.log").open("wb")
         command = [sys.executable, "-m", "models.train", "--dataset", str(self._component_dir / "dataset"),
-                   "--out", str(model_dir), "--config", config_json]
+                   "--out", str(model_dir), "--config", config.model_dump_json()]
         self._process = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT)
         self._model_dir = model_dir
         self.started_wall = time.monotonic()
-        self.started_on_insertions = insertions
+        self._started_on_insertions = insertions
         logger.info("training started on %d insertions: %s", insertions, model_dir)
         return model_dir
 
@@ -67,7 +64,7 @@ class TrainingSupervisor:
         if code != 0:
             return TrainingOutcome(False, model_dir, None, f"training exited with code {code}: {' | '.join(log_tail)}")
         try:
-            metrics = json.loads((model_dir / "metrics.json").read_text(encoding="utf-8"))
+            metrics = json.loads((model_dir / METRICS).read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:
             return TrainingOutcome(False, model_dir, None, f"training finished without readable metrics ({exc})")
         return TrainingOutcome(True, model_dir, metrics, f"validation RMSE {metrics['val_rmse_mm']:.4f} mm")

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import torch
 
-from cell.dataset import CropParameters, Dataset, DatasetError, Sample
+from core.dataset import CropParameters, Dataset, DatasetError, Sample
 
 
 @dataclass

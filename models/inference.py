@@ -12,8 +12,10 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from cell.dataset import CropParameters
-from models.regressor import ModelError, build_regressor, to_input
+from core.dataset import CropParameters
+from core.errors import ModelError
+from core.recipe import Recipe
+from models.regressor import build_regressor, to_input
 
 logger = logging.getLogger(__name__)
 
@@ -28,7 +30,7 @@ class ServoModel:
         self.last_inference_s = 0.0
 
     @classmethod
-    def load(cls, path: Path, crop: CropParameters, recipe_hash: str | None = None, threads: int = 2) -> ServoModel:
+    def load(cls, path: Path, crop: CropParameters, recipe_hash: str, threads: int = 2) -> ServoModel:
         if not path.is_file():
             raise ModelError(f"{path}: model file not found")
         try:
@@ -42,7 +44,7 @@ class ServoModel:
                 f"{path}: trained on crops {metadata.get('crop')}, the recipe asks for {crop.as_dict()}; "
                 "retrain with `cell train` (servoing stays off)"
             )
-        if recipe_hash is not None and metadata.get("recipe_hash") != recipe_hash:
+        if metadata.get("recipe_hash") != recipe_hash:
             logger.warning("%s: trained for another version of the recipe; using it, retrain if the part changed", path)
         try:
             model = build_regressor(metadata["architecture"], "none")
@@ -65,3 +67,9 @@ class ServoModel:
             y = self._model(x).squeeze(1).double().numpy() * self.y_scale
         self.last_inference_s = time.perf_counter() - started
         return y
+
+
+def load_for_recipe(checkpoint: Path, recipe: Recipe) -> ServoModel:
+    """The one way to load a model for servoing: its crops must be the recipe's, and a model trained
+    for another version of the part is named in the log (`core.predictor.ModelLoader`)."""
+    return ServoModel.load(checkpoint, CropParameters.of(recipe), recipe.appearance_hash())

@@ -8,6 +8,8 @@ from typing import Literal
 import torch
 from torch import nn
 
+from core.errors import ModelError
+
 Architecture = Literal["resnet18", "resnet50"]
 Weights = Literal["none", "imagenet"]
 
@@ -15,10 +17,6 @@ Weights = Literal["none", "imagenet"]
 Y_SCALE = 0.1
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-
-
-class ModelError(Exception):
-    """A model cannot be built, loaded or used; the message says what to do."""
 
 
 def _imagenet_state(architecture: Architecture) -> dict[str, torch.Tensor]:

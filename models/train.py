@@ -14,38 +14,16 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from pydantic import BaseModel, ConfigDict
 from torch import nn
 from torch.nn import functional
 
-from cell.dataset import CropParameters, Dataset, DatasetError
+from core.dataset import CropParameters, Dataset, DatasetError
+from core.errors import ModelError
+from core.training import CHECKPOINT, METRICS, TrainConfig
 from models.data import TensorSet, load_tensors, split_by_insertion
-from models.regressor import Y_SCALE, ModelError, build_regressor, to_input
+from models.regressor import Y_SCALE, build_regressor, to_input
 
-CHECKPOINT = "model.pt"
-METRICS = "metrics.json"
 FORMAT_VERSION = 1
-
-
-class TrainConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    component: str
-    recipe_hash: str
-    crop_size_px: int
-    crop_span_mm: float
-    architecture: str = "resnet18"
-    weights: str = "none"
-    learning_rate: float = 1e-3
-    batch_size: int = 32
-    max_epochs: int = 14
-    patience: int = 5
-    max_minutes: float = 11.0
-    validation_insertions: int = 2
-    validation_from: int | None = None
-    seed: int = 0
-    threads: int = 2
-    augment: bool = True
 
 
 def augment(batch: torch.Tensor, generator: torch.Generator, max_shift: int = 3) -> torch.Tensor:

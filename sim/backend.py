@@ -6,18 +6,19 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from cell.backend import Frame, InsertionAttempt, PixelWindow
-from cell.cell_config import CellConfig
-from cell.errors import BackendError, ConfigError
-from cell.geometry import MM, Pose, Vector, rotation_from_axis_angle
-from cell.recipe import Recipe
-from sim.config import Shift, SimBackendConfig
+from core.backend import BackendRequest, Frame, InsertionAttempt, PixelWindow
+from core.cell_config import CellConfig
+from core.errors import BackendError, CellError, ConfigError
+from core.geometry import MM, Pose, Vector, rotation_from_axis_angle
+from core.plan import CyclePlan
+from core.recipe import Recipe, check_board_layout
+from sim.config import Shift, SimBackendConfig, parse_shift
 from sim.contact import centering_correction, hole_centres, pins_fit
 from sim.motion import trapezoid_time
+from sim.recording import SimTruthRecorder
 from sim.scene import FixtureScene
 from sim.truth import BoardTruth, LightingTruth, sample_board, sample_camera, sample_in_hand, sample_lighting
 
@@ -214,7 +215,11 @@ class SimBackend:
 
     # -- truth (never used by the controller) ----------------------------------------------
     def true_centered_tcp(self) -> Vector | None:
+        """TCP position that centres the last grasped part's pins on their holes."""
         return self._last_centered_tcp
+
+    def truth_recorder(self, plan: CyclePlan) -> SimTruthRecorder:
+        return SimTruthRecorder(self.true_centered_tcp, plan.direction)
 
     def restart_world(self, rng: np.random.Generator) -> None:
         if self._scene is None:
@@ -242,7 +247,21 @@ class SimBackend:
             self._scene.rebuild_board(self._board.cell_from_board, self._board.hole_errors)
 
 
-def create_sim_backend(cell: CellConfig, settings: Any, recipes: Sequence[Recipe], rng: np.random.Generator) -> SimBackend:
+def create_sim_backend(request: BackendRequest) -> SimBackend:
+    """The simulated cell: the job's recipes plus every footprint the simulated board carries
+    (`backend.board_recipes`, checked for pads on top of each other), with the world changes of
+    `backend.shifts` and those asked for by the job (`KIND@N`)."""
+    settings = request.settings
     if not isinstance(settings, SimBackendConfig):
-        raise ConfigError(cell.name, "backend", "sim backend needs a sim backend section")
-    return SimBackend(cell, settings, recipes, rng)
+        raise ConfigError(request.cell_path, "backend", "sim backend needs a sim backend section")
+    job = dict(request.recipes)
+    names = {recipe.name for recipe in job.values()}
+    others = {path: recipe for path, recipe in settings.loaded_board_recipes().items() if recipe.name not in names}
+    check_board_layout({**others, **job})  # the job's recipes last: they are the ones blamed
+    try:
+        extra = [parse_shift(text) for text in request.world_changes]
+    except ValueError as exc:
+        raise CellError(str(exc)) from None
+    if extra:
+        settings = settings.model_copy(update={"shifts": [*settings.shifts, *extra]})
+    return SimBackend(request.cell, settings, [*job.values(), *others.values()], request.rng)

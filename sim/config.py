@@ -5,9 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, ValidationInfo, field_validator, model_validator
+from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
-from cell.config_loading import StrictModel
+from core.config_loading import StrictModel
+from core.recipe import Recipe, check_board_layout, load_recipe
 
 NonNegative = Annotated[float, Field(ge=0)]
 Positive = Annotated[float, Field(gt=0)]
@@ -100,6 +101,8 @@ class SimBackendConfig(StrictModel):
     lighting: Lighting = Lighting()
     shifts: list[Shift] = Field(default_factory=list, description="changes of the world during a run")
 
+    _board: dict[Path, Recipe] = PrivateAttr(default_factory=dict)
+
     @field_validator("board_recipes")
     @classmethod
     def _relative_to_cell_file(cls, value: list[Path], info: ValidationInfo) -> list[Path]:
@@ -107,3 +110,13 @@ class SimBackendConfig(StrictModel):
         if base is None:
             return value
         return [path if path.is_absolute() else Path(base) / path for path in value]
+
+    @model_validator(mode="after")
+    def _board_recipes_fit_together(self) -> SimBackendConfig:
+        # a bad board recipe is reported as a ConfigError naming that file, not this one
+        self._board = {path: load_recipe(path) for path in self.board_recipes}
+        check_board_layout(self._board)
+        return self
+
+    def loaded_board_recipes(self) -> dict[Path, Recipe]:
+        return dict(self._board)

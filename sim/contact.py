@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from cell.geometry import MM, Pose, Vector, project_inplane
-from cell.recipe import Recipe
+from core.geometry import MM, Pose, Vector, project_inplane
+from core.recipe import Recipe
 
 
 def pin_axes(recipe: Recipe) -> Vector:

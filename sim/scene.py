@@ -9,11 +9,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.backend import PixelWindow
-from cell.cell_config import Intrinsics
-from cell.errors import BackendError
-from cell.geometry import MM, Pose, Vector, matrix_to_quaternion_wxyz
-from cell.recipe import Recipe
+from core.backend import PixelWindow
+from core.cell_config import Intrinsics
+from core.errors import BackendError
+from core.geometry import MM, Pose, Vector, matrix_to_quaternion_wxyz
+from core.recipe import Recipe
 from sim.config import SimBackendConfig
 
 COPPER = (0.80, 0.55, 0.28)

@@ -9,9 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.cell_config import CellConfig
-from cell.geometry import MM, Pose, rotation_from_axis_angle, rotation_z
-from cell.recipe import Recipe
+from core.cell_config import CellConfig
+from core.geometry import MM, Pose, rotation_from_axis_angle, rotation_z
+from core.recipe import Recipe
 from sim.config import Lighting, Uncertainty
 
 

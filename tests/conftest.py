@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -11,6 +12,16 @@ ROOT = Path(__file__).resolve().parents[1]
 COMPONENTS = ROOT / "configs" / "components"
 SIM_CELL = ROOT / "configs" / "cells" / "sim.yaml"
 ALL_COMPONENTS = ("ph", "led", "c1", "dsub", "c2")
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    """Poll `condition` until it holds or the timeout passes (a condition, never a hopeful sleep)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.005)
+    return condition()
 
 
 def deep_update(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from cell.geometry import MM, Pose, rotation_z
-from cell.recipe import load_recipe
+from core.geometry import MM, Pose, rotation_z
+from core.recipe import load_recipe
 from sim.contact import centering_correction, hole_centres, pins_fit
 from tests.conftest import COMPONENTS
 

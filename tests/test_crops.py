@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cell.backend import Frame, PixelWindow
-from cell.cameras import project, window_around
-from cell.cell_config import load_cell_config
-from cell.crops import crop_geometry, cut_crop
-from cell.geometry import MM
+from core.backend import Frame, PixelWindow
+from core.cameras import project, window_around
+from core.cell_config import load_cell_config
+from core.crops import crop_geometry, cut_crop
+from core.geometry import MM
 from tests.conftest import SIM_CELL
 
 HOLE = np.array([0.4, 0.018, 0.02])

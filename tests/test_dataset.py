@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.dataset import CropParameters, Dataset, DatasetError
+from core.dataset import CropParameters, Dataset, DatasetError
 
 CROP = {"size_px": 16, "span_mm": 5.0}
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from cell.drift import Observation, expected_first_point_rate, judge
-from cell.recipe import Monitor
+from core.drift import Observation, expected_first_point_rate, judge
+from core.recipe import Monitor
 
 SETTINGS = Monitor(window=10, min_observations=5, min_first_point_ratio=0.6, recollect_insertions=5)
 LED_TOLERANCE_MM = 0.2

@@ -12,17 +12,12 @@ import pytest
 from py_trees.common import Access, Status
 
 from behaviors import keys
-from behaviors.context import ServoContext
 from behaviors.servo import VisualServo
 from behaviors.training_gate import TrainingGate
-from cell.backend_worker import BackendWorker
-from cell.cell_config import load_cell_config
-from cell.crops import servo_views
-from cell.dataset import Dataset
-from cell.geometry import MM
-from cell.servo_state import ServoState
-from cell.training import TrainingOutcome
-from tests.conftest import SIM_CELL
+from core.backend_worker import BackendWorker
+from core.geometry import MM
+from core.training import TrainingOutcome
+from tests.learning_helpers import FixedModel, ScriptedSupervisor, add_insertions, make_context
 from tests.sim_helpers import sim_backend
 
 
@@ -31,38 +26,6 @@ def clean_blackboard() -> Iterator[None]:
     py_trees.blackboard.Blackboard.clear()
     yield
     py_trees.blackboard.Blackboard.clear()
-
-
-class ScriptedSupervisor:
-    """Stands in for the training process: start() records, poll() returns the scripted outcome."""
-
-    def __init__(self) -> None:
-        self.running = False
-        self.started: list[int] = []
-        self.started_on_insertions = 0
-        self.outcome: TrainingOutcome | None = None
-
-    def start(self, config_json: str, insertions: int) -> Path:
-        self.running, self.started_on_insertions = True, insertions
-        self.started.append(insertions)
-        return Path("/nonexistent")
-
-    def poll(self) -> TrainingOutcome | None:
-        if self.running and self.outcome is not None:
-            self.running = False
-            outcome, self.outcome = self.outcome, None
-            return outcome
-        return None
-
-
-def make_context(tmp_path: Path, recipe: Any, plan: Any, supervisor: Any = None, model: Any = None) -> ServoContext:
-    views = servo_views(load_cell_config(SIM_CELL), recipe, plan)
-    return ServoContext(
-        recipe=recipe, cameras=views.cameras, crops=views.crops, windows=views.windows,
-        component_dir=tmp_path, dataset=Dataset(tmp_path / "dataset").open(),
-        state=ServoState(required_insertions=recipe.collection.insertions),
-        supervisor=supervisor or ScriptedSupervisor(), sample_rng=np.random.default_rng(0), model=model,
-    )
 
 
 def writer(*names: str) -> py_trees.blackboard.Client:
@@ -75,14 +38,13 @@ def writer(*names: str) -> py_trees.blackboard.Client:
 def test_gate_trains_when_data_is_in_and_asks_for_more_when_not_good_enough(tmp_path: Path) -> None:
     _, recipe, plan = sim_backend("led")
     context = make_context(tmp_path, recipe, plan)
-    supervisor: ScriptedSupervisor = context.supervisor  # type: ignore[assignment]
-    gate = TrainingGate("TrainingGate", "led")
+    supervisor: ScriptedSupervisor = context.trainer  # type: ignore[assignment]
+    gate = TrainingGate("TrainingGate")
     gate.setup(servo=context)
-    bb = writer(keys.data_count_key("led"))
-    bb.set(keys.data_count_key("led"), 9)
+    add_insertions(context, 9)
     gate.tick_once()
     assert gate.status == Status.RUNNING and supervisor.started == [] and "collecting: 9/10" in gate.feedback_message
-    bb.set(keys.data_count_key("led"), 10)
+    add_insertions(context, 10)
     gate.tick_once()
     assert supervisor.started == [10] and "training on 10" in gate.feedback_message
     gate.tick_once()
@@ -92,11 +54,11 @@ def test_gate_trains_when_data_is_in_and_asks_for_more_when_not_good_enough(tmp_
     gate.tick_once()
     assert context.state.enabled is False
     assert context.state.required_insertions == 10 + recipe.collection.more_insertions
-    assert py_trees.blackboard.Blackboard.get(keys.data_required_key("led")) == 15
-    bb.set(keys.data_count_key("led"), 12)
+    assert context.required == 15 and context.needs_data
+    add_insertions(context, 12)
     gate.tick_once()
     assert supervisor.started == [10]
-    bb.set(keys.data_count_key("led"), 15)
+    add_insertions(context, 15)
     gate.tick_once()
     assert supervisor.started == [10, 15]
     assert (tmp_path / "servo.json").is_file()
@@ -105,10 +67,10 @@ def test_gate_trains_when_data_is_in_and_asks_for_more_when_not_good_enough(tmp_
 def test_gate_keeps_the_cell_on_spiral_search_after_a_training_crash(tmp_path: Path) -> None:
     _, recipe, plan = sim_backend("led")
     context = make_context(tmp_path, recipe, plan)
-    supervisor: ScriptedSupervisor = context.supervisor  # type: ignore[assignment]
-    gate = TrainingGate("TrainingGate", "led")
+    supervisor: ScriptedSupervisor = context.trainer  # type: ignore[assignment]
+    gate = TrainingGate("TrainingGate")
     gate.setup(servo=context)
-    writer(keys.data_count_key("led")).set(keys.data_count_key("led"), 10)
+    add_insertions(context, 10)
     gate.tick_once()
     supervisor.outcome = TrainingOutcome(False, tmp_path / "m", None, "training exited with code 1: boom")
     gate.tick_once()
@@ -117,16 +79,6 @@ def test_gate_keeps_the_cell_on_spiral_search_after_a_training_crash(tmp_path: P
     assert context.state.last_training_failed_at == 10
     assert supervisor.started == [10], "no retry until more data arrives"
     assert context.state.history[-1]["event"] == "training_failed"
-
-
-class FixedModel:
-    """A model that always sees the same error: stands in for a trained network."""
-
-    def __init__(self, y: float) -> None:
-        self.y = y
-
-    def predict(self, crops: list[np.ndarray]) -> np.ndarray:
-        return np.full(len(crops), self.y)
 
 
 def run_servo(tmp_path: Path, y: float) -> tuple[Status, VisualServo, Any, Any]:

@@ -8,11 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.dataset import CropParameters, Dataset, DatasetError
+from core.dataset import CropParameters, Dataset, DatasetError
+from core.errors import ModelError
+from core.training import CHECKPOINT, TrainConfig
 from models.data import split_by_insertion
 from models.inference import ServoModel
-from models.regressor import ModelError, build_regressor
-from models.train import CHECKPOINT, TrainConfig, train
+from models.regressor import build_regressor
+from models.train import train
 
 SIZE = 32
 CROP = {"size_px": SIZE, "span_mm": 5.0}
@@ -57,7 +59,7 @@ def test_training_writes_a_checkpoint_that_loads_and_predicts(tmp_path: Path) ->
     assert len(metadata["validation_insertions"]) == 1
     assert not set(metadata["validation_insertions"]) & set(metadata["train_insertions"])
     assert metadata["val_rmse_mm"] == pytest.approx(metadata["val_rmse_y"] * 5.0)
-    model = ServoModel.load(tmp_path / "model" / CHECKPOINT, CropParameters(**CROP))
+    model = ServoModel.load(tmp_path / "model" / CHECKPOINT, CropParameters(**CROP), "abc")
     y = model.predict([np.zeros((SIZE, SIZE, 3), dtype=np.uint8)] * 2)
     assert y.shape == (2,) and np.all(np.isfinite(y))
 
@@ -74,15 +76,15 @@ def test_early_stopping_ends_training_when_validation_stops_improving(tmp_path: 
 def test_bad_model_files_are_refused_clearly(tmp_path: Path) -> None:
     crop = CropParameters(**CROP)
     with pytest.raises(ModelError, match="model file not found"):
-        ServoModel.load(tmp_path / "missing.pt", crop)
+        ServoModel.load(tmp_path / "missing.pt", crop, "abc")
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(b"not a checkpoint")
     with pytest.raises(ModelError, match="not a readable servocell model"):
-        ServoModel.load(corrupt, crop)
+        ServoModel.load(corrupt, crop, "abc")
     dataset = synthetic_dataset(tmp_path / "dataset", insertions=2, samples=4)
     train(dataset.root, tmp_path / "model", config(max_epochs=1))
     with pytest.raises(ModelError, match="trained on crops .* the recipe asks for"):
-        ServoModel.load(tmp_path / "model" / CHECKPOINT, CropParameters(size_px=128, span_mm=5.0))
+        ServoModel.load(tmp_path / "model" / CHECKPOINT, CropParameters(size_px=128, span_mm=5.0), "abc")
 
 
 def test_imagenet_weights_missing_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

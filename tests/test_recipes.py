@@ -7,10 +7,10 @@ import pytest
 from typer.testing import CliRunner
 
 from cell.backends import backend_settings
-from cell.cell_config import load_cell_config
 from cell.cli import app
-from cell.errors import ConfigError
-from cell.recipe import load_recipe
+from core.cell_config import load_cell_config
+from core.errors import ConfigError
+from core.recipe import load_recipe
 from tests.conftest import ALL_COMPONENTS, COMPONENTS, SIM_CELL
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cell.cameras import window_around
-from cell.cell_config import load_cell_config
-from cell.geometry import MM
+from core.cameras import window_around
+from core.cell_config import load_cell_config
+from core.geometry import MM
 from tests.conftest import SIM_CELL
 from tests.sim_helpers import sim_backend
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from cell.servo_geometry import denormalize, error_direction, normalize, solve_inplane_error
+from core.servo_geometry import denormalize, error_direction, normalize, solve_inplane_error
 
 DOWN = np.array([0.0, 0.0, -1.0])
 

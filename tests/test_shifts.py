@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.cameras import window_around
-from cell.cell_config import load_cell_config
+from core.cameras import window_around
+from core.cell_config import load_cell_config
 from tests.sim_helpers import sim_backend
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cell.cell_config import load_cell_config
+from core.cell_config import load_cell_config
 from tests.conftest import SIM_CELL
 from tests.sim_helpers import sim_backend
 

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cell.spiral import grid_spacing, spiral_offsets
+from core.spiral import grid_spacing, spiral_offsets
 
 
 @settings(max_examples=300, deadline=None)

@@ -17,9 +17,10 @@ from behaviors import keys
 from behaviors.gates import ServoEnabled
 from behaviors.motion import MoveTo, fixed
 from behaviors.tree import build_cycle_tree
-from cell.backend_worker import BackendWorker
-from cell.geometry import MM
+from core.backend_worker import BackendWorker
+from core.geometry import MM
 from sim.backend import SimBackend
+from tests.learning_helpers import FixedModel, make_context
 from tests.sim_helpers import sim_backend
 
 
@@ -90,15 +91,22 @@ def test_move_leaf_returns_running_without_blocking_and_stops_on_preemption() ->
         worker.shutdown()
 
 
-def test_servo_gate_is_off_until_enabled() -> None:
-    gate = ServoEnabled("ServoEnabled", "led")
+def test_servo_gate_is_off_until_the_component_has_a_validated_model(tmp_path: Path) -> None:
+    _, recipe, plan = sim_backend("led")
+    gate = ServoEnabled("ServoEnabled")
+    gate.setup()
     gate.tick_once()
-    assert gate.status == Status.FAILURE
-    writer = py_trees.blackboard.Client(name="test")
-    writer.register_key(keys.servo_enabled_key("led"), access=Access.WRITE)
-    writer.set(keys.servo_enabled_key("led"), True)
+    assert gate.status == Status.FAILURE and "learning off" in gate.feedback_message
+    context = make_context(tmp_path, recipe, plan)
+    gate.setup(servo=context)
     gate.tick_once()
-    assert gate.status == Status.SUCCESS
+    assert gate.status == Status.FAILURE and "no validated model" in gate.feedback_message
+    context.state.enabled = True
+    gate.tick_once()
+    assert gate.status == Status.FAILURE, "enabled in the state but no model loaded: not servoing"
+    context.predictor = FixedModel(0.0)
+    gate.tick_once()
+    assert gate.status == Status.SUCCESS and context.servoing
 
 
 def run_cycle(sim: SimBackend, recipe: Any, plan: Any, offset_mm: tuple[float, float] = (0.0, 0.0)) -> tuple[Status, dict[str, Any], py_trees.trees.BehaviourTree]:

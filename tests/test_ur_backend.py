@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cell.backend import PixelWindow
 from cell.backends import backend_settings, create_backend
-from cell.cell_config import load_cell_config
 from cell.cli import app
-from cell.errors import BackendError, ConfigError
-from cell.geometry import MM, Pose
-from cell.plan import plan_for
-from cell.recipe import load_recipe
+from core.backend import PixelWindow
+from core.cell_config import load_cell_config
+from core.errors import BackendError, ConfigError
+from core.geometry import MM, Pose
+from core.plan import plan_for
+from core.recipe import load_recipe
 from tests.conftest import COMPONENTS, ROOT
 from ur.arm import pose_to_vector, probe_controller, vector_to_pose
 from ur.cameras import OpenCVCamera
@@ -85,7 +85,7 @@ def test_a_camera_without_a_source_is_named(write_ur_cell: Callable[..., Path]) 
     path = write_ur_cell(changes={"cameras": {"cam_left": {"source": 0}}})
     cell = load_cell_config(path)
     with pytest.raises(ConfigError, match="cam_right"):
-        create_backend(cell, backend_settings(cell, path), [load_recipe(COMPONENTS / "led.yaml")], np.random.default_rng(0))
+        create_backend(cell, path, {COMPONENTS / "led.yaml": load_recipe(COMPONENTS / "led.yaml")}, np.random.default_rng(0))
 
 
 def test_connection_refused_is_one_line_and_fast(write_ur_cell: Callable[..., Path]) -> None:
@@ -109,7 +109,7 @@ def test_moves_below_the_safe_plane_stay_near_a_hole_or_feeder(write_ur_cell: Ca
     path = write_ur_cell()
     cell = load_cell_config(path)
     recipe = load_recipe(COMPONENTS / "led.yaml")
-    backend = create_backend(cell, backend_settings(cell, path), [recipe], np.random.default_rng(0))
+    backend = create_backend(cell, path, {COMPONENTS / "led.yaml": recipe}, np.random.default_rng(0))
     plan = plan_for(recipe, cell)
     far = plan.hover.with_position(plan.hover.position + plan.basis[0] * 6.0 * MM)  # 2 + 1.5 + 2 mm allowed
     with pytest.raises(BackendError, match="travel_limits"):

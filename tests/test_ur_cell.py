@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import json
-import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -15,13 +15,13 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from cell.backends import backend_settings, create_backend
-from cell.cell_config import load_cell_config
+from cell.backends import create_backend
 from cell.cli import app
-from cell.errors import BackendError
-from cell.plan import plan_for
-from cell.recipe import load_recipe
-from tests.conftest import COMPONENTS, ROOT
+from core.cell_config import load_cell_config
+from core.errors import BackendError
+from core.plan import plan_for
+from core.recipe import load_recipe
+from tests.conftest import COMPONENTS, ROOT, wait_for
 from tests.loopback import LoopbackController
 from tests.loopback.world import DEFAULT_HOLE_OFFSET_MM, world_for
 from ur.arm import ArmFault, MotionStopped
@@ -64,7 +64,7 @@ def connected(ur_cell: Callable[..., Path]) -> Iterator[tuple[URBackend, Loopbac
     recipe = load_recipe(LED)
     with LoopbackController("127.78.0.5", loopback_world(cell_path, time_scale=1.0)) as ctl:
         cell = load_cell_config(cell_path)
-        backend = create_backend(cell, backend_settings(cell, cell_path), [recipe], np.random.default_rng(0))
+        backend = create_backend(cell, cell_path, {LED: recipe}, np.random.default_rng(0))
         assert isinstance(backend, URBackend)
         backend.connect()
         try:
@@ -130,27 +130,64 @@ def test_grasp_reports_a_part_only_at_the_feeder(connected: tuple[URBackend, Loo
     assert backend.gripper_close()
 
 
+class Observer:
+    """A second RTDE client that watches the arm while the backend moves it on another thread."""
+
+    def __init__(self, host: str) -> None:
+        import rtde_receive
+
+        self.receive = rtde_receive.RTDEReceiveInterface(host)
+
+    def position(self) -> np.ndarray:
+        return np.asarray(self.receive.getActualTCPPose()[:3])
+
+    def at_rest(self) -> bool:
+        return float(np.linalg.norm(self.receive.getActualTCPSpeed()[:3])) == 0.0
+
+    def close(self) -> None:
+        self.receive.disconnect()
+
+
+@pytest.fixture
+def observer(connected: tuple[URBackend, LoopbackController]) -> Iterator[Observer]:
+    watcher = Observer(connected[1].host)
+    yield watcher
+    watcher.close()
+
+
 @pytest.mark.timeout(60, method="thread")
-def test_a_protective_stop_fails_the_move_and_is_reported(connected: tuple[URBackend, LoopbackController]) -> None:
+def test_a_protective_stop_fails_the_move_and_is_reported(
+    connected: tuple[URBackend, LoopbackController], observer: Observer
+) -> None:
     backend, ctl = connected
     plan = plan_for(load_recipe(LED), load_cell_config(UR_CELL))
     far = plan.reject.with_position(plan.reject.position + np.array([0.0, 0.0, 0.05]))
-    threading.Timer(0.1, ctl.protective_stop).start()
-    with pytest.raises(ArmFault, match="protective stop"):
-        backend.move_linear(far)
+    start = observer.position()
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        move = pool.submit(backend.move_linear, far)
+        assert wait_for(lambda: float(np.linalg.norm(observer.position() - start)) > 0.002), "the arm never started moving"
+        assert not move.done()
+        ctl.protective_stop()
+        with pytest.raises(ArmFault, match="protective stop"):
+            move.result(timeout=10)
     assert backend.fault() is not None and "protective stop" in backend.fault()
 
 
 @pytest.mark.timeout(60, method="thread")
-def test_a_stop_request_halts_the_arm_short_of_its_target(connected: tuple[URBackend, LoopbackController]) -> None:
+def test_a_stop_request_halts_the_arm_short_of_its_target(
+    connected: tuple[URBackend, LoopbackController], observer: Observer
+) -> None:
     backend, _ = connected
     start = backend.tcp_pose()
     target = start.with_position(start.position + np.array([0.0, 0.0, 0.08]))
-    threading.Timer(0.1, backend.stop).start()
-    with pytest.raises(MotionStopped):
-        backend.move_linear(target)
-    time.sleep(0.2)
-    assert backend.tcp_pose().position[2] < target.position[2] - 0.005 and backend.fault() is None
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        move = pool.submit(backend.move_linear, target)
+        assert wait_for(lambda: observer.position()[2] > start.position[2] + 0.002), "the arm never started moving"
+        backend.stop()
+        with pytest.raises(MotionStopped):
+            move.result(timeout=10)
+    assert wait_for(observer.at_rest), "the arm came to rest"
+    assert observer.position()[2] < target.position[2] - 0.005 and backend.fault() is None
 
 
 @pytest.mark.timeout(60, method="thread")
@@ -159,7 +196,7 @@ def test_the_force_limit_stops_and_fails(ur_cell: Callable[..., Path]) -> None:
     recipe = load_recipe(LED)
     with LoopbackController("127.78.0.6", loopback_world(cell_path)):
         cell = load_cell_config(cell_path)
-        backend = create_backend(cell, backend_settings(cell, cell_path), [recipe], np.random.default_rng(0))
+        backend = create_backend(cell, cell_path, {LED: recipe}, np.random.default_rng(0))
         backend.connect()
         try:
             plan = plan_for(recipe, cell)
@@ -186,7 +223,7 @@ def test_the_controller_dying_mid_run_stops_the_run_and_keeps_its_records(
 def test_connect_errors_name_the_controller(ur_cell: Callable[..., Path]) -> None:
     cell_path = ur_cell("127.78.0.9")
     cell = load_cell_config(cell_path)
-    backend = create_backend(cell, backend_settings(cell, cell_path), [load_recipe(LED)], np.random.default_rng(0))
+    backend = create_backend(cell, cell_path, {LED: load_recipe(LED)}, np.random.default_rng(0))
     with pytest.raises(BackendError, match="127.78.0.9: connection refused"):
         backend.connect()
 
@@ -198,7 +235,7 @@ def test_a_fault_during_collection_keeps_every_committed_insertion(ur_cell: Call
     with LoopbackController("127.78.0.8", loopback_world(cell_path), die_after_moves=300):
         code, output = run_cell(cell_path, workspace, "--insertions", "3", "--no-snapshots")
     assert code == 2 and "connection lost" in output
-    from cell.dataset import Dataset
+    from core.dataset import Dataset
 
     dataset = Dataset(workspace / "led" / "dataset").open()
     assert dataset.insertion_ids() == [0], "the insertion collected before the fault is kept, the torn one is not"

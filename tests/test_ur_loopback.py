@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import pytest
 
+from tests.conftest import wait_for
 from tests.loopback import LoopbackController
 
 rtde_control = pytest.importorskip("rtde_control")
@@ -56,15 +57,6 @@ class Arm:
 
     def async_running(self) -> bool:
         return bool(self.control.getAsyncOperationProgressEx().isAsyncOperationRunning())
-
-
-def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.005)
-    return condition()
 
 
 def connect(ctl: LoopbackController) -> Arm:
@@ -195,8 +187,9 @@ def test_gripper_grabs_a_part_at_the_feeder_only(arm: Arm) -> None:
 @pytest.mark.timeout(60, method="thread")
 def test_sigusr1_protective_stop_halts_moves_until_unlocked(own_arm: Arm) -> None:
     arm = own_arm
+    start = arm.pose()
     assert arm.control.moveL([0.10, 0.20, 0.15, *DOWN], 0.05, 2.0, True)
-    time.sleep(0.1)
+    assert wait_for(lambda: arm.pose() != start), "the move is under way"
     arm.ctl.protective_stop()
     assert wait_for(lambda: arm.receive.isProtectiveStopped())
     assert arm.receive.getSafetyMode() == SAFETY_PROTECTIVE_STOP

@@ -17,8 +17,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from cell.errors import BackendError
-from cell.geometry import MM, Pose, Vector
+from core.errors import BackendError
+from core.geometry import MM, Pose, Vector
 from ur.config import RobotSettings
 
 logger = logging.getLogger(__name__)

@@ -6,16 +6,15 @@ import logging
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from cell.backend import Frame, InsertionAttempt, PixelWindow
-from cell.cell_config import CellConfig
-from cell.errors import BackendError, ConfigError
-from cell.geometry import MM, Pose, Vector, project_inplane, rotation_from_axis_angle, rotation_z
-from cell.plan import plan_for
-from cell.recipe import Recipe
+from core.backend import BackendRequest, Frame, InsertionAttempt, PixelWindow
+from core.cell_config import CellConfig
+from core.errors import BackendError, ConfigError
+from core.geometry import MM, Pose, Vector, project_inplane, rotation_from_axis_angle, rotation_z
+from core.plan import plan_for
+from core.recipe import Recipe
 from ur.arm import URArm, descent_target
 from ur.cameras import OpenCVCamera, capture_all
 from ur.config import URBackendConfig
@@ -162,10 +161,13 @@ class URBackend:
         return capture_all(self._cameras, windows, self.now)
 
 
-def create_ur_backend(cell: CellConfig, settings: Any, recipes: Sequence[Recipe], rng: np.random.Generator) -> URBackend:
+def create_ur_backend(request: BackendRequest) -> URBackend:
+    settings, cell = request.settings, request.cell
     if not isinstance(settings, URBackendConfig):
-        raise ConfigError(cell.name, "backend", "the UR backend needs a UR backend section")
+        raise ConfigError(request.cell_path, "backend", "the UR backend needs a UR backend section")
+    if request.world_changes:
+        raise ConfigError(request.cell_path, "backend.type", f"world changes ({', '.join(request.world_changes)}) need a simulated cell, not a real UR arm")
     missing = [camera.name for camera in cell.cameras if camera.name not in settings.cameras]
     if missing:
-        raise ConfigError(cell.name, "backend.cameras", f"no source for camera(s) {missing}; give each a device, file or URL")
-    return URBackend(cell, settings, recipes)
+        raise ConfigError(request.cell_path, "backend.cameras", f"no source for camera(s) {missing}; give each a device, file or URL")
+    return URBackend(cell, settings, list(request.recipes.values()))

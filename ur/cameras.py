@@ -14,9 +14,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.backend import Frame, PixelWindow
-from cell.cell_config import CameraConfig
-from cell.errors import BackendError
+from core.backend import Frame, PixelWindow
+from core.cell_config import CameraConfig
+from core.errors import BackendError
 from ur.config import CameraSource
 
 logger = logging.getLogger(__name__)

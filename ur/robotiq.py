@@ -11,7 +11,7 @@ import socket
 import time
 from collections.abc import Callable
 
-from cell.errors import BackendError
+from core.errors import BackendError
 
 logger = logging.getLogger(__name__)
 

@@ -7,10 +7,10 @@ import math
 from pathlib import Path
 from typing import Any
 
-from cell.cell_config import load_cell_config
-from cell.geometry import MM
-from cell.plan import plan_for
-from cell.recipe import load_recipe
+from core.cell_config import load_cell_config
+from core.geometry import MM
+from core.plan import plan_for
+from core.recipe import load_recipe
 
 DEFAULT_HOLE_OFFSET_MM = (0.22, -0.12)
 

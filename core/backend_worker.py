@@ -7,7 +7,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TypeVar
 
-from cell.backend import CellBackend
+from core.backend import CellBackend
 
 T = TypeVar("T")
 

@@ -22,3 +22,7 @@ class ConfigError(CellError):
 
 class BackendError(CellError):
     """A backend (robot, gripper, camera, simulator) failed or is misconfigured."""
+
+
+class ModelError(CellError):
+    """A servoing model cannot be built, loaded or used; the message says what to do."""

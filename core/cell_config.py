@@ -8,8 +8,8 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import Field, model_validator
 
-from cell.config_loading import StrictModel, load_model
-from cell.geometry import MM, Pose, quaternion_wxyz_to_matrix, rotation_z
+from core.config_loading import StrictModel, load_model
+from core.geometry import MM, Pose, quaternion_wxyz_to_matrix, rotation_z
 
 Positive = Annotated[float, Field(gt=0)]
 Vec3 = tuple[float, float, float]

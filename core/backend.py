@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.geometry import Pose, Vector
+from core.cell_config import CellConfig
+from core.geometry import Pose, Vector
+from core.recipe import Recipe
 
 
 @dataclass(frozen=True)
@@ -84,15 +88,6 @@ class CellBackend(Protocol):
 
 
 @runtime_checkable
-class SimulationTruth(Protocol):
-    """What only a simulator knows. Evaluation and summaries may use it, leaves never do."""
-
-    def true_centered_tcp(self) -> Vector | None:
-        """TCP position that centres the last grasped part's pins on their holes."""
-        ...
-
-
-@runtime_checkable
 class ReplayableWorld(Protocol):
     """A simulator whose world draws (board, lighting, misfeeds, grasps) can be restarted from a
     seed, so that two runs meet the same world in the same cycle whatever happened before."""
@@ -109,3 +104,20 @@ class FaultReporting(Protocol):
     def fault(self) -> str | None:
         """Why the cell cannot go on (lost connection, protective stop, ...), or None."""
         ...
+
+
+@dataclass(frozen=True)
+class BackendRequest:
+    """What a backend's factory is given: the cell, its own validated `backend` section, the job's
+    recipes (by file, the one the job is about last) and a seeded generator."""
+
+    cell: CellConfig
+    cell_path: Path
+    settings: Any  # the backend's own config model, validated from the cell config's `backend` section
+    recipes: Mapping[Path, Recipe]
+    rng: np.random.Generator
+    world_changes: tuple[str, ...] = ()  # scripted changes of a simulated world (`cell run --shift`)
+
+
+class BackendFactory(Protocol):
+    def __call__(self, request: BackendRequest) -> CellBackend: ...

@@ -9,8 +9,8 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, field_validator, model_validator
 
-from cell.config_loading import StrictModel, load_model
-from cell.errors import ConfigError
+from core.config_loading import StrictModel, load_model
+from core.errors import ConfigError
 
 PositiveMm = Annotated[float, Field(gt=0)]
 Vec2 = tuple[float, float]

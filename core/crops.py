@@ -12,13 +12,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.backend import Frame, PixelWindow
-from cell.cameras import window_around
-from cell.cell_config import CameraConfig, CellConfig
-from cell.geometry import MM, Vector
-from cell.plan import CyclePlan
-from cell.recipe import Recipe
-from cell.servo_geometry import error_direction
+from core.backend import Frame, PixelWindow
+from core.cameras import window_around
+from core.cell_config import CameraConfig, CellConfig
+from core.geometry import MM, Vector
+from core.plan import CyclePlan
+from core.recipe import Recipe
+from core.servo_geometry import error_direction
 
 
 @dataclass(frozen=True)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from cell.backend import PixelWindow
-from cell.cell_config import CameraConfig
-from cell.geometry import Vector
+from core.backend import PixelWindow
+from core.cell_config import CameraConfig
+from core.geometry import Vector
 
 
 def project(camera: CameraConfig, point_cell: Vector) -> tuple[Vector, float]:

@@ -18,13 +18,16 @@ import os
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.workspace import write_json_atomic
+from core.workspace import write_json_atomic
+
+if TYPE_CHECKING:
+    from core.recipe import Recipe
 
 logger = logging.getLogger(__name__)
 
@@ -39,6 +42,11 @@ class DatasetError(Exception):
 class CropParameters:
     size_px: int
     span_mm: float
+
+    @classmethod
+    def of(cls, recipe: Recipe) -> CropParameters:
+        """The crops a recipe's servoing asks for (the dataset and every model must match them)."""
+        return cls(recipe.servo.crop_size_px, recipe.servo.crop_span_mm)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -92,6 +100,7 @@ class PendingInsertion:
         final = self._dataset.insertions_dir / f"{self.insertion:06d}"
         self._dataset.insertions_dir.mkdir(parents=True, exist_ok=True)
         os.replace(self.directory, final)
+        self._dataset.forget_listing()
         self._dataset.write_index()
         logger.info("dataset: committed insertion %d (%d crops) to %s", self.insertion, len(self._entries), final)
         return final
@@ -104,6 +113,7 @@ class Dataset:
     def __init__(self, root: Path) -> None:
         self.root = root
         self.insertions_dir = root / "insertions"
+        self._ids: list[int] | None = None
 
     def open(self) -> Dataset:
         """Create the directory; drop what an interrupted collection left behind."""
@@ -111,12 +121,19 @@ class Dataset:
         for stale in self.root.glob(".pending-*"):
             logger.warning("dataset: discarding the unfinished insertion in %s", stale)
             shutil.rmtree(stale, ignore_errors=True)
+        self._ids = None
         return self
 
     def insertion_ids(self) -> list[int]:
-        if not self.insertions_dir.is_dir():
-            return []
-        return sorted(int(p.name) for p in self.insertions_dir.iterdir() if p.is_dir() and p.name.isdigit())
+        """Committed insertions (listed once, then kept up to date by this process's commits)."""
+        if self._ids is None:
+            if not self.insertions_dir.is_dir():
+                return []
+            self._ids = sorted(int(p.name) for p in self.insertions_dir.iterdir() if p.is_dir() and p.name.isdigit())
+        return list(self._ids)
+
+    def forget_listing(self) -> None:
+        self._ids = None
 
     def next_insertion_id(self) -> int:
         ids = self.insertion_ids()

@@ -14,7 +14,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from cell.recipe import Monitor
+from core.recipe import Monitor
 
 
 @dataclass(frozen=True)

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cell.backend import CellBackend, InsertionAttempt
-from cell.cell_config import CellConfig
-from cell.geometry import MM, Pose, Vector, inplane_basis
-from cell.recipe import Recipe
+from core.backend import CellBackend, InsertionAttempt
+from core.cell_config import CellConfig
+from core.geometry import MM, Pose, Vector, inplane_basis
+from core.recipe import Recipe
 
 
 @dataclass(frozen=True)

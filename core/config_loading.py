@@ -8,7 +8,7 @@ from typing import TypeVar
 import pydantic
 import yaml
 
-from cell.errors import ConfigError
+from core.errors import ConfigError
 
 ModelT = TypeVar("ModelT", bound=pydantic.BaseModel)
 

@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-from cell.workspace import write_json_atomic
+from core.errors import ModelError
+from core.predictor import ModelLoader, Predictor
+from core.recipe import Recipe
+from core.training import CHECKPOINT, TrainingOutcome
+from core.workspace import write_json_atomic
+
+logger = logging.getLogger(__name__)
 
 STATE_FILE = "servo.json"
 
@@ -42,7 +49,7 @@ class ServoState:
         write_json_atomic(component_dir / STATE_FILE, asdict(self))
 
 
-def apply_training_result(
+def _apply_training_result(
     state: ServoState, component_dir: Path, insertions: int, val_rmse_mm: float, threshold_mm: float,
     more_insertions: int, checkpoint: Path,
 ) -> str:
@@ -71,3 +78,51 @@ def disable_for_drift(state: ServoState, insertions: int, recollect: int, verdic
     state.monitor = []
     state.history.append({"event": "drift_detected", "insertions": insertions, "required": state.required_insertions,
                           "model": state.model, **verdict})
+
+
+@dataclass(frozen=True)
+class GateDecision:
+    """What became of a finished training: servoing on (with the loaded model), more data needed,
+    the model refused when loaded, or the training itself failed."""
+
+    outcome: Literal["enabled", "more_data", "rejected", "failed"]
+    insertions: int
+    message: str
+    predictor: Predictor | None = None
+    figures: dict[str, Any] = field(default_factory=dict)
+
+
+def judge_training(
+    state: ServoState, component_dir: Path, recipe: Recipe, insertions: int, outcome: TrainingOutcome,
+    load_model: ModelLoader,
+) -> GateDecision:
+    """The one place that turns a training result into servoing on or off; updates and saves `state`."""
+    if not outcome.ok or outcome.metrics is None:
+        state.last_training_failed_at = insertions
+        state.history.append({"event": "training_failed", "insertions": insertions, "message": outcome.message})
+        state.save(component_dir)
+        return GateDecision("failed", insertions, outcome.message)
+    rmse = float(outcome.metrics["val_rmse_mm"])
+    threshold = recipe.training.rmse_threshold_mm
+    checkpoint = outcome.model_dir / CHECKPOINT
+    figures = {"insertions": insertions, "val_rmse_mm": rmse, "threshold_mm": threshold, "model_dir": str(outcome.model_dir)}
+    predictor = None
+    if rmse <= threshold:
+        try:
+            predictor = load_model(checkpoint, recipe)
+        except ModelError as exc:
+            state.last_training_failed_at = insertions
+            state.history.append({"event": "model_rejected", "message": str(exc), **figures})
+            state.save(component_dir)
+            return GateDecision("rejected", insertions, str(exc), figures=figures)
+    decision = _apply_training_result(
+        state, component_dir, insertions, rmse, threshold, recipe.collection.more_insertions, checkpoint
+    )
+    state.save(component_dir)
+    if decision == "enabled":
+        return GateDecision("enabled", insertions, f"validation RMSE {rmse:.4f} mm <= {threshold} mm", predictor, figures)
+    return GateDecision(
+        "more_data", insertions,
+        f"validation RMSE {rmse:.4f} mm > {threshold} mm: collecting up to {state.required_insertions} insertions",
+        figures=figures,
+    )

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from cell.geometry import Vector
+from core.geometry import Vector
 
 
 def error_direction(direction: Vector, camera_position: Vector, hole: Vector) -> Vector:

@@ -1,0 +1,150 @@
+"""What one cell cycle leaves in summary.json, and the aggregate over a run's cycles."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from py_trees.common import Status
+
+from behaviors import keys
+from core.geometry import MM, Pose, project_inplane
+
+
+@dataclass(frozen=True)
+class TruthFigures:
+    """The simulator's view of the cycle (None on a real cell)."""
+
+    true_initial_error_mm: float | None = None
+    residual_after_servo_mm: float | None = None
+
+
+@dataclass(frozen=True)
+class CycleRecord:
+    index: int
+    success: bool
+    outcome: str  # inserted | rejected | grasp_failed
+    failure_reason: str | None
+    time_s: float | None  # cell clock, TCP above the hole to inserted
+    attempts: int
+    servo_used: bool
+    servo_refused: bool
+    servo_iterations: list[dict[str, Any]]
+    residual_after_servo_mm: float | None
+    center_hit: bool
+    retrospective_error_mm: float | None
+    true_initial_error_mm: float | None
+    approach_offset_mm: list[float]
+    grasp_attempts: int
+    collected_insertion: int | None
+    cycle_time_s: float
+    time_split_s: dict[str, float] | None
+    frames: list[str] | None
+    monitor: dict[str, Any] | None
+    learning_failure: str | None  # a learning step failed after the insertion (which stands)
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _inplane_mm(vector: np.ndarray, direction: np.ndarray) -> float:
+    return float(np.linalg.norm(project_inplane(vector, direction))) / MM
+
+
+def _round(value: float | None, digits: int = 5) -> float | None:
+    return None if value is None else round(value, digits)
+
+
+def cycle_record(
+    index: int, status: Status, get: Callable[[str], Any], direction: np.ndarray, offset_m: np.ndarray,
+    cycle_time_s: float, truth: TruthFigures,
+) -> CycleRecord:
+    """The record of a finished cycle from the blackboard (`get`) and the runner's own figures."""
+    approach: Pose | None = get(keys.APPROACH_START)
+    inserted_at = get(keys.INSERTED_AT)
+    started_s, inserted_s = get(keys.INSERTION_STARTED_S), get(keys.INSERTED_S)
+    success = status == Status.SUCCESS and inserted_at is not None
+    attempts = int(get(keys.ATTEMPTS) or 0)
+    iterations = get(keys.SERVO_ITERATIONS) or []
+    retrospective = _inplane_mm(inserted_at - approach.position, direction) if success and approach is not None else None
+    return CycleRecord(
+        index=index,
+        success=success,
+        outcome="inserted" if success else ("grasp_failed" if approach is None else "rejected"),
+        failure_reason=None if success else get(keys.FAILURE_REASON),
+        time_s=round(inserted_s - started_s, 4) if success else None,
+        attempts=attempts,
+        servo_used=bool(iterations),
+        servo_refused=bool(get(keys.SERVO_REFUSED)),
+        servo_iterations=iterations,
+        residual_after_servo_mm=_round(truth.residual_after_servo_mm),
+        center_hit=success and attempts == 1,
+        retrospective_error_mm=_round(retrospective),
+        true_initial_error_mm=_round(truth.true_initial_error_mm),
+        approach_offset_mm=[round(float(v) / MM, 5) for v in offset_m],
+        grasp_attempts=int(get(keys.GRASP_ATTEMPTS) or 0),
+        collected_insertion=get(keys.COLLECTED),
+        cycle_time_s=round(cycle_time_s, 4),
+        time_split_s=_time_split(success, started_s, get(keys.SEARCH_STARTED_S), inserted_s, iterations),
+        frames=get(keys.FRAMES_SAVED),
+        monitor=get(keys.MONITOR_VERDICT),
+        learning_failure=get(keys.LEARNING_FAILURE),
+    )
+
+
+def _time_split(
+    success: bool, started_s: float | None, search_started_s: float | None, inserted_s: float | None,
+    iterations: list[dict[str, Any]],
+) -> dict[str, float] | None:
+    """Where an insertion's time went, on the cell clock: servo capture, inference and motion,
+    then spiral search (its moves and probes); `other` is the rest (gates, ticks)."""
+    if not success or started_s is None or search_started_s is None or inserted_s is None:
+        return None
+    split = {
+        "capture": sum(float(i.get("capture_s", 0.0)) for i in iterations),
+        "inference": sum(float(i.get("inference_s", 0.0)) for i in iterations),
+        "motion": sum(float(i.get("move_s", 0.0)) for i in iterations),
+        "spiral_search": inserted_s - search_started_s,
+    }
+    split["other"] = (inserted_s - started_s) - sum(split.values())
+    return {name: round(value, 4) for name, value in split.items()}
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+def aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:
+    result = _aggregate(records)
+    servoed = [r for r in records if r.get("servo_used")]
+    if servoed:
+        result["with_servo"] = {
+            **_aggregate(servoed),
+            "mean_residual_after_servo_mm": _mean(
+                [r["residual_after_servo_mm"] for r in servoed if r["residual_after_servo_mm"] is not None]
+            ),
+            "refused": sum(1 for r in servoed if r.get("servo_refused")),
+        }
+        result["without_servo"] = _aggregate([r for r in records if not r.get("servo_used")])
+    return result
+
+
+def _aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:
+    successes = [r for r in records if r["success"]]
+    return {
+        "insertions": len(records),
+        "successes": len(successes),
+        "failures": len(records) - len(successes),
+        "center_hits": sum(1 for r in records if r["center_hit"]),
+        "learning_failures": sum(1 for r in records if r.get("learning_failure")),
+        "mean_time_s": _mean([r["time_s"] for r in successes]),
+        "median_time_s": float(np.median([r["time_s"] for r in successes])) if successes else None,
+        "max_time_s": max((r["time_s"] for r in successes), default=None),
+        "mean_attempts": _mean([float(r["attempts"]) for r in successes]),
+        "mean_retrospective_error_mm": _mean([r["retrospective_error_mm"] for r in successes]),
+        "mean_true_initial_error_mm": _mean(
+            [r["true_initial_error_mm"] for r in records if r["true_initial_error_mm"] is not None]
+        ),
+    }

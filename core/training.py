@@ -1,0 +1,85 @@
+"""Training as the cell sees it: the job's configuration, its outcome and who runs it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from pydantic import BaseModel, ConfigDict
+
+from core.recipe import Recipe
+
+CHECKPOINT = "model.pt"
+METRICS = "metrics.json"
+
+
+class TrainConfig(BaseModel):
+    """Everything a training job needs besides the dataset (sent to the training process as JSON)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    component: str
+    recipe_hash: str
+    crop_size_px: int
+    crop_span_mm: float
+    architecture: str = "resnet18"
+    weights: str = "none"
+    learning_rate: float = 1e-3
+    batch_size: int = 32
+    max_epochs: int = 14
+    patience: int = 5
+    max_minutes: float = 11.0
+    validation_insertions: int = 2
+    validation_from: int | None = None
+    seed: int = 0
+    threads: int = 2
+    augment: bool = True
+
+
+def train_config_for(recipe: Recipe, validation_from: int | None = None) -> TrainConfig:
+    training = recipe.training
+    return TrainConfig(
+        component=recipe.name,
+        recipe_hash=recipe.appearance_hash(),
+        crop_size_px=recipe.servo.crop_size_px,
+        crop_span_mm=recipe.servo.crop_span_mm,
+        architecture=training.architecture,
+        weights=training.weights,
+        learning_rate=training.learning_rate,
+        batch_size=training.batch_size,
+        max_epochs=training.max_epochs,
+        patience=training.patience,
+        max_minutes=training.max_minutes,
+        validation_insertions=training.validation_insertions,
+        validation_from=validation_from,
+        seed=training.seed,
+    )
+
+
+@dataclass(frozen=True)
+class TrainingOutcome:
+    ok: bool
+    model_dir: Path
+    metrics: dict[str, Any] | None
+    message: str
+
+
+class Trainer(Protocol):
+    """Runs one component's training in the background; polled without blocking."""
+
+    @property
+    def running(self) -> bool: ...
+
+    @property
+    def started_on_insertions(self) -> int: ...
+
+    def start(self, config: TrainConfig, insertions: int) -> Path:
+        """Start training on the dataset as it is now; returns the model directory."""
+        ...
+
+    def poll(self) -> TrainingOutcome | None:
+        """None while training runs (or none was started); the outcome once, when it has ended."""
+        ...
+
+    def stop(self) -> None: ...

@@ -1,0 +1,30 @@
+"""What only a simulator knows, recorded beside what the controller saw (for evaluation only).
+
+A backend that knows the truth offers a recorder; the runner asks it for figures that go into the
+records, and never hands it to a leaf."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+from core.crops import CropGeometry
+from core.geometry import Vector
+from core.plan import CyclePlan
+
+
+class TruthRecorder(Protocol):
+    def error_mm(self, tcp_position: Vector) -> float | None:
+        """In-plane distance of a TCP position from the one that centres the held part's pins on
+        their holes; None before any grasp."""
+        ...
+
+    def write_label_truth(self, insertion_dir: Path, labels: Mapping[str, Any], crops: Mapping[str, CropGeometry]) -> None:
+        """Write the true label of every collected crop beside the self-supervised ones."""
+        ...
+
+
+@runtime_checkable
+class ProvidesTruth(Protocol):
+    def truth_recorder(self, plan: CyclePlan) -> TruthRecorder: ...

@@ -1,0 +1,48 @@
+"""The simulator's truth beside what the controller saw: for summaries and evaluation, never for leaves."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.crops import CropGeometry
+from core.geometry import MM, Vector, project_inplane
+from core.workspace import write_json_atomic
+
+TRUTH_FILE = "truth.json"
+
+
+class SimTruthRecorder:
+    """Answers from the sim's true centred TCP of the part in hand (see `core.truth.TruthRecorder`)."""
+
+    def __init__(self, true_centre: Callable[[], Vector | None], direction: Vector) -> None:
+        self._true_centre = true_centre
+        self._direction = np.asarray(direction, dtype=float)
+
+    def _inplane_mm(self, vector: Vector) -> float:
+        return float(np.linalg.norm(project_inplane(vector, self._direction))) / MM
+
+    def error_mm(self, tcp_position: Vector) -> float | None:
+        centre = self._true_centre()
+        if centre is None:
+            return None
+        return self._inplane_mm(np.asarray(tcp_position, dtype=float) - centre)
+
+    def write_label_truth(self, insertion_dir: Path, labels: Mapping[str, Any], crops: Mapping[str, CropGeometry]) -> None:
+        centre = self._true_centre()
+        if centre is None:
+            return
+        origin = np.asarray(labels["label_origin_mm"]) * MM
+        entries = []
+        for entry in labels["samples"]:
+            geometry = crops[entry["camera"]]
+            position = origin + np.asarray(entry["offset_mm"]) * MM
+            q_true = float((centre - position) @ geometry.error_direction)
+            entries.append({"sample": entry["sample"], "camera": entry["camera"], "q_true_mm": q_true / MM,
+                            "y_true": q_true * geometry.focal_px / (geometry.size_px * geometry.depth_m)})
+        truth = {"true_centre_mm": [float(v) / MM for v in centre],
+                 "label_origin_error_mm": self._inplane_mm(origin - centre), "samples": entries}
+        write_json_atomic(insertion_dir / TRUTH_FILE, truth)

@@ -1,0 +1,77 @@
+"""Stand-ins for what the learning leaves are given (a trainer, a model) and a context to give them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from behaviors.context import ServoContext
+from core.cell_config import load_cell_config
+from core.crops import servo_views
+from core.dataset import Dataset
+from core.servo_state import ServoState
+from core.training import TrainConfig, TrainingOutcome
+from tests.conftest import SIM_CELL
+
+
+class ScriptedSupervisor:
+    """Stands in for the training process: start() records, poll() returns the scripted outcome."""
+
+    def __init__(self) -> None:
+        self.running = False
+        self.started: list[int] = []
+        self.started_on_insertions = 0
+        self.outcome: TrainingOutcome | None = None
+
+    def start(self, config: TrainConfig, insertions: int) -> Path:
+        self.running, self.started_on_insertions = True, insertions
+        self.started.append(insertions)
+        return Path("/nonexistent")
+
+    def poll(self) -> TrainingOutcome | None:
+        if self.running and self.outcome is not None:
+            self.running = False
+            outcome, self.outcome = self.outcome, None
+            return outcome
+        return None
+
+    def stop(self) -> None:
+        self.running = False
+
+
+def refuse_every_model(checkpoint: Path, recipe: Any) -> Any:
+    raise AssertionError(f"no model should be loaded in this test ({checkpoint})")
+
+
+def add_insertions(context: ServoContext, count: int) -> None:
+    """Committed insertions as the dataset lists them (empty: the gate only counts them)."""
+    for insertion in range(count):
+        (context.dataset.insertions_dir / f"{insertion:06d}").mkdir(parents=True, exist_ok=True)
+    context.dataset.forget_listing()
+
+
+def make_context(tmp_path: Path, recipe: Any, plan: Any, trainer: Any = None, model: Any = None,
+                 load_model: Any = refuse_every_model) -> ServoContext:
+    views = servo_views(load_cell_config(SIM_CELL), recipe, plan)
+    state = ServoState(required_insertions=recipe.collection.insertions, enabled=model is not None)
+    return ServoContext(
+        recipe=recipe, cameras=views.cameras, crops=views.crops, windows=views.windows,
+        component_dir=tmp_path, dataset=Dataset(tmp_path / "dataset").open(), state=state,
+        trainer=trainer or ScriptedSupervisor(), load_model=load_model, sample_rng=np.random.default_rng(0), predictor=model,
+    )
+
+
+class FixedModel:
+    """A model that always sees the same error: stands in for a trained network."""
+
+    def __init__(self, y: float) -> None:
+        self.y = y
+        self.path = Path("fixed")
+        self.metadata: dict[str, Any] = {}
+
+    def predict(self, crops: list[np.ndarray]) -> np.ndarray:
+        return np.full(len(crops), self.y)
+
+

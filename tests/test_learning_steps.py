@@ -1,0 +1,230 @@
+"""The learning leaves after an insertion (centre refinement, collection, drift monitor), ticked alone
+against the real simulator, and the rule that a failed learning step never undoes an insertion."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import py_trees
+import pytest
+from py_trees.common import Access, Status
+from typer.testing import CliRunner
+
+from behaviors import keys
+from behaviors.collect import CollectData, RefineCenter
+from behaviors.monitor import MonitorServo
+from behaviors.spiral_search import SpiralSearch
+from cell.cli import app
+from core.backend_worker import BackendWorker
+from core.geometry import MM, Pose
+from sim.backend import SimBackend
+from tests.conftest import SIM_CELL
+from tests.learning_helpers import FixedModel, make_context
+from tests.sim_helpers import sim_backend
+
+
+@pytest.fixture(autouse=True)
+def clean_blackboard() -> Iterator[None]:
+    py_trees.blackboard.Blackboard.clear()
+    yield
+    py_trees.blackboard.Blackboard.clear()
+
+
+@pytest.fixture
+def cycle() -> py_trees.blackboard.Client:
+    client = py_trees.blackboard.Client(name="test")
+    for key, default in keys.CYCLE_KEYS_WITH_DEFAULTS.items():
+        client.register_key(key, access=Access.WRITE)
+        client.set(key, default)
+    return client
+
+
+@pytest.fixture
+def inserted(write_cell: Callable[..., Path], cycle: py_trees.blackboard.Client) -> Iterator[tuple[SimBackend, Any, Any, BackendWorker]]:
+    """A LED inserted by spiral search from the nominal hole (INSERTED_AT on the blackboard)."""
+    sim, recipe, plan = sim_backend("led", write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}}))
+    worker = BackendWorker(sim)
+    worker.start()
+    try:
+        worker.call(lambda b: b.connect())
+        worker.call(lambda b: (b.move_linear(plan.feeder_pick), b.gripper_close(), b.move_linear(plan.hover)))
+        cycle.set(keys.SEARCH_START, plan.hover)
+        spiral = SpiralSearch("SpiralSearch", plan, recipe.spiral)
+        spiral.setup(worker=worker)
+        assert tick(spiral, worker) == Status.SUCCESS
+        yield sim, recipe, plan, worker
+    finally:
+        worker.shutdown()
+
+
+def tick(leaf: py_trees.behaviour.Behaviour, worker: BackendWorker, until: Callable[[], bool] | None = None) -> Status:
+    for _ in range(20000):
+        leaf.tick_once()
+        if leaf.status != Status.RUNNING or (until is not None and until()):
+            return leaf.status
+        worker.wait_for_activity(1.0)
+    raise AssertionError(f"{leaf.name} did not finish")
+
+
+def test_refine_center_labels_from_the_centre_of_the_success_region(
+    inserted: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client
+) -> None:
+    sim, recipe, plan, worker = inserted
+    truth = sim.truth_recorder(plan)
+    success_point = np.asarray(cycle.get(keys.INSERTED_AT))
+    leaf = RefineCenter("RefineCenter", plan, recipe.insertion_tolerance_mm, steps=5)
+    leaf.setup(worker=worker)
+    assert tick(leaf, worker) == Status.SUCCESS and leaf.feedback_message.startswith("centre ")
+    centre = np.asarray(cycle.get(keys.LABEL_ORIGIN))
+    refined_error, spiral_error = truth.error_mm(centre), truth.error_mm(success_point)
+    assert refined_error is not None and spiral_error is not None
+    # 5 halvings of the 0.2 mm reach resolve each edge to 6 um; the spiral's point may be anywhere in the clearance
+    assert refined_error < 0.015, f"refined centre {refined_error:.4f} mm from the truth (spiral point {spiral_error:.4f} mm)"
+
+
+def test_refine_center_off_keeps_the_spiral_point_and_without_an_insertion_fails(
+    inserted: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client
+) -> None:
+    _, recipe, plan, worker = inserted
+    off = RefineCenter("RefineCenter", plan, recipe.insertion_tolerance_mm, steps=5, enabled=False)
+    off.setup(worker=worker)
+    assert tick(off, worker) == Status.SUCCESS
+    assert np.array_equal(cycle.get(keys.LABEL_ORIGIN), cycle.get(keys.INSERTED_AT))
+    cycle.set(keys.INSERTED_AT, None)
+    on = RefineCenter("RefineCenter", plan, recipe.insertion_tolerance_mm, steps=5)
+    on.setup(worker=worker)
+    assert tick(on, worker) == Status.FAILURE
+    assert cycle.get(keys.FAILURE_REASON) == "RefineCenter: no successful insertion to refine"
+
+
+def collector(recipe: Any, plan: Any, worker: BackendWorker, tmp_path: Path, samples: int) -> tuple[CollectData, Any]:
+    small = recipe.model_copy(update={"collection": recipe.collection.model_copy(update={"samples_per_insertion": samples})})
+    context = make_context(tmp_path, small, plan)
+    leaf = CollectData("CaptureAndLabel", plan)
+    leaf.setup(worker=worker, servo=context)
+    return leaf, context
+
+
+def test_collection_commits_one_insertion_and_puts_the_part_back(
+    inserted: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client, tmp_path: Path
+) -> None:
+    _, recipe, plan, worker = inserted
+    cycle.set(keys.LABEL_ORIGIN, cycle.get(keys.INSERTED_AT))
+    leaf, context = collector(recipe, plan, worker, tmp_path, samples=4)
+    assert tick(leaf, worker) == Status.SUCCESS, leaf.feedback_message
+    assert context.dataset.insertion_ids() == [0] and cycle.get(keys.COLLECTED) == 0
+    labels = context.dataset.labels(0)
+    assert len(labels["samples"]) == 4 * len(context.crops)
+    assert "part re-inserted" in leaf.feedback_message
+
+
+def test_a_preempted_collection_leaves_nothing_in_the_dataset(
+    inserted: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client, tmp_path: Path
+) -> None:
+    _, recipe, plan, worker = inserted
+    cycle.set(keys.LABEL_ORIGIN, cycle.get(keys.INSERTED_AT))
+    leaf, context = collector(recipe, plan, worker, tmp_path, samples=20)
+    pending = context.dataset.root / ".pending-000000"
+    tick(leaf, worker, until=lambda: leaf.feedback_message == "sample 5/20")
+    assert leaf.status == Status.RUNNING
+    assert len(list(pending.glob("*.png"))) >= 2 * len(context.crops), "crops were being written when it was preempted"
+    leaf.stop(Status.INVALID)
+    worker.call(lambda _: None)  # the backend thread has finished the sample it was taking
+    assert not pending.exists() and list(context.dataset.root.glob(".pending-*")) == []
+    assert context.dataset.insertion_ids() == [] and cycle.get(keys.COLLECTED) is None
+
+
+def monitored(tmp_path: Path, cycle: py_trees.blackboard.Client) -> tuple[MonitorServo, Any, Any]:
+    _, recipe, plan = sim_backend("led")
+    context = make_context(tmp_path, recipe, plan, model=FixedModel(0.0))
+    context.state.val_rmse_mm = 0.01
+    leaf = MonitorServo("MonitorServo", plan)
+    leaf.setup(servo=context)
+    return leaf, context, plan
+
+
+def servoed_insertion(cycle: py_trees.blackboard.Client, plan: Any, offset_mm: float, attempts: int) -> None:
+    cycle.set(keys.SERVO_ITERATIONS, [{"iteration": 1}])
+    cycle.set(keys.SEARCH_START, plan.hover)
+    cycle.set(keys.INSERTED_AT, plan.hover.position + plan.basis[0] * offset_mm * MM)
+    cycle.set(keys.ATTEMPTS, attempts)
+
+
+def test_monitor_watches_servoed_insertions_and_switches_servoing_off_on_drift(
+    tmp_path: Path, cycle: py_trees.blackboard.Client
+) -> None:
+    leaf, context, plan = monitored(tmp_path, cycle)
+    cycle.set(keys.SERVO_ITERATIONS, None)
+    leaf.tick_once()
+    assert leaf.status == Status.SUCCESS and leaf.feedback_message == "no servoing this cycle" and context.state.monitor == []
+    for _ in range(5):
+        servoed_insertion(cycle, plan, 0.0, attempts=1)
+        leaf.tick_once()
+        assert leaf.status == Status.SUCCESS and context.servoing
+    assert leaf.feedback_message.startswith("fits: first point 100%")
+    assert len(json.loads((tmp_path / "servo.json").read_text())["monitor"]) == 5
+    for _ in range(3):
+        servoed_insertion(cycle, plan, 0.3, attempts=40)  # the servoed position is 0.3 mm off: the model no longer fits
+        leaf.tick_once()
+        if not context.servoing:
+            break
+    assert leaf.status == Status.SUCCESS and not context.servoing and context.predictor is None
+    assert "servoing off, collecting 5 more" in leaf.feedback_message
+    assert context.state.validation_from == 0 and context.state.required_insertions == 5
+    saved = json.loads((tmp_path / "servo.json").read_text())
+    assert saved["enabled"] is False and saved["history"][-1]["event"] == "drift_detected"
+    assert cycle.get(keys.MONITOR_VERDICT)["drift"] is True
+
+
+def test_monitor_that_cannot_save_fails_with_the_reason(tmp_path: Path, cycle: py_trees.blackboard.Client) -> None:
+    leaf, context, plan = monitored(tmp_path, cycle)
+    (tmp_path / "blocked").write_text("a file where the component's directory should be")
+    context.component_dir = tmp_path / "blocked" / "led"
+    servoed_insertion(cycle, plan, 0.0, attempts=1)
+    leaf.tick_once()
+    assert leaf.status == Status.FAILURE
+    assert cycle.get(keys.FAILURE_REASON).startswith("MonitorServo: could not save the servo state")
+
+
+def test_a_learning_step_that_fails_after_an_insertion_leaves_it_a_success(
+    tmp_path: Path, write_recipe: Callable[..., Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import core.dataset
+
+    monkeypatch.setattr(core.dataset.cv2, "imwrite", lambda *_args, **_kwargs: False)  # a full or failing disk
+    recipe = write_recipe("led", {"collection": {"samples_per_insertion": 4, "refine_steps": 2}})
+    workspace = tmp_path / "ws"
+    result = CliRunner().invoke(app, [
+        "run", str(recipe), "--cell", str(SIM_CELL), "--insertions", "2", "--initial-error-mm", "0.3",
+        "--workspace", str(workspace), "--no-snapshots",
+    ])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(next((workspace / "led" / "runs").glob("*/summary.json")).read_text())
+    records = summary["records"]
+    assert [r["outcome"] for r in records] == ["inserted", "inserted"]
+    assert all(r["success"] and r["failure_reason"] is None and r["collected_insertion"] is None for r in records)
+    assert all(r["learning_failure"].startswith("CaptureAndLabel: OSError: could not write") for r in records)
+    assert summary["aggregate"]["successes"] == 2 and summary["aggregate"]["learning_failures"] == 2
+    dataset = workspace / "led" / "dataset"
+    assert not (dataset / "insertions").exists() and list(dataset.glob(".pending-*")) == []
+    events = [json.loads(line)["event"] for line in next((workspace / "led" / "runs").glob("*/events.jsonl")).read_text().splitlines()]
+    assert events.count("cycle_finished") == 2 and "insertion_collected" not in events
+
+
+def test_the_part_goes_back_into_its_hole_after_a_failed_learning_step(
+    inserted: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client, tmp_path: Path
+) -> None:
+    from behaviors.motion import ReinsertPart
+
+    sim, recipe, plan, worker = inserted
+    point = Pose(np.asarray(cycle.get(keys.INSERTED_AT)), plan.hover.rotation)
+    worker.call(lambda b: b.move_linear(point.with_position(point.position + plan.basis[1] * 0.4 * MM), fine=True))
+    leaf = ReinsertPart("ReinsertPart", plan)
+    leaf.setup(worker=worker)
+    assert tick(leaf, worker) == Status.SUCCESS and leaf.feedback_message == "part back in its hole"
+    worker.call(lambda b: b.gripper_open())
+    assert sim.rejected_parts == 0 and sim.dropped_parts == 0, "released into its hole, not dropped"
