@@ -6,12 +6,11 @@ import math
 from typing import Any
 
 import numpy as np
-import py_trees
 from py_trees.common import Access, Status
 
 from behaviors import keys
 from behaviors.base import BackendAction, Job, Steps
-from behaviors.context import ServoContext, context_from
+from behaviors.context import LearningLeaf, ServoContext, context_from
 from core.backend import CellBackend, InsertionAttempt
 from core.dataset import PendingInsertion
 from core.geometry import MM, Pose, Vector
@@ -19,19 +18,11 @@ from core.plan import CyclePlan
 from core.servo_geometry import normalize
 
 
-class NeedsData(py_trees.behaviour.Behaviour):
+class NeedsData(LearningLeaf):
     """SUCCESS while the component has fewer committed insertions than it needs."""
 
-    def __init__(self, name: str) -> None:
-        super().__init__(name)
-        self._context: ServoContext | None = None
-
-    def setup(self, **kwargs: Any) -> None:
-        self._context = context_from(self.name, kwargs)
-
     def update(self) -> Status:
-        assert self._context is not None, f"{self.name}: setup() was not called"
-        context = self._context
+        context = self.context
         self.feedback_message = f"{context.collected}/{context.required} insertions collected"
         return Status.SUCCESS if context.needs_data else Status.FAILURE
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import py_trees
 
 from core.backend import CellBackend, PixelWindow
 from core.cell_config import CameraConfig
@@ -107,3 +108,20 @@ def context_from(name: str, kwargs: dict[str, Any]) -> ServoContext:
     if not isinstance(context, ServoContext):
         raise RuntimeError(f"{name}: setup() needs servo=ServoContext(...)")
     return context
+
+
+class LearningLeaf(py_trees.behaviour.Behaviour):
+    """A leaf that reads or changes a component's learning through the ServoContext it was set up with."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self._context: ServoContext | None = None
+
+    def setup(self, **kwargs: Any) -> None:
+        self._context = context_from(self.name, kwargs)
+
+    @property
+    def context(self) -> ServoContext:
+        if self._context is None:
+            raise RuntimeError(f"{self.name}: setup(servo=...) was not called")
+        return self._context

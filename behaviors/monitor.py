@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
-import py_trees
 from py_trees.common import Access, Status
 
 from behaviors import keys
-from behaviors.context import ServoContext, context_from
+from behaviors.context import LearningLeaf
 from core.drift import Observation, judge
 from core.geometry import MM, project_inplane
 from core.plan import CyclePlan
 
 
-class MonitorServo(py_trees.behaviour.Behaviour):
+class MonitorServo(LearningLeaf):
     """Never blocks: records how far the servoed position was from where the spiral inserted and, on
     drift, turns servoing off and asks for new data (README: drift monitoring). SUCCESS unless its
     state cannot be saved (FAILURE with the reason: a learning failure, not an insertion failure)."""
@@ -23,19 +20,14 @@ class MonitorServo(py_trees.behaviour.Behaviour):
     def __init__(self, name: str, plan: CyclePlan) -> None:
         super().__init__(name)
         self._plan = plan
-        self._context: ServoContext | None = None
         self.blackboard = self.attach_blackboard_client(name=name)
         for key in (keys.SEARCH_START, keys.INSERTED_AT, keys.ATTEMPTS, keys.SERVO_ITERATIONS):
             self.blackboard.register_key(key, access=Access.READ)
         self.blackboard.register_key(keys.MONITOR_VERDICT, access=Access.WRITE)
         self.blackboard.register_key(keys.FAILURE_REASON, access=Access.WRITE)
 
-    def setup(self, **kwargs: Any) -> None:
-        self._context = context_from(self.name, kwargs)
-
     def update(self) -> Status:
-        assert self._context is not None, f"{self.name}: setup() was not called"
-        context = self._context
+        context = self.context
         iterations = self.blackboard.get(keys.SERVO_ITERATIONS)
         if not iterations or not context.servoing:
             self.feedback_message = "no servoing this cycle"

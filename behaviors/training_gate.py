@@ -3,34 +3,24 @@
 from __future__ import annotations
 
 import logging
-from typing import Any
 
-import py_trees
 from py_trees.common import Status
 
-from behaviors.context import ServoContext, context_from
+from behaviors.context import LearningLeaf
 from core.servo_state import judge_training
 from core.training import TrainingOutcome, train_config_for
 
 logger = logging.getLogger(__name__)
 
 
-class TrainingGate(py_trees.behaviour.Behaviour):
+class TrainingGate(LearningLeaf):
     """Runs beside the cycle and never finishes (RUNNING); never blocks.
 
     The trainer, not this leaf, owns the training process: it must outlive the cycle in which it
     started, so terminate() leaves it running and the runner stops it at shutdown."""
 
-    def __init__(self, name: str) -> None:
-        super().__init__(name)
-        self._context: ServoContext | None = None
-
-    def setup(self, **kwargs: Any) -> None:
-        self._context = context_from(self.name, kwargs)
-
     def update(self) -> Status:
-        assert self._context is not None, f"{self.name}: setup() was not called"
-        context = self._context
+        context = self.context
         state = context.state
         outcome = context.trainer.poll()
         if outcome is not None:
@@ -52,8 +42,7 @@ class TrainingGate(py_trees.behaviour.Behaviour):
         return Status.RUNNING
 
     def _judge(self, outcome: TrainingOutcome) -> None:
-        assert self._context is not None
-        context, name = self._context, self._context.recipe.name
+        context, name = self.context, self.context.recipe.name
         decision = judge_training(
             context.state, context.component_dir, context.recipe, context.trainer.started_on_insertions, outcome,
             context.load_model,

@@ -59,24 +59,15 @@ class Component:
     path: Path
 
 
+@dataclass(frozen=True)
 class Evaluation:
-    def __init__(
-        self,
-        components: list[Component],
-        cell: CellConfig,
-        cell_path: Path,
-        workspace: Workspace,
-        out_dir: Path,
-        options: EvaluationOptions,
-        progress: EvaluationProgress | None = None,
-    ) -> None:
-        self.components = components
-        self.cell = cell
-        self.cell_path = cell_path
-        self.workspace = workspace
-        self.out_dir = out_dir
-        self.options = options
-        self.progress = progress
+    components: list[Component]
+    cell: CellConfig
+    cell_path: Path
+    workspace: Workspace
+    out_dir: Path
+    options: EvaluationOptions
+    progress: EvaluationProgress | None = None
 
     def run(self) -> dict[str, Any]:
         self._check_options()

@@ -71,20 +71,17 @@ class RunResult:
 OnCycle = Callable[[dict[str, Any], str | None], None]
 
 
+@dataclass(frozen=True)
 class CycleRunner:
     """One `cell run`: N cycles of one component on a backend built from the cell config."""
 
-    def __init__(
-        self, recipe: Recipe, recipe_path: Path, cell: CellConfig, cell_path: Path, workspace: Workspace,
-        options: RunOptions, on_cycle: OnCycle | None = None,
-    ) -> None:
-        self.recipe = recipe
-        self.recipe_path = recipe_path
-        self.cell = cell
-        self.cell_path = cell_path
-        self.workspace = workspace
-        self.options = options
-        self.on_cycle = on_cycle
+    recipe: Recipe
+    recipe_path: Path
+    cell: CellConfig
+    cell_path: Path
+    workspace: Workspace
+    options: RunOptions
+    on_cycle: OnCycle | None = None
 
     def run(self) -> RunResult:
         run = _Run(self)

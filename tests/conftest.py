@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -61,3 +62,42 @@ def write_recipe(tmp_path: Path) -> Callable[..., Path]:
         return path
 
     return write
+
+
+# A small but real configuration: 6 collected insertions of 30 samples, 64 px crops, 10 epochs of
+# resnet18 (about 0.05 mm on the held-out insertion, half a minute of training on 2 cores).
+SMALL_LEARNING = {
+    "servo": {"crop_size_px": 64, "crop_span_mm": 5.0, "max_correction_mm": 1.5},
+    "collection": {"insertions": 6, "samples_per_insertion": 30, "refine_steps": 4, "more_insertions": 1},
+    "training": {"max_epochs": 10, "batch_size": 16, "validation_insertions": 1, "rmse_threshold_mm": 0.2, "max_minutes": 3.0},
+    "monitor": {"min_first_point_ratio": 0.0, "max_mean_offset_mm": 100.0},
+}
+
+
+def cell_command(*args: str) -> dict[str, Any]:
+    """Run a `cell` command in this process; the summary of the component's latest run, if it wrote one."""
+    from typer.testing import CliRunner
+
+    from cell.cli import app
+
+    result = CliRunner().invoke(app, list(args))
+    assert result.exit_code == 0, result.output
+    workspace = Path(args[args.index("--workspace") + 1])
+    summaries = sorted(workspace.glob("*/runs/*/summary.json"), key=lambda p: p.parent.name)
+    return json.loads(summaries[-1].read_text()) if summaries and args[0] == "run" else {"output": result.output}
+
+
+@pytest.fixture(scope="session")
+def trained_led(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(recipe, workspace): a LED that collected its own data through the cell and was trained on it
+    with `cell train`. Tests copy the workspace before they change it."""
+    root = tmp_path_factory.mktemp("trained-led")
+    data = deep_update(yaml.safe_load((COMPONENTS / "led.yaml").read_text()), SMALL_LEARNING)
+    recipe = root / "led.yaml"
+    recipe.write_text(yaml.safe_dump(data, sort_keys=False))
+    workspace = root / "ws"
+    cell_command("run", str(recipe), "--cell", str(SIM_CELL), "--insertions", "6", "--initial-error-mm", "0.3",
+                 "--workspace", str(workspace), "--no-snapshots")
+    trained = cell_command("train", str(recipe), "--workspace", str(workspace))
+    assert "servoing enabled" in trained["output"], trained["output"]
+    return recipe, workspace

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -21,9 +23,9 @@ TINY = {
 }
 
 
-def run(recipe: Path, workspace: Path, insertions: int, seed: int = 0) -> dict:
+def run(recipe: Path, workspace: Path, insertions: int, seed: int = 0, initial_error_mm: float = 0.3) -> dict:
     result = CliRunner().invoke(app, [
-        "run", str(recipe), "--cell", str(SIM_CELL), "--insertions", str(insertions), "--initial-error-mm", "0.3",
+        "run", str(recipe), "--cell", str(SIM_CELL), "--insertions", str(insertions), "--initial-error-mm", str(initial_error_mm),
         "--seed", str(seed), "--workspace", str(workspace), "--no-snapshots",
     ])
     assert result.exit_code == 0, result.output
@@ -86,3 +88,23 @@ def test_an_inconsistent_dataset_is_reported_and_left_alone(tiny_recipe: Path, t
     assert summary["records"][0]["collected_insertion"] is None, "no collection on top of a broken dataset"
     assert any(str(labels) in note for note in summary["notes"])
     assert labels.read_text() == "{ truncated"
+
+
+def test_a_model_trained_on_collected_data_reduces_the_true_error_of_the_approach(
+    trained_led: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """End to end: labels from the cell's own insertions, a model trained on them, corrections from
+    its predictions. Wrong signs or scales anywhere (labels, normalisation, error directions, least
+    squares, the move) would leave the servoed position no closer to the hole than the approach."""
+    recipe, trained = trained_led
+    workspace = tmp_path / "ws"
+    shutil.copytree(trained, workspace)
+    records = run(recipe, workspace, insertions=6, seed=5, initial_error_mm=0.8)["records"]
+    assert all(r["success"] and r["servo_used"] and not r["servo_refused"] for r in records)
+    initial = np.array([r["true_initial_error_mm"] for r in records])
+    residual = np.array([r["residual_after_servo_mm"] for r in records])
+    first_step = np.array([r["servo_iterations"][0]["correction_norm_mm"] for r in records])
+    assert initial.mean() > 0.4, "the approach starts well away from the hole"
+    assert np.all(residual < 0.5 * initial), f"initial {initial.round(3)} mm, after servoing {residual.round(3)} mm"
+    assert residual.mean() < 0.3 * initial.mean()
+    assert np.all(np.abs(first_step / initial - 1.0) < 0.4), "the first correction is about as long as the error"

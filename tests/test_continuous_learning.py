@@ -1,65 +1,97 @@
-"""End to end on a tiny configuration: servoing on, a shift, the monitor declares drift, servoing off,
-new data, a model validated on the new insertions only, servoing back on; no insertion lost."""
+"""End to end on a small but real configuration: a servoing model, a camera that moves, the monitor
+declares drift (and, without the move, does not), servoing off, new data, a model validated on the
+new insertions only, servoing back on; no insertion lost."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+import shutil
 from pathlib import Path
+from typing import Any
 
+import yaml
 from typer.testing import CliRunner
 
 from cell.cli import app
-from tests.conftest import SIM_CELL
-from tests.test_autonomy import TINY
+from core.recipe import load_recipe
+from tests.conftest import SIM_CELL, cell_command, deep_update
 
-# The tiny model servoes poorly (it is trained for one epoch on 24 crops), so this monitor, which
-# allows no offset at all, must declare drift after three servoed insertions: what is tested here
-# is the reaction, end to end. The rule itself is tested in test_drift.py, its numbers on the
-# full configuration are in the README.
-STRICT_MONITOR = {"window": 3, "min_observations": 3, "max_mean_offset_mm": 0.001, "recollect_insertions": 1}
+# The monitor's own rule (first-point rate against what the model's validation error predicts) with
+# a short window, and a mean offset limit of the LED's clearance radius: a model that fits the cell
+# stays well inside it, one that no longer does not. Corrections are bounded so that the spiral
+# (1.5 mm) still covers the hole whatever a misled model predicts.
+DRIFT = {
+    "monitor": {"window": 4, "min_observations": 3, "min_first_point_ratio": 0.6, "max_mean_offset_mm": 0.1,
+                "recollect_insertions": 1},
+    "servo": {"max_correction_mm": 0.6},
+}
 
 
-def test_drift_switches_servoing_off_relearns_on_new_data_and_switches_it_back_on(
-    write_recipe: Callable[..., Path], tmp_path: Path
-) -> None:
-    # corrections the poor model may make are bounded so that the spiral (1.5 mm) still covers the hole
-    servo = {**TINY["servo"], "max_correction_mm": 0.5}
-    recipe = write_recipe("led", {**TINY, "servo": servo, "monitor": STRICT_MONITOR})
+def drift_setup(trained_led: tuple[Path, Path], tmp_path: Path) -> tuple[Path, Path]:
+    recipe, trained = trained_led
+    data = deep_update(yaml.safe_load(recipe.read_text()), DRIFT)
+    watched = tmp_path / "led.yaml"
+    watched.write_text(yaml.safe_dump(data, sort_keys=False))
+    assert load_recipe(watched).appearance_hash() == load_recipe(recipe).appearance_hash(), "the trained model still fits"
     workspace = tmp_path / "ws"
-    result = CliRunner().invoke(app, [
-        "run", str(recipe), "--cell", str(SIM_CELL), "--insertions", "16", "--initial-error-mm", "0.3",
-        "--workspace", str(workspace), "--shift", "lighting@6",
-    ])
-    assert result.exit_code == 0, result.output
-    run_dir = next((workspace / "led" / "runs").iterdir())
-    records = json.loads((run_dir / "summary.json").read_text())["records"]
+    shutil.copytree(trained, workspace)
+    return watched, workspace
+
+
+def run(recipe: Path, workspace: Path, insertions: int, *extra: str) -> tuple[dict[str, Any], list[dict[str, Any]], Path]:
+    summary = cell_command("run", str(recipe), "--cell", str(SIM_CELL), "--insertions", str(insertions),
+                           "--initial-error-mm", "0.3", "--seed", "11", "--workspace", str(workspace), *extra)
+    run_dir = sorted((workspace / "led" / "runs").iterdir())[-1]
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    return summary, events, run_dir
+
+
+def test_without_a_change_of_the_cell_the_monitor_raises_nothing(trained_led: tuple[Path, Path], tmp_path: Path) -> None:
+    recipe, workspace = drift_setup(trained_led, tmp_path)
+    summary, events, _ = run(recipe, workspace, 8, "--no-snapshots")
+    assert all(r["success"] and r["servo_used"] for r in summary["records"])
+    assert "drift_detected" not in [e["event"] for e in events]
+    verdicts = [r["monitor"] for r in summary["records"]]
+    assert verdicts[-1]["observations"] == 4 and not any(v["drift"] for v in verdicts)
+
+
+def test_a_moved_camera_is_detected_relearnt_on_new_data_and_servoing_comes_back(
+    trained_led: tuple[Path, Path], tmp_path: Path
+) -> None:
+    recipe, workspace = drift_setup(trained_led, tmp_path)
+    summary, events, run_dir = run(recipe, workspace, 20, "--shift", "camera_moved@3")
+    records = summary["records"]
     assert all(r["success"] for r in records), "drift never costs an insertion: spiral search catches every one"
 
-    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
     names = [e["event"] for e in events]
-    first_on = names.index("servo_enabled")
-    drift = names.index("drift_detected", first_on)
+    drift = names.index("drift_detected")
     back_on = names.index("servo_enabled", drift)
     assert "insertion_collected" in names[drift:back_on] and "training_started" in names[drift:back_on]
     detected = events[drift]
-    assert detected["observations"] == 3 and detected["mean_offset_mm"] > 0.001 and detected["reason"].startswith("drift")
-    assert detected["insertions"] == 3 and detected["required"] == 4
+    assert detected["reason"].startswith("drift") and detected["mean_offset_mm"] > 0.1
+    assert detected["insertions"] == 6 and detected["required"] == 7
 
     servoed = [r["servo_used"] for r in records]
-    first_servo = servoed.index(True)
-    after_drift = first_servo + 3
-    assert servoed[first_servo:after_drift] == [True] * 3
-    assert not servoed[after_drift], "servoing is off from the cycle after the drift"
-    assert True in servoed[after_drift:], "and back on once the new model passes the gate"
+    drift_cycle = next(i for i, r in enumerate(records) if r["monitor"] and r["monitor"]["drift"])
+    assert drift_cycle >= 3, "nothing is wrong before the camera moves (from the 4th grasp on)"
+    assert all(servoed[: drift_cycle + 1]) and not servoed[drift_cycle + 1], "servoing is off from the cycle after the drift"
+    assert True in servoed[drift_cycle + 1 :], "and back on once the new model passes the gate"
 
     metrics = json.loads((Path(events[back_on]["model_dir"]) / "metrics.json").read_text())
-    assert metrics["validation_insertions"] == [3], "the new model is judged on the insertion collected after the drift"
+    assert metrics["validation_insertions"] and all(i >= 6 for i in metrics["validation_insertions"]), (
+        "the new model is judged on insertions collected after the drift"
+    )
     history = [h["event"] for h in json.loads((workspace / "led" / "servo.json").read_text())["history"]]
-    assert history[:3] == ["servo_enabled", "drift_detected", "servo_enabled"]
+    assert history[0] == "servo_enabled" and history[-1] == "servo_enabled" and "drift_detected" in history[1:-1]
 
-    snapshots = (run_dir / "snapshots.jsonl").read_text()
-    assert "servoing off, collecting 1 more" in snapshots, "the decision is visible in the tree snapshots"
+    lines = [json.loads(line) for line in (run_dir / "snapshots.jsonl").read_text().splitlines()]
+    assert any("servoing off, collecting 1 more" in text for line in lines for text in line.get("feedback", {}).values())
+    servoing = [line["components"]["led"]["servoing"] for line in lines if "components" in line]
+    switches = [value for i, value in enumerate(servoing) if i == 0 or value != servoing[i - 1]]
+    assert switches == [True, False, True], "every change of the component's servoing is in the snapshots"
 
     status = CliRunner().invoke(app, ["status", str(workspace)])
-    assert status.exit_code == 0 and "led" in status.output and "on" in status.output
+    assert status.exit_code == 0, status.output
+    row = next(line for line in status.output.splitlines() if line.strip("│ ").startswith("led "))
+    cells = [cell.strip() for cell in row.strip().strip("│").split("│")]
+    assert cells[0] == "led" and cells[1] == "on", row
