@@ -138,3 +138,13 @@ def test_interrupting_a_run_keeps_every_finished_cycle(tmp_path: Path) -> None:
     summary = json.loads(summary_path.read_text())
     assert summary["interrupted"] is True and summary["complete"] is False
     assert len(summary["records"]) >= 2 and all(r["success"] for r in summary["records"])
+
+
+def test_world_changes_are_checked_by_the_backend_that_would_script_them(tmp_path: Path) -> None:
+    led = str(COMPONENTS / "led.yaml")
+    code, output = run_cli(["run", led, "--cell", str(SIM_CELL), "--shift", "camera_moved@x", "--workspace", str(tmp_path)])
+    assert code == 2 and "--shift 'camera_moved@x': expected KIND@N" in output and "Traceback" not in output
+    ur_cell = str(SIM_CELL.parent / "ur.yaml")
+    code, output = run_cli(["run", led, "--cell", ur_cell, "--shift", "lighting@2", "--workspace", str(tmp_path)])
+    assert code == 2 and "backend.type: world changes (lighting@2) need a simulated cell" in output
+    assert not (tmp_path / "led" / "runs").exists() or not any((tmp_path / "led" / "runs").iterdir()), "refused before a run began"
