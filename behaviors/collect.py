@@ -148,7 +148,7 @@ class CollectData(BackendAction):
 
         def sample(backend: CellBackend) -> None:
             backend.move_linear(Pose(position, rotation), fine=True)
-            crops, meta = context.capture_crops(backend)
+            crops, meta, _ = context.capture_crops(backend)
             offset = position - origin
             for name, crop in crops.items():
                 geometry = context.crops[name]

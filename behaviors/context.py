@@ -6,6 +6,7 @@ here (the runner records `status()` in the snapshots whenever it changes)."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -86,16 +87,21 @@ class ServoContext:
         self.predictor = None
         self.state.save(self.component_dir)
 
-    def capture_crops(self, backend: CellBackend) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """Expose all cameras once, cut each camera's canonical crop (runs on the backend thread)."""
+    def capture_crops(self, backend: CellBackend) -> tuple[dict[str, np.ndarray], dict[str, Any], float]:
+        """Expose all cameras once and cut each camera's canonical crop (runs on the backend thread).
+        Returns the crops, each frame's capture metadata and the wall time the cutting took, which is
+        charged to the cell's clock."""
         frames = backend.capture(self.windows)
+        started = time.perf_counter()
         crops = {name: cut_crop(frames[name], self.cameras[name], self.crops[name]) for name in self.crops}
+        cut_s = time.perf_counter() - started
+        backend.account_compute(cut_s)
         meta = {
-            name: {"timestamp_s": round(frame.timestamp_s, 6),
+            name: {"timestamp_s": frame.timestamp_s,
                    "window": [frame.window.x0, frame.window.y0, frame.window.width, frame.window.height]}
             for name, frame in frames.items()
         }
-        return crops, meta
+        return crops, meta, cut_s
 
     def event(self, name: str, **fields: Any) -> None:
         if self.events is not None:

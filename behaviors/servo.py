@@ -42,13 +42,15 @@ class VisualServo(BackendAction):
         assert context is not None
         predictor = context.predictor
 
-        def predict(backend: CellBackend) -> tuple[Pose, np.ndarray, dict[str, float], float, float]:
+        def predict(backend: CellBackend) -> tuple[Pose, np.ndarray, dict[str, float], float, float, float]:
             if predictor is None:
                 raise RuntimeError("servoing is enabled but no model is loaded")
             tcp = backend.tcp_pose()
             capture_started = backend.now()
-            crops, _ = context.capture_crops(backend)
-            capture_s = backend.now() - capture_started
+            crops, frames, cut_s = context.capture_crops(backend)
+            # waiting for the arm to come to rest before the first exposure is the move's, not the camera's
+            settle_s = max(0.0, min(frame["timestamp_s"] for frame in frames.values()) - capture_started)
+            capture_s = backend.now() - capture_started - cut_s - settle_s
             started = time.perf_counter()
             names = list(crops)
             y = predictor.predict([crops[name] for name in names])
@@ -57,9 +59,11 @@ class VisualServo(BackendAction):
                 for name, y_j in zip(names, y, strict=True)
             ]
             correction = solve_inplane_error([context.crops[name].error_direction for name in names], q)
-            compute_s = time.perf_counter() - started
-            backend.account_compute(compute_s)
-            return tcp, correction, {name: q_j / MM for name, q_j in zip(names, q, strict=True)}, capture_s, compute_s
+            inference_s = time.perf_counter() - started
+            backend.account_compute(inference_s)
+            compute_s = cut_s + inference_s  # crops, forward pass and least squares
+            q_mm = {name: q_j / MM for name, q_j in zip(names, q, strict=True)}
+            return tcp, correction, q_mm, settle_s, capture_s, compute_s
 
         return predict
 
@@ -70,13 +74,14 @@ class VisualServo(BackendAction):
         target: Pose | None = None
         for iteration in range(1, self._n_iters + 1):
             self.feedback_message = f"iteration {iteration}: capturing"
-            tcp, correction, q_mm, capture_s, compute_s = yield self._predict_job()
+            tcp, correction, q_mm, settle_s, capture_s, compute_s = yield self._predict_job()
             magnitude = float(np.linalg.norm(correction))
             record: dict[str, Any] = {
                 "iteration": iteration,
                 "q_mm": {k: round(v, 5) for k, v in q_mm.items()},
                 "correction_mm": [round(float(v) / MM, 5) for v in correction],
                 "correction_norm_mm": round(magnitude / MM, 5),
+                "settle_s": round(settle_s, 5),
                 "capture_s": round(capture_s, 5),
                 "inference_s": round(compute_s, 5),
             }

@@ -77,7 +77,7 @@ class Evaluation:
             configuration = self._configure(component)
             trials = {mode: self._run_mode(component, mode) for mode in MODES}
             results[name] = {"configuration": configuration, "trials": trials}
-        report = summarize(results, self.options, self.cell_path, [c.recipe.name for c in self.components])
+        report = summarize(results, self.options, self.cell_path, [c.recipe.name for c in self.components], self.cell.profile)
         write_json_atomic(self.out_dir / "evaluation.json", report)
         return report
 

@@ -36,6 +36,8 @@ def markdown(report: dict[str, Any], machine: str) -> str:
     names = list(report["components"])
     overall = report["overall"]
     protocol = report["protocol"]
+    profile = protocol.get("profile") or "unnamed"
+    ours = f"ours ({profile})"
     header = "| | " + " | ".join(n.upper() for n in names) + " | Avg |"
     rule = "|---|" + "---:|" * (len(names) + 1)
     lines = [
@@ -43,8 +45,8 @@ def markdown(report: dict[str, Any], machine: str) -> str:
         "",
         f"{protocol['trials_per_mode']} trials per component and mode, approach errors uniform in a disc of "
         f"{protocol['error_radius_mm']} mm on top of the cell's own errors, seed {protocol['seed']}, cell "
-        f"`{protocol['cell']}`; each trial meets the same world and the same sampled error in both modes. "
-        f"Machine: {machine}.",
+        f"`{protocol['cell']}` (hardware profile: {profile}); each trial meets the same world and the same "
+        f"sampled error in both modes. Machine: {machine}.",
         "",
         "Mean insertion time in seconds (cell clock, TCP above the hole to inserted; Avg is the mean of the "
         "component means, as in the paper):",
@@ -53,13 +55,13 @@ def markdown(report: dict[str, Any], machine: str) -> str:
         rule,
     ]
     for mode in ("vs", "no_vs"):
-        ours = [_fmt(report["components"][n][mode]["mean_time_s"]) for n in names]
-        lines.append(f"| {MODE_LABELS[mode]} | " + " | ".join(ours) + f" | {_fmt(overall[mode]['mean_of_component_means_s'])} |")
+        means = [_fmt(report["components"][n][mode]["mean_time_s"]) for n in names]
+        lines.append(f"| {profile} {MODE_LABELS[mode]} | " + " | ".join(means) + f" | {_fmt(overall[mode]['mean_of_component_means_s'])} |")
     if all(n in PAPER_COMPONENTS for n in names):
         for mode in ("vs", "no_vs"):
             theirs = [_fmt(PAPER["mean_time_s"][mode][n]) for n in names]
             lines.append(f"| paper {MODE_LABELS[mode]} | " + " | ".join(theirs) + f" | {_fmt(PAPER['mean_time_s'][mode]['avg'])} |")
-    lines += ["", "| | ours, vs | ours, no vs | paper, vs | paper, no vs |", "|---|---:|---:|---:|---:|"]
+    lines += ["", f"| | {ours}, vs | {ours}, no vs | paper, vs | paper, no vs |", "|---|---:|---:|---:|---:|"]
     total = PAPER["insertions_per_mode"]
     vs, no_vs = overall["vs"], overall["no_vs"]
     lines += [
@@ -75,7 +77,7 @@ def markdown(report: dict[str, Any], machine: str) -> str:
         f"{_fmt(no_vs['mean_retrospective_error_mm'], 3)} | | |",
         f"| mean residual after servoing, sim truth (mm) | {_fmt(vs['mean_residual_after_servo_mm'], 3)} | | "
         f"{PAPER['mean_residual_after_servo_mm']} (retrospective) | |",
-        f"| ratio of mean times, no vs / vs | {_fmt(overall['ratio_no_vs_to_vs'], 1)} | | "
+        f"| ratio of mean times, no vs / vs, each on its own cell | {_fmt(overall['ratio_no_vs_to_vs'], 1)} | | "
         f"{PAPER['mean_time_s']['no_vs']['avg'] / PAPER['mean_time_s']['vs']['avg']:.1f} | |",
         f"| pairs on identical errors and grasps | {'yes' if overall['pairs_identical'] else 'NO'} | | | |",
     ]
@@ -84,7 +86,7 @@ def markdown(report: dict[str, Any], machine: str) -> str:
         paper_split = PAPER["time_split_vs_s"]
         lines += ["", "Where the time with servoing goes (mean seconds per insertion):", "",
                   "| | capture | inference | robot motion | spiral search | other |", "|---|---:|---:|---:|---:|---:|",
-                  "| ours | " + " | ".join(_fmt(split[p], 3) for p in ("capture", "inference", "motion", "spiral_search", "other")) + " |",
+                  f"| {ours} | " + " | ".join(_fmt(split[p], 3) for p in ("capture", "inference", "motion", "spiral_search", "other")) + " |",
                   "| paper | " + " | ".join(str(paper_split[p]) for p in ("capture", "inference", "motion", "spiral_search")) + " | |"]
     lines += ["", "Configuration per component (collection on the cell clock, training on the wall clock):", "",
               "| | collected insertions | collection (s) | trainings | training (s) | validation RMSE (mm) | configured in this run |",

@@ -70,7 +70,9 @@ def _pair_key(record: dict[str, Any]) -> dict[str, Any]:
     return {k: record[k] for k in ("approach_offset_mm", "true_initial_error_mm", "grasp_attempts")}
 
 
-def summarize(results: dict[str, Any], options: Any, cell_path: Path, order: list[str]) -> dict[str, Any]:
+def summarize(
+    results: dict[str, Any], options: Any, cell_path: Path, order: list[str], profile: str | None = None
+) -> dict[str, Any]:
     components: dict[str, Any] = {}
     every: dict[str, list[dict[str, Any]]] = {"no_vs": [], "vs": []}
     mismatches: list[dict[str, Any]] = []
@@ -101,6 +103,7 @@ def summarize(results: dict[str, Any], options: Any, cell_path: Path, order: lis
             "error_radius_mm": options.error_radius_mm,
             "seed": options.seed,
             "cell": str(cell_path),
+            "profile": profile,
             "modes": {"no_vs": "spiral search alone", "vs": "servo iterations, then spiral search"},
             "time": "cell clock, from the TCP above the hole at the sampled error to the successful insertion",
         },

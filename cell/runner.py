@@ -138,7 +138,7 @@ class _Run:
         )
         self.summary: dict[str, Any] = {
             "component": recipe.name, "recipe": str(runner.recipe_path), "cell": str(runner.cell_path),
-            "backend": runner.cell.backend_type, "seed": seed, "insertions_requested": self.options.insertions,
+            "backend": runner.cell.backend_type, "profile": runner.cell.profile, "seed": seed, "insertions_requested": self.options.insertions,
             "initial_error_mm": self.options.initial_error_mm, "insertion_tolerance_mm": recipe.insertion_tolerance_mm,
             "spiral_tolerance_mm": recipe.spiral.tolerance_mm, "learning": self.options.learning,
             "notes": list(self.context.notes) if self.context else [], "complete": False, "records": self.result.records,
@@ -192,7 +192,7 @@ class _Run:
                 return snapshot
             self.worker.wait_for_activity(IDLE_TICK_S)
             if self.context is not None:
-                self.pacer.pace(self.context.trainer.running, self.worker.backend.now())
+                self.pacer.pace(self.context.trainer.running, self.worker.backend.now(), self.worker.pause)
 
     def cycle(self, index: int) -> None:
         offset = self._begin_cycle(index)
@@ -304,7 +304,7 @@ class _TrainingPacer:
     def __init__(self) -> None:
         self._anchor: tuple[float, float] | None = None
 
-    def pace(self, training: bool, sim_now: float) -> None:
+    def pace(self, training: bool, sim_now: float, sleep: Callable[[float], None]) -> None:
         if not training:
             self._anchor = None
             return
@@ -314,4 +314,4 @@ class _TrainingPacer:
         sim_elapsed = sim_now - self._anchor[0]
         wall_elapsed = time.monotonic() - self._anchor[1]
         if sim_elapsed > wall_elapsed:
-            time.sleep(min(sim_elapsed - wall_elapsed, 0.25))
+            sleep(min(sim_elapsed - wall_elapsed, 0.25))

@@ -71,7 +71,11 @@ class BoardPlacement(StrictModel):
 
 
 class CellConfig(StrictModel):
+    """A cell as the controller knows it. The file may build on others (`extends`: a path or a list,
+    merged in order under its own keys), as the simulated cells build on a hardware profile."""
+
     name: str
+    profile: str | None = Field(None, description="the hardware profile this cell describes (named in every run's summary)")
     cameras: Annotated[list[CameraConfig], Field(min_length=2)]
     board: BoardPlacement
     motion: MotionLimits = MotionLimits()
@@ -94,4 +98,4 @@ class CellConfig(StrictModel):
 
 
 def load_cell_config(path: Path) -> CellConfig:
-    return load_model(path, CellConfig)
+    return load_model(path, CellConfig, extends=True)

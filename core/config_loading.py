@@ -38,6 +38,34 @@ def read_yaml_mapping(path: Path) -> dict[str, object]:
     return data
 
 
+def deep_merge(base: dict[str, object], changes: dict[str, object]) -> dict[str, object]:
+    """`changes` over `base`: mappings merge key by key, anything else is replaced."""
+    merged = dict(base)
+    for key, value in changes.items():
+        old = merged.get(key)
+        merged[key] = deep_merge(old, value) if isinstance(value, dict) and isinstance(old, dict) else value  # type: ignore[arg-type]
+    return merged
+
+
+def read_yaml_with_extends(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, object]:
+    """A YAML mapping whose optional `extends` (a path or a list of paths, relative to the file) names
+    files it builds on: their mappings are merged in order, then this file's own keys over them."""
+    resolved = path.resolve()
+    if resolved in seen:
+        raise ConfigError(path, "extends", f"extends itself through {' -> '.join(str(p) for p in seen)}")
+    data = read_yaml_mapping(path)
+    bases = data.pop("extends", None)
+    if bases is None:
+        return data
+    names = bases if isinstance(bases, list) else [bases]
+    merged: dict[str, object] = {}
+    for name in names:
+        if not isinstance(name, str):
+            raise ConfigError(path, "extends", f"expected a file name or a list of them, got {name!r}")
+        merged = deep_merge(merged, read_yaml_with_extends(path.parent / name, (*seen, resolved)))
+    return deep_merge(merged, data)
+
+
 def format_location(loc: tuple[int | str, ...]) -> str:
     parts: list[str] = []
     for item in loc:
@@ -63,8 +91,10 @@ def validation_error_to_config_error(path: Path, exc: pydantic.ValidationError) 
     return ConfigError(path, format_location(loc) or None, message)
 
 
-def load_model(path: Path, model: type[ModelT], context: dict[str, object] | None = None) -> ModelT:
-    data = read_yaml_mapping(path)
+def load_model(
+    path: Path, model: type[ModelT], context: dict[str, object] | None = None, extends: bool = False
+) -> ModelT:
+    data = read_yaml_with_extends(path) if extends else read_yaml_mapping(path)
     try:
         return model.model_validate(data, context=context)
     except pydantic.ValidationError as exc:

@@ -18,6 +18,7 @@ from core.recipe import Recipe, check_board_layout
 from sim.config import Shift, SimBackendConfig, parse_shift
 from sim.contact import centering_correction, hole_centres, pins_fit
 from sim.motion import trapezoid_time
+from sim.noise import add_sensor_noise, reached_position, reported_position
 from sim.recording import SimTruthRecorder
 from sim.scene import FixtureScene
 from sim.truth import BoardTruth, LightingTruth, sample_board, sample_camera, sample_in_hand, sample_lighting
@@ -40,11 +41,13 @@ class SimBackend:
         self._cell = cell
         self._settings = settings
         self._recipes = list(recipes)
-        # Separate streams: capturing frames (render noise) must not change the world's draws.
-        self._rng, self._render_rng = rng.spawn(2)
+        # Separate streams: capturing frames (render noise) and the arm's scatter (which depends on how
+        # many moves a cycle makes) must not change the world's draws.
+        self._rng, self._render_rng, self._motion_rng = rng.spawn(3)
         # How the cameras really sit is a property of the cell, not of a run: drawn from the cell's seed.
         self._cell_rng = np.random.default_rng([settings.cell_seed, 0]).spawn(2)[0]
         self._time_s = 0.0
+        self._motion_end_s = 0.0
         self._tcp = Pose(np.array([cell.board.position_mm[0] * MM, cell.board.position_mm[1] * MM, 0.25]))
         self._held: HeldPart | None = None
         self._gripper_tool: str | None = None
@@ -87,17 +90,22 @@ class SimBackend:
 
     # -- motion ----------------------------------------------------------------------------
     def tcp_pose(self) -> Pose:
-        return self._tcp
+        """The pose the arm reports: where it is, give or take its encoders' view of it."""
+        return self._tcp.with_position(reported_position(self._tcp.position, self._settings.arm, self._motion_rng))
 
     def move_linear(self, target: Pose, fine: bool = False) -> None:
-        motion = self._cell.motion
+        motion, tm = self._cell.motion, self._settings.time_model
         speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
         accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
         distance = float(np.linalg.norm(target.position - self._tcp.position))
-        self._time_s += trapezoid_time(distance, speed, accel) + (self._settings.time_model.settle_s if distance > 0 else 0.0)
+        self._time_s += tm.command_latency_s
+        if distance <= 0:
+            return
+        self._time_s += trapezoid_time(distance, speed, accel) + tm.settle_s
+        self._motion_end_s = self._time_s
         if self._held is not None and self._held.recipe.name in self._inserted and distance > 1e-9:
             del self._inserted[self._held.recipe.name]
-        self._tcp = target
+        self._tcp = target.with_position(reached_position(target.position, self._settings.arm, self._motion_rng))
 
     def zero_force_sensor(self) -> None:
         self._time_s += 0.05
@@ -106,23 +114,27 @@ class SimBackend:
         self, start: Pose, direction: Vector, travel_m: float, depth_m: float, force_threshold_n: float
     ) -> InsertionAttempt:
         self.move_linear(start, fine=True)
+        at = self._tcp  # where the arm really is when the descent starts
         tm = self._settings.time_model
         speed, accel = tm.probe_speed_mm_s * MM, tm.probe_acceleration_mm_s2 * MM
         axis = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+        self._time_s += tm.command_latency_s
         if self._held is None or self._board is None:
             self._time_s += trapezoid_time(travel_m + depth_m, speed, accel)
-            self._tcp = start.with_position(start.position + axis * (travel_m + depth_m))
+            self._tcp = at.with_position(at.position + axis * (travel_m + depth_m))
             return InsertionAttempt(False, 0.0, travel_m + depth_m)
         recipe = self._held.recipe
         holes = hole_centres(recipe, self._board.cell_from_board, self._board.hole_errors[recipe.name])
-        part = start @ self._held.tcp_from_part
+        part = at @ self._held.tcp_from_part
         if pins_fit(recipe, part, holes, axis):
             self._time_s += trapezoid_time(travel_m + depth_m, speed, accel) + tm.contact_detect_s
-            self._tcp = start.with_position(start.position + axis * (travel_m + depth_m))
+            self._tcp = at.with_position(at.position + axis * (travel_m + depth_m))
+            self._motion_end_s = self._time_s
             self._inserted[recipe.name] = self._tcp @ self._held.tcp_from_part
             return InsertionAttempt(True, 0.0, travel_m + depth_m)
         self._time_s += trapezoid_time(travel_m, speed, accel) + tm.contact_detect_s
-        self._time_s += trapezoid_time(travel_m, speed, accel)
+        self._time_s += tm.command_latency_s + trapezoid_time(travel_m, speed, accel)  # back up to the start
+        self._motion_end_s = self._time_s
         return InsertionAttempt(False, force_threshold_n * 1.2, travel_m)
 
     # -- gripper ---------------------------------------------------------------------------
@@ -173,7 +185,9 @@ class SimBackend:
         unknown = set(windows) - set(self._cameras)
         if unknown:
             raise BackendError(f"sim backend: unknown camera(s) {sorted(unknown)}")
-        self._time_s += self._settings.time_model.exposure_s
+        tm = self._settings.time_model
+        self._time_s = max(self._time_s, self._motion_end_s + tm.capture_settle_s)  # no exposure while it shakes
+        started = self._time_s
         parts = dict(self._inserted)
         if self._held is not None:
             parts[self._held.recipe.name] = self._tcp @ self._held.tcp_from_part
@@ -188,9 +202,15 @@ class SimBackend:
         self._scene.set_lighting(ambient, key, tint)
         calibration = {cam.name: cam for cam in self._cell.cameras}
         frames = {}
+        exposure_start = started
         for name, window in windows.items():
             image = self._scene.render(name, self._cameras[name], calibration[name].intrinsics, window)
-            frames[name] = Frame(name, image, window, self._time_s)
+            image = add_sensor_noise(image, self._settings.sensor, self._render_rng)
+            timing = tm.camera_timing(name)
+            frames[name] = Frame(name, image, window, exposure_start + timing.trigger_latency_s)
+            if tm.trigger == "sequential":
+                exposure_start += timing.capture_s(window.width, window.height)
+        self._time_s = started + tm.capture_s({name: (w.width, w.height) for name, w in windows.items()})
         return frames
 
     # -- world changes the controller is not told about --------------------------------------
@@ -218,13 +238,17 @@ class SimBackend:
         """TCP position that centres the last grasped part's pins on their holes."""
         return self._last_centered_tcp
 
+    def true_tcp_pose(self) -> Pose:
+        """Where the arm really is (its reported pose carries the encoders' error)."""
+        return self._tcp
+
     def truth_recorder(self, plan: CyclePlan) -> SimTruthRecorder:
         return SimTruthRecorder(self.true_centered_tcp, plan.direction)
 
     def restart_world(self, rng: np.random.Generator) -> None:
         if self._scene is None:
             raise BackendError("sim backend: restart_world() before connect()")
-        self._rng = rng
+        self._rng, self._motion_rng = rng, rng.spawn(1)[0]
         self._new_board()
 
     def _remember_center(self, recipe: Recipe) -> None:

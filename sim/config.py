@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
 from core.config_loading import StrictModel
+from core.geometry import MM
 from core.recipe import Recipe, check_board_layout, load_recipe
 
 NonNegative = Annotated[float, Field(ge=0)]
@@ -15,16 +16,77 @@ Positive = Annotated[float, Field(gt=0)]
 Range = tuple[NonNegative, NonNegative]
 
 
-class TimeModel(StrictModel):
-    """How the simulated clock advances (the motion itself uses the cell's motion limits)."""
+class CameraTiming(StrictModel):
+    """One camera's capture. Defaults: a Basler ace acA2440-35uc (Sony IMX264, 2448 x 2048 global
+    shutter, 35 frames/s at full resolution over USB 3.0, Bayer 8 raw)."""
 
-    settle_s: NonNegative = 0.005
+    exposure_s: NonNegative = 0.005
+    line_time_s: NonNegative = 13.9e-6  # 2048 rows in 1/35 s: the window's rows are read out at this rate
+    bytes_per_pixel: Positive = 1.0  # Bayer 8, debayered on the PC
+    link_bytes_per_s: Positive = 380e6  # USB 3.0 as Basler rates its cameras (GigE: 115e6)
+    trigger_latency_s: NonNegative = 0.0005  # a software trigger: one command over the link (not published; an estimate)
+
+    def capture_s(self, width: int, height: int) -> float:
+        """Trigger to frame in memory for a window of `width` x `height` pixels."""
+        readout = height * self.line_time_s
+        transfer = width * height * self.bytes_per_pixel / self.link_bytes_per_s
+        return self.trigger_latency_s + self.exposure_s + readout + transfer
+
+
+class TimeModel(StrictModel):
+    """How the simulated clock advances; the moves themselves follow the cell's motion limits.
+    Defaults: a UR e-series arm (RTDE at 500 Hz) and the camera of `CameraTiming`."""
+
+    command_latency_s: NonNegative = 0.004  # RTDE at 500 Hz: a command waits up to a cycle to be read, one more to start
+    settle_s: NonNegative = 0.005  # after a move's profile, until the arm reports it has arrived
+    capture_settle_s: NonNegative = 0.0  # after a move, before an exposure may start (vibration; measure on your cell)
     probe_speed_mm_s: Positive = 30.0
     probe_acceleration_mm_s2: Positive = 1500.0
-    contact_detect_s: NonNegative = 0.02
-    gripper_s: NonNegative = 0.3
-    exposure_s: NonNegative = 0.02
-    charge_compute_time: bool = True
+    contact_detect_s: NonNegative = 0.02  # the e-series force/torque sensor at 500 Hz, a few filtered samples
+    gripper_s: NonNegative = 0.3  # Robotiq 2F-85 at 150 mm/s over about 40 mm of stroke, plus its object detection
+    trigger: Literal["sequential", "parallel"] = "sequential"  # parallel: hardware-triggered together
+    camera: CameraTiming = CameraTiming()
+    cameras: dict[str, CameraTiming] = Field(default_factory=dict, description="per camera, instead of `camera`")
+    charge_compute_time: bool = True  # the controller's own work (ticks, crops, inference) at its measured wall time
+
+    def camera_timing(self, name: str) -> CameraTiming:
+        return self.cameras.get(name, self.camera)
+
+    def capture_s(self, windows: dict[str, tuple[int, int]]) -> float:
+        """One capture of every named camera's window (width, height): one after the other, or together."""
+        times = [self.camera_timing(name).capture_s(width, height) for name, (width, height) in windows.items()]
+        if not times:
+            return 0.0
+        return sum(times) if self.trigger == "sequential" else max(times)
+
+
+class ArmNoise(StrictModel):
+    """Where a move really ends, and what the arm says. Default: a UR5e (ISO 9283 pose repeatability
+    +-0.03 mm; UR10e and UR16e: +-0.05 mm)."""
+
+    repeatability_mm: NonNegative = 0.03
+    reported_pose_std_mm: NonNegative = 0.002  # the joint encoders do not see the links bend (not published; an estimate)
+
+    @property
+    def reached_std_m(self) -> float:
+        """Per-axis std of the reached position. ISO 9283's RP is the mean distance from the mean
+        position plus 3 standard deviations of that distance; for an isotropic normal scatter of
+        std s per axis the distance has mean 1.596 s and std 0.673 s, so RP = 3.615 s."""
+        return self.repeatability_mm * MM / 3.615
+
+
+class SensorNoise(StrictModel):
+    """Image noise of the sensor. Defaults: Sony IMX264 (EMVA 1288 data of the Basler acA2440-35um:
+    saturation capacity 10.5 ke-, temporal dark noise 2.4 e-), 8-bit output at 0 dB gain."""
+
+    enabled: bool = True
+    full_well_e: Positive = 10500.0
+    read_noise_e: NonNegative = 2.4
+    gain_db: Annotated[float, Field(ge=0, le=48)] = 0.0
+
+    @property
+    def electrons_per_dn(self) -> float:
+        return self.full_well_e / 255.0 / (10.0 ** (self.gain_db / 20.0))
 
 
 class Uncertainty(StrictModel):
@@ -97,6 +159,8 @@ class SimBackendConfig(StrictModel):
         default_factory=list, description="recipes whose footprints the simulated PCB carries"
     )
     time_model: TimeModel = TimeModel()
+    arm: ArmNoise = ArmNoise()
+    sensor: SensorNoise = SensorNoise()
     uncertainty: Uncertainty = Uncertainty()
     lighting: Lighting = Lighting()
     shifts: list[Shift] = Field(default_factory=list, description="changes of the world during a run")

@@ -41,6 +41,7 @@ def write_cell(tmp_path: Path) -> Callable[..., Path]:
 
     def write(changes: dict[str, Any] | None = None, name: str = "cell.yaml") -> Path:
         data = yaml.safe_load(SIM_CELL.read_text())
+        data["extends"] = str((SIM_CELL.parent / data["extends"]).resolve())
         data["backend"]["board_recipes"] = [str((SIM_CELL.parent / p).resolve()) for p in data["backend"]["board_recipes"]]
         data = deep_update(data, changes or {})
         path = tmp_path / name

@@ -76,9 +76,9 @@ def test_failed_cycle_prints_its_snapshot_and_snapshots_finds_it(tmp_path: Path,
     assert code == 0 and "root FAILURE" in shown and "spiral search exhausted" in shown
 
 
-def summary_records(workspace: Path, seed: int, component: str = "c2") -> list[dict]:
+def summary_records(workspace: Path, seed: int, component: str = "c2", cell: Path = SIM_CELL) -> list[dict]:
     code, output = run_cli([
-        "run", str(COMPONENTS / f"{component}.yaml"), "--cell", str(SIM_CELL), "--insertions", "3",
+        "run", str(COMPONENTS / f"{component}.yaml"), "--cell", str(cell), "--insertions", "3",
         "--initial-error-mm", "1.0", "--seed", str(seed), "--workspace", str(workspace), "--no-snapshots",
         "--no-learning",
     ])
@@ -86,12 +86,22 @@ def summary_records(workspace: Path, seed: int, component: str = "c2") -> list[d
     return json.loads((only_run_dir(workspace, component) / "summary.json").read_text())["records"]
 
 
-def test_same_seed_same_run_other_seed_other_run(tmp_path: Path) -> None:
+TIMES = {"time_s", "cycle_time_s", "time_split_s"}
+
+
+def test_same_seed_same_run_other_seed_other_run(tmp_path: Path, write_cell: Callable[..., Path]) -> None:
+    # the controller's own time is charged at its measured wall time: only the clock may differ
     first = summary_records(tmp_path / "a", seed=11)
     second = summary_records(tmp_path / "b", seed=11)
     other = summary_records(tmp_path / "c", seed=12)
-    assert first == second
+    assert [{k: v for k, v in r.items() if k not in TIMES} for r in first] == [
+        {k: v for k, v in r.items() if k not in TIMES} for r in second
+    ]
+    assert all(abs(a["time_s"] - b["time_s"]) < 0.05 for a, b in zip(first, second, strict=True))
     assert [r["true_initial_error_mm"] for r in first] != [r["true_initial_error_mm"] for r in other]
+    # without it, the same seed gives the same run to the last digit
+    simulated_only = write_cell({"backend": {"time_model": {"charge_compute_time": False}}})
+    assert summary_records(tmp_path / "d", seed=11, cell=simulated_only) == summary_records(tmp_path / "e", seed=11, cell=simulated_only)
 
 
 def test_tree_and_check_commands() -> None:

@@ -88,7 +88,9 @@ def test_a_moved_camera_is_detected_relearnt_on_new_data_and_servoing_comes_back
     assert any("servoing off, collecting 1 more" in text for line in lines for text in line.get("feedback", {}).values())
     servoing = [line["components"]["led"]["servoing"] for line in lines if "components" in line]
     switches = [value for i, value in enumerate(servoing) if i == 0 or value != servoing[i - 1]]
-    assert switches == [True, False, True], "every change of the component's servoing is in the snapshots"
+    # a model retrained on the first insertions after the move may still not fit (the monitor then
+    # says so again): each drift and each recovery is one change in the snapshots
+    assert switches[0] is True and switches[-1] is True and switches == [True, False] * names.count("drift_detected") + [True]
 
     status = CliRunner().invoke(app, ["status", str(workspace)])
     assert status.exit_code == 0, status.output

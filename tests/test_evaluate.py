@@ -51,7 +51,9 @@ def test_evaluate_configures_pairs_reports_and_resumes(write_recipe: Callable[..
     assert report["paper"]["mean_time_s"]["no_vs"]["avg"] == 32.2
 
     table = (out / "evaluation.md").read_text()
-    assert "| | LED | Avg |" in table and "\n| vs |" in table and "\n| no vs |" in table and "| paper vs |" in table
+    assert report["protocol"]["profile"] == "paper-2023", "every number names the hardware profile it was measured under"
+    assert "| | LED | Avg |" in table and "\n| paper-2023 vs |" in table and "\n| paper-2023 no vs |" in table
+    assert "| paper vs |" in table and "ours (paper-2023), vs" in table and "(hardware profile: paper-2023)" in table
     assert (out / "error_vs_time.png").read_bytes()[:8] == PNG_MAGIC
 
     # An interrupted evaluation continues: drop the last trial of each mode and run again.
@@ -70,7 +72,9 @@ def test_evaluate_configures_pairs_reports_and_resumes(write_recipe: Callable[..
     assert not again["configuration"]["configured_now"]
     redone = again["records"]["no_vs"][1]
     assert redone["approach_offset_mm"] == dropped["no_vs"]["approach_offset_mm"]
-    assert redone["time_s"] == dropped["no_vs"]["time_s"] and redone["attempts"] == dropped["no_vs"]["attempts"]
+    assert redone["attempts"] == dropped["no_vs"]["attempts"] and redone["true_initial_error_mm"] == dropped["no_vs"]["true_initial_error_mm"]
+    # the same trial, to the clock's last digit but for the controller's own time (charged as measured)
+    assert abs(redone["time_s"] - dropped["no_vs"]["time_s"]) < 0.05
 
     code, output = evaluate(recipe, workspace, out, "--seed", "3")
     assert code == 2 and "options.json" in output and "seed" in output

@@ -106,8 +106,9 @@ def test_servo_refuses_a_correction_beyond_the_bound_and_hands_over_where_it_is(
     assert status == Status.FAILURE and "refused" in leaf.feedback_message
     bb = py_trees.blackboard.Blackboard
     assert bb.get(keys.SERVO_REFUSED) is True
-    assert np.allclose(bb.get(keys.SEARCH_START).position, plan.hover.position)
-    assert np.allclose(sim.tcp_pose().position, plan.hover.position), "a refused correction is not executed"
+    scatter = 6 * sim._settings.arm.reached_std_m  # the arm ends its moves within its repeatability
+    assert np.allclose(bb.get(keys.SEARCH_START).position, plan.hover.position, atol=scatter)
+    assert np.allclose(sim.true_tcp_pose().position, plan.hover.position, atol=scatter), "a refused correction is not executed"
 
 
 def test_servo_moves_by_the_predicted_correction(tmp_path: Path) -> None:
@@ -116,5 +117,6 @@ def test_servo_moves_by_the_predicted_correction(tmp_path: Path) -> None:
     iterations = py_trees.blackboard.Blackboard.get(keys.SERVO_ITERATIONS)
     assert len(iterations) == 3
     moved = sum(np.asarray(i["correction_mm"]) for i in iterations)
-    assert np.allclose((sim.tcp_pose().position - plan.hover.position) / MM, moved, atol=1e-4)
+    scatter = 6 * sim._settings.arm.reached_std_m / MM  # each move ends within the arm's repeatability
+    assert np.allclose((sim.true_tcp_pose().position - plan.hover.position) / MM, moved, atol=scatter)
     assert all(abs(q - 0.1) < 1e-6 for i in iterations for q in i["q_mm"].values())

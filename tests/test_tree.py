@@ -85,7 +85,7 @@ def test_move_leaf_returns_running_without_blocking_and_stops_on_preemption() ->
             worker.wait_for_activity(0.5)
             leaf.tick_once()
         assert leaf.status == Status.SUCCESS
-        assert np.allclose(sim.tcp_pose().position, plan.feeder_approach.position)
+        assert np.allclose(sim.true_tcp_pose().position, plan.feeder_approach.position, atol=6 * sim._settings.arm.reached_std_m)
     finally:
         gated.gate.set()
         worker.shutdown()
@@ -141,7 +141,7 @@ def test_cycle_inserts_and_releases(write_cell: Callable[..., Path]) -> None:
     assert find(tree, "RejectPart").status == Status.INVALID
     assert sim.rejected_parts == 0 and sim.dropped_parts == 0
     # retracted along the insertion direction to the safe height above the hole
-    assert sim.tcp_pose().position[2] == pytest.approx(plan.above_hole.position[2], abs=1e-6)
+    assert sim.true_tcp_pose().position[2] == pytest.approx(plan.above_hole.position[2], abs=6 * sim._settings.arm.reached_std_m)
 
 
 def test_grasp_failure_retries_a_bounded_number_of_times(write_cell: Callable[..., Path]) -> None:
@@ -164,4 +164,4 @@ def test_exhausted_spiral_rejects_the_part(write_cell: Callable[..., Path]) -> N
     assert find(tree, "ReportRejected").status == Status.FAILURE
     assert find(tree, "ReleaseAndRetract").status == Status.INVALID
     assert sim.rejected_parts == 1
-    assert np.allclose(sim.tcp_pose().position, plan.reject.position)
+    assert np.allclose(sim.true_tcp_pose().position, plan.reject.position, atol=6 * sim._settings.arm.reached_std_m)

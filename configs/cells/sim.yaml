@@ -1,4 +1,7 @@
-# The simulated two-camera PCB fixture (the default cell). Units: mm, degrees, seconds.
+# The simulated two-camera PCB fixture (the default cell), on the paper's hardware: the latencies
+# and noise of configs/cells/profiles/paper.yaml (sim-modern.yaml: the same fixture, a modern cell).
+# Units: mm, degrees, seconds.
+extends: profiles/paper.yaml
 name: sim-fixture
 cameras:
   - name: cam_left
@@ -37,13 +40,11 @@ backend:
     - ../components/c1.yaml
     - ../components/dsub.yaml
     - ../components/c2.yaml
-  time_model:
-    settle_s: 0.005
+  time_model:                # the profile's latencies, and these
     probe_speed_mm_s: 30.0
     probe_acceleration_mm_s2: 1500.0
     contact_detect_s: 0.02
     gripper_s: 0.3
-    exposure_s: 0.02
     charge_compute_time: true
   uncertainty:
     board_translation_std_mm: 0.15
