@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -42,7 +43,7 @@ class VisualServo(BackendAction):
         assert context is not None
         predictor = context.predictor
 
-        def predict(backend: CellBackend) -> tuple[Pose, np.ndarray, dict[str, float], float, float, float]:
+        def predict(backend: CellBackend) -> _Prediction:
             if predictor is None:
                 raise RuntimeError("servoing is enabled but no model is loaded")
             tcp = backend.tcp_pose()
@@ -61,9 +62,13 @@ class VisualServo(BackendAction):
             correction = solve_inplane_error([context.crops[name].error_direction for name in names], q)
             inference_s = time.perf_counter() - started
             backend.account_compute(inference_s)
-            compute_s = cut_s + inference_s  # crops, forward pass and least squares
-            q_mm = {name: q_j / MM for name, q_j in zip(names, q, strict=True)}
-            return tcp, correction, q_mm, settle_s, capture_s, compute_s
+            cameras = {
+                name: {"exposed_s": round(frame["timestamp_s"] - capture_started, 6),
+                       "received_s": None if frame["received_s"] is None else round(frame["received_s"] - capture_started, 6)}
+                for name, frame in frames.items()
+            }
+            return _Prediction(tcp, correction, {name: q_j / MM for name, q_j in zip(names, q, strict=True)},
+                               settle_s, capture_s, cut_s + inference_s, cameras)
 
         return predict
 
@@ -74,16 +79,18 @@ class VisualServo(BackendAction):
         target: Pose | None = None
         for iteration in range(1, self._n_iters + 1):
             self.feedback_message = f"iteration {iteration}: capturing"
-            tcp, correction, q_mm, settle_s, capture_s, compute_s = yield self._predict_job()
+            prediction: _Prediction = yield self._predict_job()
+            tcp, correction = prediction.tcp, prediction.correction
             magnitude = float(np.linalg.norm(correction))
             record: dict[str, Any] = {
                 "iteration": iteration,
-                "q_mm": {k: round(v, 5) for k, v in q_mm.items()},
+                "q_mm": {k: round(v, 5) for k, v in prediction.q_mm.items()},
                 "correction_mm": [round(float(v) / MM, 5) for v in correction],
                 "correction_norm_mm": round(magnitude / MM, 5),
-                "settle_s": round(settle_s, 5),
-                "capture_s": round(capture_s, 5),
-                "inference_s": round(compute_s, 5),
+                "settle_s": round(prediction.settle_s, 5),
+                "capture_s": round(prediction.capture_s, 5),
+                "cameras": prediction.cameras,  # each camera's exposure start and frame in memory, from the capture's start
+                "inference_s": round(prediction.compute_s, 5),  # crops, forward pass and least squares
             }
             start = tcp if start is None else start
             total = float(np.linalg.norm(tcp.position + correction - start.position))
@@ -110,6 +117,17 @@ class VisualServo(BackendAction):
         self.blackboard.set(keys.SEARCH_START, target)
         self.feedback_message = f"{self._n_iters} iterations, last correction {records[-1]['correction_norm_mm']:.4f} mm"
         return Status.SUCCESS
+
+
+@dataclass(frozen=True)
+class _Prediction:
+    tcp: Pose
+    correction: np.ndarray
+    q_mm: dict[str, float]
+    settle_s: float
+    capture_s: float
+    compute_s: float
+    cameras: dict[str, dict[str, float | None]]
 
 
 def _timed_move(target: Pose) -> Callable[[CellBackend], float]:

@@ -326,6 +326,46 @@ def benchmark_servo(
     out.print(json.dumps(result, indent=2), highlight=False)
 
 
+@app.command(name="fit-time-model")
+def fit_time_model_command(
+    run_dir: Annotated[Path, typer.Argument(help="a run directory (on a real cell, or the loopback controller)", show_default=False)],
+    cell: Annotated[Path, typer.Option("--cell", help="the simulated cell to fit (its motion limits, windows and cameras)")] = DEFAULT_CELL,
+    out_file: Annotated[Path | None, typer.Option("--out", help="write the fitted profile here (a file a cell config can extend)")] = None,
+) -> None:
+    """Fit the simulated cell's latencies to a run's recorded servo timings."""
+    import yaml
+
+    from cell.backends import backend_settings
+    from core.cell_config import load_cell_config
+    from sim.config import SimBackendConfig
+    from sim.time_fit import fit_time_model
+
+    summary_path = run_dir / "summary.json"
+    try:
+        summary = json.loads(summary_path.read_text(encoding="utf-8"))
+        loaded = load_cell_config(cell)
+        settings = backend_settings(loaded, cell)
+        if not isinstance(settings, SimBackendConfig):
+            raise CellError(f"{cell}: backend.type: fit a simulated cell (type: sim), not '{loaded.backend_type}'")
+        fit = fit_time_model(summary.get("records", []), loaded, settings.time_model)
+    except OSError as exc:
+        _fail(f"{summary_path}: cannot read it ({exc.strerror or exc})")
+        return
+    except json.JSONDecodeError as exc:
+        _fail(f"{summary_path}: not valid JSON ({exc})")
+        return
+    except CellError as exc:
+        _fail(f"{summary_path}: {exc}")
+        return
+    profile = fit.as_profile(settings.time_model, run_dir.name)
+    text = f"# fitted by `cell fit-time-model` to {fit.iterations} servo iterations of {run_dir}\n" + yaml.safe_dump(profile, sort_keys=False)
+    out.print(text, highlight=False, markup=False)
+    out.print(f"unexplained (rms): {json.dumps({k: round(v, 5) for k, v in fit.residuals.items()})}", highlight=False)
+    if out_file is not None:
+        out_file.write_text(text, encoding="utf-8")
+        console.print(f"written to {out_file}; a cell config uses it with `extends: [..., {out_file.name}]`", highlight=False)
+
+
 class _EvaluationProgress:
     def __init__(self, progress: Progress, task: Any) -> None:
         self._progress, self._task = progress, task

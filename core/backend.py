@@ -30,7 +30,8 @@ class Frame:
     camera: str
     image: NDArray[np.uint8]  # (height, width, 3) RGB
     window: PixelWindow
-    timestamp_s: float
+    timestamp_s: float  # the start of the exposure, on the cell's clock
+    received_s: float | None = None  # when the frame was in memory (None: not known)
 
 
 @dataclass(frozen=True)

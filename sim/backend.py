@@ -21,7 +21,15 @@ from sim.motion import trapezoid_time
 from sim.noise import add_sensor_noise, reached_position, reported_position
 from sim.recording import SimTruthRecorder
 from sim.scene import FixtureScene
-from sim.truth import BoardTruth, LightingTruth, sample_board, sample_camera, sample_in_hand, sample_lighting
+from sim.truth import (
+    BoardTruth,
+    LightingTruth,
+    sample_board,
+    sample_camera,
+    sample_in_hand,
+    sample_lead_tips,
+    sample_lighting,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -32,6 +40,7 @@ FEEDER_CAPTURE_RADIUS_M = 2.0 * MM
 class HeldPart:
     recipe: Recipe
     tcp_from_part: Pose
+    tip_offsets: Vector | None = None  # bent leads: each tip's in-plane offset (part frame)
 
 
 class SimBackend:
@@ -126,7 +135,7 @@ class SimBackend:
         recipe = self._held.recipe
         holes = hole_centres(recipe, self._board.cell_from_board, self._board.hole_errors[recipe.name])
         part = at @ self._held.tcp_from_part
-        if pins_fit(recipe, part, holes, axis):
+        if pins_fit(recipe, part, holes, axis, self._held.tip_offsets):
             self._time_s += trapezoid_time(travel_m + depth_m, speed, accel) + tm.contact_detect_s
             self._tcp = at.with_position(at.position + axis * (travel_m + depth_m))
             self._motion_end_s = self._time_s
@@ -151,6 +160,9 @@ class SimBackend:
         if self._inserted:
             self._new_board()
         self._held = HeldPart(recipe, sample_in_hand(self._settings.uncertainty, self._rng))
+        self._held.tip_offsets = sample_lead_tips(recipe, self._settings.uncertainty, self._rng)
+        if self._scene is not None:
+            self._scene.shape_leads(recipe, self._held.tip_offsets)
         self._gripper_tool = recipe.name
         self._grasps += 1
         self._apply_due_shifts()
@@ -207,9 +219,10 @@ class SimBackend:
             image = self._scene.render(name, self._cameras[name], calibration[name].intrinsics, window)
             image = add_sensor_noise(image, self._settings.sensor, self._render_rng)
             timing = tm.camera_timing(name)
-            frames[name] = Frame(name, image, window, exposure_start + timing.trigger_latency_s)
+            captured = timing.capture_s(window.width, window.height)
+            frames[name] = Frame(name, image, window, exposure_start + timing.trigger_latency_s, exposure_start + captured)
             if tm.trigger == "sequential":
-                exposure_start += timing.capture_s(window.width, window.height)
+                exposure_start += captured
         self._time_s = started + tm.capture_s({name: (w.width, w.height) for name, w in windows.items()})
         return frames
 
@@ -260,7 +273,7 @@ class SimBackend:
         nominal_tcp = self._cell.board.cell_from_board() @ board_from_component
         direction = self._cell.board.cell_from_board().rotation @ np.asarray(target.insertion_direction)
         holes = hole_centres(recipe, self._board.cell_from_board, self._board.hole_errors[recipe.name])
-        correction = centering_correction(recipe, nominal_tcp @ self._held.tcp_from_part, holes, direction)
+        correction = centering_correction(recipe, nominal_tcp @ self._held.tcp_from_part, holes, direction, self._held.tip_offsets)
         self._last_centered_tcp = nominal_tcp.position + correction
 
     def _new_board(self) -> None:

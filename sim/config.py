@@ -100,6 +100,12 @@ class Uncertainty(StrictModel):
     camera_position_std_mm: NonNegative = 1.0
     camera_rotation_std_deg: NonNegative = 0.2
     grasp_failure_probability: Annotated[float, Field(ge=0, le=1)] = 0.02
+    # Part to part: where each lead's tip really is, in-plane from its nominal position (bent or
+    # splayed leads), per grasped part and pin; by component name, `default` for the rest.
+    lead_tip_std_mm: dict[str, NonNegative] = Field(default_factory=lambda: {"default": 0.0})
+
+    def lead_tip_std_m(self, component: str) -> float:
+        return self.lead_tip_std_mm.get(component, self.lead_tip_std_mm.get("default", 0.0)) * MM
 
 
 class Lighting(StrictModel):

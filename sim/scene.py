@@ -35,6 +35,19 @@ def _sapien_pose(pose: Pose) -> Any:
 _UPRIGHT = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
 
 
+def _x_along(direction: Vector) -> Vector:
+    """A rotation taking the local x axis onto `direction` (for a lead that is not straight)."""
+    d = np.asarray(direction, dtype=float) / float(np.linalg.norm(direction))
+    x = np.array([1.0, 0.0, 0.0])
+    axis = np.cross(x, d)
+    sin, cos = float(np.linalg.norm(axis)), float(x @ d)
+    if sin < 1e-12:
+        return np.eye(3) if cos > 0 else np.diag([-1.0, 1.0, -1.0])
+    k = axis / sin
+    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + sin * skew + (1 - cos) * skew @ skew
+
+
 class FixtureScene:
     """Owns the SAPIEN scene. Created in the backend's connect(), never at import or init."""
 
@@ -65,6 +78,8 @@ class FixtureScene:
         )
         table.build_kinematic(name="table")
         self._board: Any = None
+        self._appearance = dict(self._recipes)  # what each part looks like now (a supplier may change it)
+        self._bent: set[str] = set()
         self._parts = {name: self._build_part(recipe) for name, recipe in self._recipes.items()}
         self._grippers = {name: self._build_gripper(recipe) for name, recipe in self._recipes.items()}
         self._cameras: dict[tuple[str, int, int], Any] = {}
@@ -111,10 +126,23 @@ class FixtureScene:
         """Another supplier's part: same pins, another body colour or size."""
         size = tuple(v * scale for v in recipe.body.size_mm)
         body = recipe.body.model_copy(update={"color": tuple(color) if color is not None else recipe.body.color, "size_mm": size})
+        self._appearance[recipe.name] = recipe.model_copy(update={"body": body})
         self.scene.remove_actor(self._parts[recipe.name])
-        self._parts[recipe.name] = self._build_part(recipe.model_copy(update={"body": body}))
+        self._parts[recipe.name] = self._build_part(self._appearance[recipe.name])
+        self._bent.discard(recipe.name)
 
-    def _build_part(self, recipe: Recipe) -> Any:
+    def shape_leads(self, recipe: Recipe, tip_offsets: NDArray[np.float64] | None) -> None:
+        """The part in hand with its leads as they really are (each tip offset in-plane; None: straight)."""
+        if tip_offsets is None and recipe.name not in self._bent:
+            return
+        self.scene.remove_actor(self._parts[recipe.name])
+        self._parts[recipe.name] = self._build_part(self._appearance[recipe.name], tip_offsets)
+        if tip_offsets is None:
+            self._bent.discard(recipe.name)
+        else:
+            self._bent.add(recipe.name)
+
+    def _build_part(self, recipe: Recipe, tip_offsets: NDArray[np.float64] | None = None) -> Any:
         builder = self.scene.create_actor_builder()
         body = recipe.body
         width, depth, height = (v * MM for v in body.size_mm)
@@ -123,14 +151,31 @@ class FixtureScene:
             self._add_cylinder(builder, centre, width / 2, height, body.color, roughness=0.4)
         else:
             self._add_box(builder, centre, (width, depth, height), body.color, roughness=0.5)
-        for pin in recipe.pins:
-            length = pin.length_mm * MM
-            axis = np.array([pin.position_mm[0] * MM, pin.position_mm[1] * MM, -length / 2])
+        for index, pin in enumerate(recipe.pins):
+            if tip_offsets is None:  # a straight lead
+                length = pin.length_mm * MM
+                axis = np.array([pin.position_mm[0] * MM, pin.position_mm[1] * MM, -length / 2])
+                if pin.shape == "round":
+                    self._add_cylinder(builder, axis, pin.size_mm * MM / 2, length, TIN, roughness=0.3, metallic=0.9)
+                else:
+                    side = pin.size_mm * MM
+                    self._add_box(builder, axis, (side, side, length), TIN, roughness=0.3, metallic=0.9)
+                continue
+            root = np.array([pin.position_mm[0] * MM, pin.position_mm[1] * MM, 0.0])
+            tip = root + np.array([0.0, 0.0, -pin.length_mm * MM])
+            if tip_offsets is not None:
+                tip[:2] += tip_offsets[index]
+            lead = tip - root
+            rotation = _x_along(lead)
+            length, centre = float(np.linalg.norm(lead)), (root + tip) / 2
+            material = self._material(TIN, roughness=0.3, metallic=0.9)
             if pin.shape == "round":
-                self._add_cylinder(builder, axis, pin.size_mm * MM / 2, length, TIN, roughness=0.3, metallic=0.9)
+                builder.add_cylinder_visual(_sapien_pose(Pose(centre, rotation)), radius=pin.size_mm * MM / 2,
+                                            half_length=length / 2, material=material)
             else:
                 side = pin.size_mm * MM
-                self._add_box(builder, axis, (side, side, length), TIN, roughness=0.3, metallic=0.9)
+                builder.add_box_visual(_sapien_pose(Pose(centre, rotation)), half_size=[length / 2, side / 2, side / 2],
+                                       material=material)
         actor = builder.build_kinematic(name=f"part-{recipe.name}")
         actor.set_pose(_sapien_pose(PARKED))
         return actor

@@ -59,3 +59,12 @@ def sample_lighting(lighting: Lighting, rng: np.random.Generator) -> LightingTru
         key=float(rng.uniform(*lighting.key_light_range)),
         tint=(float(tint[0]), float(tint[1]), float(tint[2])),
     )
+
+
+def sample_lead_tips(recipe: Recipe, u: Uncertainty, rng: np.random.Generator) -> NDArray[np.float64] | None:
+    """Each lead tip's in-plane offset (n_pins, 2) metres of a newly grasped part; None when the
+    component's leads are taken as straight (no draw, so the world's other draws stay as they were)."""
+    std = u.lead_tip_std_m(recipe.name)
+    if std <= 0:
+        return None
+    return rng.normal(0.0, std, size=(len(recipe.pins), 2))

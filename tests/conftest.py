@@ -83,9 +83,11 @@ def cell_command(*args: str) -> dict[str, Any]:
 
     result = CliRunner().invoke(app, list(args))
     assert result.exit_code == 0, result.output
+    if args[0] != "run":
+        return {"output": result.output}
     workspace = Path(args[args.index("--workspace") + 1])
     summaries = sorted(workspace.glob("*/runs/*/summary.json"), key=lambda p: p.parent.name)
-    return json.loads(summaries[-1].read_text()) if summaries and args[0] == "run" else {"output": result.output}
+    return json.loads(summaries[-1].read_text())
 
 
 @pytest.fixture(scope="session")

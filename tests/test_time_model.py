@@ -146,3 +146,74 @@ def test_rendered_frames_carry_the_sensor_noise(write_cell: Callable[..., Path])
     usable = (level > 10) & (level < 245)
     expected = 2 * np.mean([expected_noise_variance_dn(v, sim._settings.sensor) for v in level[usable]])
     assert difference[usable].var() == pytest.approx(expected, rel=0.15)
+
+
+def test_a_bent_lead_changes_which_offsets_insert_and_shows_in_the_crops(write_cell: Callable[..., Path]) -> None:
+    from core.crops import cut_crop, servo_views
+    from sim.contact import hole_centres, pins_fit
+
+    straight_cell = write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}}, "straight.yaml")
+    bent_cell = write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0, "lead_tip_std_mm": {"led": 0.06}}}}, "bent.yaml")
+    views = None
+    crops, fits = {}, {}
+    for name, cell in (("straight", straight_cell), ("bent", bent_cell)):
+        sim, recipe, plan = sim_backend("led", cell)
+        sim.connect()
+        sim.move_linear(plan.feeder_pick)
+        assert sim.gripper_close()
+        held = sim._held
+        assert (held.tip_offsets is None) == (name == "straight")
+        sim.move_linear(plan.hover)
+        holes = hole_centres(recipe, sim._board.cell_from_board, sim._board.hole_errors[recipe.name])
+        grid = [plan.hover.position + plan.basis[0] * x * MM + plan.basis[1] * y * MM
+                for x in np.linspace(-0.4, 0.4, 33) for y in np.linspace(-0.4, 0.4, 33)]
+        fits[name] = {i for i, p in enumerate(grid) if pins_fit(recipe, plan.hover.with_position(p) @ held.tcp_from_part, holes,
+                                                               plan.direction, held.tip_offsets)}
+        views = views or servo_views(sim._cell, recipe, plan)
+        frames = sim.capture(views.windows)
+        crops[name] = cut_crop(frames["cam_left"], views.cameras["cam_left"], views.crops["cam_left"]).astype(np.float64)
+        bent_from = held.tip_offsets
+    assert bent_from is not None and float(np.abs(bent_from).max()) > 0.02 * MM
+    assert fits["straight"] and fits["bent"] != fits["straight"], "the same TCP offsets no longer all insert"
+    # the same world but the leads: the crops differ by more than the sensor's noise, where the leads are
+    difference = np.abs(crops["bent"] - crops["straight"]).mean(axis=2)
+    assert float(np.percentile(difference, 99.5)) > 40.0
+
+
+@pytest.mark.parametrize("cell_name", ["sim.yaml", "sim-modern.yaml"])
+def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
+    trained_led: tuple[Path, Path], tmp_path: Path, cell_name: str, write_cell: Callable[..., Path]
+) -> None:
+    import shutil
+
+    import yaml
+
+    from cell.backends import backend_settings
+    from core.cell_config import load_cell_config
+    from tests.conftest import SIM_CELL, cell_command
+
+    recipe, trained = trained_led
+    workspace = tmp_path / "ws"
+    shutil.copytree(trained, workspace)
+    cell = SIM_CELL.parent / cell_name
+    cell_command("run", str(recipe), "--cell", str(cell), "--insertions", "3", "--initial-error-mm", "0.5",
+                 "--workspace", str(workspace), "--no-snapshots")
+    run_dir = sorted((workspace / "led" / "runs").iterdir())[-1]
+    fitted = tmp_path / "fitted.yaml"
+    output = cell_command("fit-time-model", str(run_dir), "--cell", str(cell), "--out", str(fitted))
+    assert "unexplained" in output["output"]
+    truth = backend_settings(load_cell_config(cell), cell).time_model  # type: ignore[attr-defined]
+    profile = yaml.safe_load(fitted.read_text())["backend"]["time_model"]
+    assert profile["trigger"] == truth.trigger
+    # the profile of a short move depends on the square root of its length: the arm's few micrometres of
+    # reported-pose error leave about a millisecond of scatter in what a move should have cost
+    assert profile["command_latency_s"] == pytest.approx(truth.command_latency_s, abs=1.5e-3)
+    # the controller's tick between a move and the next capture (a millisecond) is part of the rest
+    assert profile["capture_settle_s"] == pytest.approx(truth.capture_settle_s, abs=2e-3)
+    for name in ("cam_left", "cam_right"):
+        assert profile["cameras"][name]["exposure_s"] == pytest.approx(truth.camera_timing(name).exposure_s, abs=2e-4)
+    # the fitted profile is a file a cell config can build on
+    profiles = [str(SIM_CELL.parent / "profiles" / ("paper.yaml" if cell_name == "sim.yaml" else "modern.yaml")), str(fitted)]
+    twin_path = write_cell({"extends": profiles}, "twin.yaml")
+    twin = backend_settings(load_cell_config(twin_path), twin_path).time_model  # type: ignore[attr-defined]
+    assert twin.trigger == truth.trigger and twin.camera_timing("cam_left").exposure_s == pytest.approx(truth.camera.exposure_s, abs=2e-4)

@@ -135,12 +135,12 @@ def test_image_file_cameras_cut_the_window_and_check_the_resolution(tmp_path: Pa
     cv2.imwrite(str(tmp_path / "frame-0.png"), image)
     camera = OpenCVCamera(calibration, CameraSource(source=str(tmp_path / "frame-*.png")))
     camera.open()
-    frame = camera.grab(PixelWindow(195, 95, 20, 20), 1.5)
+    frame = camera.grab(PixelWindow(195, 95, 20, 20), lambda: 1.5)
     assert frame.image.shape == (20, 20, 3) and tuple(frame.image[10, 10]) == (255, 0, 0)  # RGB
     cv2.imwrite(str(tmp_path / "small-0.png"), image[:100, :100])
     small = OpenCVCamera(calibration, CameraSource(source=str(tmp_path / "small-*.png")))
     small.open()
     with pytest.raises(BackendError, match="recalibrate"):
-        small.grab(PixelWindow(0, 0, 10, 10), 0.0)
+        small.grab(PixelWindow(0, 0, 10, 10), lambda: 0.0)
     with pytest.raises(BackendError, match="no image files"):
         OpenCVCamera(calibration, CameraSource(source=str(tmp_path / "none-*.png"))).open()

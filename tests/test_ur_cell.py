@@ -241,3 +241,41 @@ def test_a_fault_during_collection_keeps_every_committed_insertion(ur_cell: Call
     assert dataset.insertion_ids() == [0], "the insertion collected before the fault is kept, the torn one is not"
     assert len(dataset.samples()) == 200
     assert summary_of(workspace)["records"][0]["collected_insertion"] == 0
+
+
+@pytest.mark.timeout(240, method="thread")
+def test_fit_time_model_reads_a_servoed_run_on_the_ur_backend(
+    ur_cell: Callable[..., Path], tmp_path: Path, trained_led: tuple[Path, Path], write_cell: Callable[..., Path]
+) -> None:
+    """A real backend's records carry the same split as the sim's: the twin can be fitted to them."""
+    import shutil
+
+    from cell.backends import backend_settings
+    from tests.conftest import SIM_CELL, cell_command, deep_update
+
+    recipe, trained = trained_led
+    workspace = tmp_path / "ws"
+    shutil.copytree(trained, workspace)
+    # the replayed stills mean nothing to the model: let its corrections through, and keep the spiral short
+    data = deep_update(yaml.safe_load(recipe.read_text()), {"servo": {"max_correction_mm": 4.0}, "spiral": {"search_radius_mm": 0.3}})
+    servoed = tmp_path / "led.yaml"
+    servoed.write_text(yaml.safe_dump(data, sort_keys=False))
+    cell_path = ur_cell("127.78.0.10")
+    with LoopbackController("127.78.0.10", loopback_world(cell_path, time_scale=1.0)):
+        result = CliRunner().invoke(app, ["run", str(servoed), "--cell", str(cell_path), "--workspace", str(workspace),
+                                          "--insertions", "1", "--no-snapshots"])
+    assert result.exit_code == 0, result.output
+    run_dir = sorted((workspace / "led" / "runs").iterdir())[-1]
+    record = json.loads((run_dir / "summary.json").read_text())["records"][0]
+    iterations = record["servo_iterations"]
+    assert iterations and all(i["move_s"] > 0 and set(i["cameras"]) == {"cam_left", "cam_right"} for i in iterations)
+    for i in iterations:
+        left, right = i["cameras"]["cam_left"], i["cameras"]["cam_right"]
+        assert left["exposed_s"] < left["received_s"] <= right["exposed_s"] < right["received_s"], "one camera after the other"
+    fitted = tmp_path / "fitted.yaml"
+    output = cell_command("fit-time-model", str(run_dir), "--cell", str(SIM_CELL), "--out", str(fitted))["output"]
+    profile = yaml.safe_load(fitted.read_text())["backend"]["time_model"]
+    assert profile["trigger"] == "sequential" and "unexplained" in output
+    assert profile["command_latency_s"] >= 0 and all(c["exposure_s"] >= 0 for c in profile["cameras"].values())
+    twin = write_cell({"extends": [str(SIM_CELL.parent / "profiles" / "paper.yaml"), str(fitted)]}, "twin.yaml")
+    assert backend_settings(load_cell_config(twin), twin).time_model.trigger == "sequential"  # type: ignore[attr-defined]

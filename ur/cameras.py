@@ -75,8 +75,10 @@ class OpenCVCamera:
             raise BackendError(f"{self._describe()}: no frame (camera unplugged or stream ended?)")
         return np.asarray(image, dtype=np.uint8)
 
-    def grab(self, window: PixelWindow, timestamp_s: float) -> Frame:
+    def grab(self, window: PixelWindow, clock: Any) -> Frame:
+        timestamp_s = clock()
         image = self._read_bgr()
+        received_s = clock()
         intrinsics = self.calibration.intrinsics
         if image.shape[1] != intrinsics.width or image.shape[0] != intrinsics.height:
             raise BackendError(
@@ -88,12 +90,13 @@ class OpenCVCamera:
         if cut.shape[0] != window.height or cut.shape[1] != window.width:
             raise BackendError(f"{self._describe()}: window {window} lies outside the sensor")
         rgb = cv2.cvtColor(cut, cv2.COLOR_BGR2RGB)
-        return Frame(self.name, np.ascontiguousarray(rgb), window, timestamp_s)
+        return Frame(self.name, np.ascontiguousarray(rgb), window, timestamp_s, received_s)
 
 
 def capture_all(cameras: dict[str, OpenCVCamera], windows: dict[str, PixelWindow], clock: Any) -> dict[str, Frame]:
-    """One fresh frame from each named camera, taken with the arm at rest."""
+    """One fresh frame from each named camera, one after the other, taken with the arm at rest (each
+    stamped when its grab started and when the frame was in memory, on the cell's clock)."""
     unknown = set(windows) - set(cameras)
     if unknown:
         raise BackendError(f"no camera source configured for {sorted(unknown)} (backend.cameras)")
-    return {name: cameras[name].grab(window, clock()) for name, window in windows.items()}
+    return {name: cameras[name].grab(window, clock) for name, window in windows.items()}
