@@ -8,7 +8,7 @@ from py_trees.common import Access, Status
 from behaviors import keys
 from behaviors.context import LearningLeaf
 from core.drift import Observation, judge
-from core.geometry import MM, project_inplane
+from core.geometry import MM, inplane_distance
 from core.plan import CyclePlan
 
 
@@ -33,7 +33,7 @@ class MonitorServo(LearningLeaf):
             self.feedback_message = "no servoing this cycle"
             return Status.SUCCESS
         start, inserted = self.blackboard.get(keys.SEARCH_START), self.blackboard.get(keys.INSERTED_AT)
-        offset = float(np.linalg.norm(project_inplane(np.asarray(inserted) - start.position, self._plan.direction))) / MM
+        offset = inplane_distance(np.asarray(inserted) - start.position, self._plan.direction) / MM
         state, recipe = context.state, context.recipe
         number = state.monitor[-1]["cycle"] + 1 if state.monitor else 0
         observation = Observation(number, round(offset, 5), int(self.blackboard.get(keys.ATTEMPTS)) == 1)

@@ -10,7 +10,7 @@ import numpy as np
 from py_trees.common import Status
 
 from behaviors import keys
-from core.geometry import MM, Pose, project_inplane
+from core.geometry import MM, Pose, inplane_distance
 
 
 @dataclass(frozen=True)
@@ -49,10 +49,6 @@ class CycleRecord:
         return asdict(self)
 
 
-def _inplane_mm(vector: np.ndarray, direction: np.ndarray) -> float:
-    return float(np.linalg.norm(project_inplane(vector, direction))) / MM
-
-
 def _round(value: float | None, digits: int = 5) -> float | None:
     return None if value is None else round(value, digits)
 
@@ -68,7 +64,7 @@ def cycle_record(
     success = status == Status.SUCCESS and inserted_at is not None
     attempts = int(get(keys.ATTEMPTS) or 0)
     iterations = get(keys.SERVO_ITERATIONS) or []
-    retrospective = _inplane_mm(inserted_at - approach.position, direction) if success and approach is not None else None
+    retrospective = inplane_distance(inserted_at - approach.position, direction) / MM if success and approach is not None else None
     return CycleRecord(
         index=index,
         success=success,

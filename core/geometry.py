@@ -112,6 +112,11 @@ def project_inplane(vector: Vector, direction: Vector) -> Vector:
     return v - np.outer(v @ axis, axis).reshape(v.shape) if v.ndim > 1 else v - (v @ axis) * axis
 
 
+def inplane_distance(vector: Vector, direction: Vector) -> float:
+    """Length of a vector's part normal to `direction` (metres in, metres out)."""
+    return float(np.linalg.norm(project_inplane(vector, direction)))
+
+
 def sample_disc(rng: np.random.Generator, radius: float) -> Vector:
     """A point uniformly distributed in a disc of the given radius (2-vector)."""
     r = radius * math.sqrt(rng.uniform())

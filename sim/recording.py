@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from core.crops import CropGeometry
-from core.geometry import MM, Vector, project_inplane
+from core.geometry import MM, Vector, inplane_distance
 from core.workspace import write_json_atomic
 
 TRUTH_FILE = "truth.json"
@@ -22,14 +22,11 @@ class SimTruthRecorder:
         self._true_centre = true_centre
         self._direction = np.asarray(direction, dtype=float)
 
-    def _inplane_mm(self, vector: Vector) -> float:
-        return float(np.linalg.norm(project_inplane(vector, self._direction))) / MM
-
     def error_mm(self, tcp_position: Vector) -> float | None:
         centre = self._true_centre()
         if centre is None:
             return None
-        return self._inplane_mm(np.asarray(tcp_position, dtype=float) - centre)
+        return inplane_distance(np.asarray(tcp_position, dtype=float) - centre, self._direction) / MM
 
     def write_label_truth(self, insertion_dir: Path, labels: Mapping[str, Any], crops: Mapping[str, CropGeometry]) -> None:
         centre = self._true_centre()
@@ -44,5 +41,5 @@ class SimTruthRecorder:
             entries.append({"sample": entry["sample"], "camera": entry["camera"], "q_true_mm": q_true / MM,
                             "y_true": q_true * geometry.focal_px / (geometry.size_px * geometry.depth_m)})
         truth = {"true_centre_mm": [float(v) / MM for v in centre],
-                 "label_origin_error_mm": self._inplane_mm(origin - centre), "samples": entries}
+                 "label_origin_error_mm": inplane_distance(origin - centre, self._direction) / MM, "samples": entries}
         write_json_atomic(insertion_dir / TRUTH_FILE, truth)
