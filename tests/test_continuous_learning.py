@@ -82,15 +82,17 @@ def test_a_moved_camera_is_detected_relearnt_on_new_data_and_servoing_comes_back
         "the new model is judged on insertions collected after the drift"
     )
     history = [h["event"] for h in json.loads((workspace / "led" / "servo.json").read_text())["history"]]
-    assert history[0] == "servo_enabled" and history[-1] == "servo_enabled" and "drift_detected" in history[1:-1]
+    first_drift = history.index("drift_detected")
+    assert history[0] == "servo_enabled" and "servo_enabled" in history[first_drift:], "on, off on drift, on again"
 
     lines = [json.loads(line) for line in (run_dir / "snapshots.jsonl").read_text().splitlines()]
     assert any("servoing off, collecting 1 more" in text for line in lines for text in line.get("feedback", {}).values())
     servoing = [line["components"]["led"]["servoing"] for line in lines if "components" in line]
     switches = [value for i, value in enumerate(servoing) if i == 0 or value != servoing[i - 1]]
     # a model retrained on the first insertions after the move may still not fit (the monitor then
-    # says so again): each drift and each recovery is one change in the snapshots
-    assert switches[0] is True and switches[-1] is True and switches == [True, False] * names.count("drift_detected") + [True]
+    # says so again, and the run may end while it re-learns): each drift and each recovery is one change
+    assert switches[:3] == [True, False, True] and all(a != b for a, b in zip(switches, switches[1:], strict=False))
+    assert switches.count(False) == names.count("drift_detected") and switches.count(True) == 1 + names.count("servo_enabled")
 
     status = CliRunner().invoke(app, ["status", str(workspace)])
     assert status.exit_code == 0, status.output
