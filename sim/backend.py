@@ -8,16 +8,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from core.backend import BackendRequest, Frame, InsertionAttempt, PixelWindow
-from core.cell_config import CellConfig
+from core.cell_config import CellConfig, Intrinsics
 from core.errors import BackendError, CellError, ConfigError
 from core.geometry import MM, Pose, Vector, rotation_from_axis_angle
 from core.plan import CyclePlan
 from core.recipe import Recipe, check_board_layout
 from sim.config import Shift, SimBackendConfig, parse_shift
 from sim.contact import centering_correction, hole_centres, pins_fit
-from sim.motion import trapezoid_time
+from sim.motion import LinearMove, trapezoid_time
 from sim.noise import add_sensor_noise, reached_position, reported_position
 from sim.recording import SimTruthRecorder
 from sim.scene import FixtureScene
@@ -56,7 +57,8 @@ class SimBackend:
         # How the cameras really sit is a property of the cell, not of a run: drawn from the cell's seed.
         self._cell_rng = np.random.default_rng([settings.cell_seed, 0]).spawn(2)[0]
         self._time_s = 0.0
-        self._motion_end_s = 0.0
+        self._motion_end_s = 0.0  # the last move's profile and settling are over
+        self._move: LinearMove | None = None
         self._tcp = Pose(np.array([cell.board.position_mm[0] * MM, cell.board.position_mm[1] * MM, 0.25]))
         self._held: HeldPart | None = None
         self._gripper_tool: str | None = None
@@ -100,23 +102,42 @@ class SimBackend:
     # -- motion ----------------------------------------------------------------------------
     def tcp_pose(self) -> Pose:
         """The pose the arm reports: where it is, give or take its encoders' view of it."""
-        return self._tcp.with_position(reported_position(self._tcp.position, self._settings.arm, self._motion_rng))
+        here = self._pose_at(self._time_s)
+        return here.with_position(reported_position(here.position, self._settings.arm, self._motion_rng))
 
     def move_linear(self, target: Pose, fine: bool = False) -> None:
+        self.start_move_linear(target, fine)
+        self._finish_motion()
+
+    def start_move_linear(self, target: Pose, fine: bool = False) -> None:
+        """Command a move and return while the arm is still on its way (the clock runs on with the
+        next calls): a capture then exposes a moving part. A move commanded during another starts
+        where the arm is, from rest."""
         motion, tm = self._cell.motion, self._settings.time_model
         speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
         accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
-        distance = float(np.linalg.norm(target.position - self._tcp.position))
+        here = self._pose_at(self._time_s)
+        distance = float(np.linalg.norm(target.position - here.position))
         self._time_s += tm.command_latency_s
         if distance <= 0:
             return
-        self._time_s += trapezoid_time(distance, speed, accel) + tm.settle_s
-        self._motion_end_s = self._time_s
+        reached = target.with_position(reached_position(target.position, self._settings.arm, self._motion_rng))
+        self._move = LinearMove(here, reached, self._time_s, speed, accel)
+        self._motion_end_s = self._time_s + trapezoid_time(distance, speed, accel) + tm.settle_s
         if self._held is not None and self._held.recipe.name in self._inserted and distance > 1e-9:
             del self._inserted[self._held.recipe.name]
-        self._tcp = target.with_position(reached_position(target.position, self._settings.arm, self._motion_rng))
+        self._tcp = reached
+
+    def _finish_motion(self) -> None:
+        self._time_s = max(self._time_s, self._motion_end_s)
+
+    def _pose_at(self, t: float) -> Pose:
+        if self._move is not None and t < self._move.end_s:
+            return self._move.pose_at(t)
+        return self._tcp
 
     def zero_force_sensor(self) -> None:
+        self._finish_motion()
         self._time_s += 0.05
 
     def attempt_insertion(
@@ -148,6 +169,7 @@ class SimBackend:
 
     # -- gripper ---------------------------------------------------------------------------
     def gripper_close(self) -> bool:
+        self._finish_motion()
         self._time_s += self._settings.time_model.gripper_s
         if self._held is not None:
             return True
@@ -170,6 +192,7 @@ class SimBackend:
         return True
 
     def gripper_open(self) -> None:
+        self._finish_motion()
         self._time_s += self._settings.time_model.gripper_s
         if self._held is None:
             return
@@ -198,12 +221,9 @@ class SimBackend:
         if unknown:
             raise BackendError(f"sim backend: unknown camera(s) {sorted(unknown)}")
         tm = self._settings.time_model
-        self._time_s = max(self._time_s, self._motion_end_s + tm.capture_settle_s)  # no exposure while it shakes
+        if self._time_s >= self._motion_end_s:  # after a move, not during one: no exposure while it shakes
+            self._time_s = max(self._time_s, self._motion_end_s + tm.capture_settle_s)
         started = self._time_s
-        parts = dict(self._inserted)
-        if self._held is not None:
-            parts[self._held.recipe.name] = self._tcp @ self._held.tcp_from_part
-        self._scene.place(self._gripper_tool, self._tcp, parts)
         assert self._lighting is not None
         flicker = 1.0 + self._render_rng.normal(0.0, 0.01)
         ambient, key, tint = self._lighting.ambient * flicker, self._lighting.key * flicker, self._lighting.tint
@@ -216,15 +236,40 @@ class SimBackend:
         frames = {}
         exposure_start = started
         for name, window in windows.items():
-            image = self._scene.render(name, self._cameras[name], calibration[name].intrinsics, window)
-            image = add_sensor_noise(image, self._settings.sensor, self._render_rng)
             timing = tm.camera_timing(name)
             captured = timing.capture_s(window.width, window.height)
+            exposed = exposure_start + timing.trigger_latency_s
+            image = self._render_exposure(name, calibration[name].intrinsics, window, exposed, exposed + timing.exposure_s)
+            image = add_sensor_noise(image, self._settings.sensor, self._render_rng)
             frames[name] = Frame(name, image, window, exposure_start + timing.trigger_latency_s, exposure_start + captured)
             if tm.trigger == "sequential":
                 exposure_start += captured
         self._time_s = started + tm.capture_s({name: (w.width, w.height) for name, w in windows.items()})
         return frames
+
+    def _render_exposure(self, camera: str, intrinsics: Intrinsics, window: PixelWindow, start_s: float, end_s: float) -> NDArray[np.uint8]:
+        """What the sensor integrates from `start_s` to `end_s`: one render at rest, the average of
+        renders along the path while the TCP moves (the board and the cameras stay where they are)."""
+        assert self._scene is not None
+        cell_from_camera = self._cameras[camera]
+        first, last = self._pose_at(start_s), self._pose_at(end_s)
+        depth = max(float(np.linalg.norm(last.position - cell_from_camera.position)), 1e-6)
+        motion_px = max(intrinsics.fx, intrinsics.fy) * float(np.linalg.norm(last.position - first.position)) / depth
+        samples = self._settings.motion_blur.samples(motion_px)
+        instants = [start_s + (end_s - start_s) * (k + 0.5) / samples for k in range(samples)] if samples > 1 else [end_s]
+        total: NDArray[np.float64] | None = None
+        for instant in instants:
+            tcp = self._pose_at(instant)
+            parts = dict(self._inserted)
+            if self._held is not None:
+                parts[self._held.recipe.name] = tcp @ self._held.tcp_from_part
+            self._scene.place(self._gripper_tool, tcp, parts)
+            image = self._scene.render(camera, cell_from_camera, intrinsics, window)
+            if samples == 1:
+                return image
+            total = image.astype(np.float64) if total is None else total + image
+        assert total is not None
+        return np.clip(np.rint(total / samples), 0, 255).astype(np.uint8)
 
     # -- world changes the controller is not told about --------------------------------------
     def _apply_due_shifts(self) -> None:
@@ -253,7 +298,7 @@ class SimBackend:
 
     def true_tcp_pose(self) -> Pose:
         """Where the arm really is (its reported pose carries the encoders' error)."""
-        return self._tcp
+        return self._pose_at(self._time_s)
 
     def truth_recorder(self, plan: CyclePlan) -> SimTruthRecorder:
         return SimTruthRecorder(self.true_centered_tcp, plan.direction)

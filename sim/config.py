@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -89,6 +90,20 @@ class SensorNoise(StrictModel):
         return self.full_well_e / 255.0 / (10.0 ** (self.gain_db / 20.0))
 
 
+class MotionBlur(StrictModel):
+    """A frame exposed while the arm moves integrates the scene over the exposure: it is rendered at
+    `samples` instants spread over the exposure (one per `pixel_step` of image motion of the TCP, at
+    most `max_samples`) and averaged. A frame exposed at rest is one render."""
+
+    pixel_step: Positive = 0.5
+    max_samples: Annotated[int, Field(ge=1, le=128)] = 32
+
+    def samples(self, motion_px: float) -> int:
+        if motion_px < self.pixel_step:
+            return 1
+        return min(self.max_samples, math.ceil(motion_px / self.pixel_step) + 1)
+
+
 class Uncertainty(StrictModel):
     """Hidden errors the controller does not know (standard deviations unless named otherwise)."""
 
@@ -167,6 +182,7 @@ class SimBackendConfig(StrictModel):
     time_model: TimeModel = TimeModel()
     arm: ArmNoise = ArmNoise()
     sensor: SensorNoise = SensorNoise()
+    motion_blur: MotionBlur = MotionBlur()
     uncertainty: Uncertainty = Uncertainty()
     lighting: Lighting = Lighting()
     shifts: list[Shift] = Field(default_factory=list, description="changes of the world during a run")

@@ -217,3 +217,86 @@ def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
     twin_path = write_cell({"extends": profiles}, "twin.yaml")
     twin = backend_settings(load_cell_config(twin_path), twin_path).time_model  # type: ignore[attr-defined]
     assert twin.trigger == truth.trigger and twin.camera_timing("cam_left").exposure_s == pytest.approx(truth.camera.exposure_s, abs=2e-4)
+
+
+def test_a_move_in_progress_follows_its_trapezoid() -> None:
+    from core.geometry import Pose
+    from sim.motion import LinearMove
+
+    move = LinearMove(Pose(np.zeros(3)), Pose(np.array([0.002, 0.0, 0.0])), 1.0, 0.05, 0.8)
+    assert move.end_s == pytest.approx(1.0 + trapezoid_time(0.002, 0.05, 0.8))
+    positions = [move.pose_at(t).position[0] for t in np.linspace(0.9, move.end_s + 0.1, 200)]
+    assert positions[0] == 0.0 and positions[-1] == pytest.approx(0.002)
+    assert all(b >= a for a, b in zip(positions, positions[1:], strict=False)), "never backwards"
+    half = move.pose_at((move.start_s + move.end_s) / 2).position[0]
+    assert half == pytest.approx(0.001), "a rest-to-rest profile is symmetric"
+    early = move.pose_at(1.01).position[0]
+    assert early == pytest.approx(0.5 * 0.8 * 0.01**2), "it starts at the arm's acceleration"
+
+
+def test_a_frame_exposed_while_the_arm_moves_is_blurred_along_the_path(write_cell: Callable[..., Path]) -> None:
+    import cv2
+
+    from core.crops import servo_views
+
+    cell = write_cell({"backend": {"sensor": {"enabled": False}, "uncertainty": {"grasp_failure_probability": 0.0}}}, "blur.yaml")
+    sim, recipe, plan = sim_backend("led", cell)
+    sim.connect()
+    sim.move_linear(plan.feeder_pick)
+    assert sim.gripper_close()
+    sim.move_linear(plan.hover)
+    window = {"cam_left": servo_views(sim._cell, recipe, plan).windows["cam_left"]}
+    exposure = sim._settings.time_model.camera_timing("cam_left").exposure_s
+    assert exposure > 0.05, "the paper profile's long exposure"
+    target = plan.hover.with_position(plan.hover.position + plan.basis[0] * 2.0 * MM)
+
+    def gray(frame_set: dict) -> np.ndarray:
+        return frame_set["cam_left"].image.astype(np.float64).mean(axis=2)
+
+    at_start = gray(sim.capture(window))
+    sim.start_move_linear(target, fine=True)
+    moving_from = sim.true_tcp_pose().position
+    blurred = gray(sim.capture(window))
+    assert float(np.linalg.norm(sim.true_tcp_pose().position - moving_from)) > 1.0 * MM, "it moved during the exposure"
+    sim.move_linear(target, fine=True)
+    at_end = gray(sim.capture(window))
+
+    sim.move_linear(target.with_position(target.position - plan.direction * 40 * MM))
+    board_only = gray(sim.capture(window))  # the part out of the window
+
+    def part(image: np.ndarray) -> np.ndarray:
+        return cv2.dilate((np.abs(image - board_only) > 30).astype(np.uint8), np.ones((3, 3), np.uint8))[:, 1:] > 0
+
+    def steepest_edges(image: np.ndarray, where: np.ndarray) -> float:  # across the motion
+        return float(np.percentile(np.abs(np.diff(image, axis=1))[where], 99))
+
+    swept = np.abs(at_end - at_start) > 60  # where the part was at the start or is at the end
+    assert swept.sum() > 200
+    between = np.minimum(np.abs(blurred - at_start), np.abs(blurred - at_end))[swept]
+    assert float(np.mean(between > 10)) > 0.5, "the moving frame is neither end pose but a mix of the path"
+    sharp = min(steepest_edges(at_start, part(at_start)), steepest_edges(at_end, part(at_end)))
+    assert steepest_edges(blurred, part(blurred)) < 0.5 * sharp
+
+
+def test_a_short_exposure_while_moving_stays_sharp(write_cell: Callable[..., Path]) -> None:
+    from core.crops import servo_views
+
+    changes = {"sensor": {"enabled": False}, "uncertainty": {"grasp_failure_probability": 0.0},
+               "time_model": {"camera": {"exposure_s": 0.0001}}}  # 0.1 ms at up to 50 mm/s: 5 um, a sixth of a pixel
+    sim, recipe, plan = sim_backend("led", write_cell({"backend": changes}, "short.yaml"))
+    sim.connect()
+    sim.move_linear(plan.feeder_pick)
+    assert sim.gripper_close()
+    sim.move_linear(plan.hover)
+    window = {"cam_left": servo_views(sim._cell, recipe, plan).windows["cam_left"]}
+    at_rest = sim.capture(window)["cam_left"].image.astype(np.float64)
+    sim.start_move_linear(plan.hover.with_position(plan.hover.position + plan.basis[0] * 2.0 * MM), fine=True)
+    sim.capture(window)  # accelerating
+    moving = sim.capture(window)["cam_left"].image.astype(np.float64)
+    assert sim.now() < sim._motion_end_s, "still moving"
+
+    def sharpness(image: np.ndarray) -> float:
+        return float(np.abs(np.diff(image, axis=1)).sum() + np.abs(np.diff(image, axis=0)).sum())
+
+    assert not np.array_equal(moving, at_rest), "the part has moved"
+    assert sharpness(moving) == pytest.approx(sharpness(at_rest), rel=0.03)
