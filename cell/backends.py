@@ -11,11 +11,12 @@ from typing import Any
 import numpy as np
 import pydantic
 
-from core.backend import BackendFactory, BackendRequest, CellBackend
+from core.backend import BackendFactory, BackendRequest, CellBackend, DescribesBoard
 from core.cell_config import CellConfig
 from core.config_loading import validation_error_to_config_error
 from core.errors import ConfigError
-from core.recipe import Recipe
+from core.feasibility import InfeasibleRecipe, Problem, check_recipe_in_cell
+from core.recipe import Recipe, check_board_layout
 
 
 @dataclass(frozen=True)
@@ -62,3 +63,18 @@ def create_backend(
     settings = backend_settings(cell, cell_path)
     factory: BackendFactory = _resolve(REGISTRY[cell.backend_type].factory)
     return factory(BackendRequest(cell, cell_path, settings, dict(recipes), rng, world_changes))
+
+
+def check_feasible(cell: CellConfig, cell_path: Path, recipes: Mapping[Path, Recipe]) -> None:
+    """Every physical check of each recipe in this cell, against the other components on the board
+    (the job's and those the backend's board carries); raises with one line per problem."""
+    settings = backend_settings(cell, cell_path)
+    board = settings.loaded_board_recipes() if isinstance(settings, DescribesBoard) else {}
+    names = {recipe.name for recipe in recipes.values()}
+    neighbours = {**{path: r for path, r in board.items() if r.name not in names}, **recipes}
+    check_board_layout(neighbours)  # pads on top of each other first: the job's recipes are the ones blamed
+    problems: list[Problem] = []
+    for path, recipe in recipes.items():
+        problems += check_recipe_in_cell(recipe, path, cell, cell_path, neighbours)
+    if problems:
+        raise InfeasibleRecipe(problems)

@@ -14,6 +14,7 @@ import typer
 from rich.console import Console
 from rich.logging import RichHandler
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.text import Text
 
 from core.errors import CellError
 
@@ -39,7 +40,9 @@ def _configure_logging(verbose: bool) -> None:
 
 
 def _fail(message: str) -> None:
-    console.print(f"[bold red]error:[/] {message}", highlight=False)
+    """One line per problem, each `error: ...`, then exit 2."""
+    for line in message.splitlines() or [""]:
+        console.print(Text.assemble(("error:", "bold red"), " ", line), highlight=False)
     raise typer.Exit(EXIT_BAD_INPUT)
 
 
@@ -115,19 +118,22 @@ def check(
     cell: CellOpt = DEFAULT_CELL,
 ) -> None:
     """Validate recipes and the cell config (with its backend's own section); print each component's insertion tolerance."""
-    from cell.backends import backend_settings
+    from cell.backends import backend_settings, check_feasible
     from core.cell_config import load_cell_config
+    from core.feasibility import search_reach_mm
     from core.recipe import load_recipe
 
     try:
         loaded_cell = load_cell_config(cell)
         backend_settings(loaded_cell, cell)
+        loaded = {path: load_recipe(path) for path in recipes}
+        check_feasible(loaded_cell, cell, loaded)
         out.print(f"{cell}: ok ({loaded_cell.backend_type} backend, {len(loaded_cell.cameras)} cameras)", highlight=False)
-        for path in recipes:
-            recipe = load_recipe(path)
+        for path, recipe in loaded.items():
             out.print(
                 f"{path}: ok ({recipe.name}, {len(recipe.pins)} pins, insertion tolerance "
-                f"{recipe.insertion_tolerance_mm:.3f} mm, spiral tolerance {recipe.spiral.tolerance_mm} mm)",
+                f"{recipe.insertion_tolerance_mm:.3f} mm, spiral tolerance {recipe.spiral.tolerance_mm} mm, "
+                f"search reach {search_reach_mm(recipe):g} mm)",
                 highlight=False,
             )
     except CellError as exc:

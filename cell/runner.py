@@ -18,7 +18,7 @@ from behaviors import keys
 from behaviors.context import ServoContext
 from behaviors.snapshots import SNAPSHOT_FILE, SnapshotRecorder, render_snapshot
 from behaviors.tree import build_cycle_tree
-from cell.backends import create_backend
+from cell.backends import check_feasible, create_backend
 from cell.learning import open_servo_context
 from cell.records import TruthFigures, aggregate, cycle_record
 from core.backend import FaultReporting, ReplayableWorld
@@ -108,6 +108,7 @@ class _Run:
     def __init__(self, runner: CycleRunner) -> None:
         self.runner, self.options, recipe = runner, runner.options, runner.recipe
         seed = self.options.seed
+        check_feasible(runner.cell, runner.cell_path, {runner.recipe_path: recipe})  # before anything can move
         self.plan = plan_for(recipe, runner.cell)
         self.views = servo_views(runner.cell, recipe, self.plan)
         backend = create_backend(runner.cell, runner.cell_path, {runner.recipe_path: recipe},

@@ -99,6 +99,13 @@ class ReplayableWorld(Protocol):
 
 
 @runtime_checkable
+class DescribesBoard(Protocol):
+    """Backend settings that name the other components on the board (their holes bound the search)."""
+
+    def loaded_board_recipes(self) -> dict[Path, Recipe]: ...
+
+
+@runtime_checkable
 class FaultReporting(Protocol):
     """A backend that can tell a failed cycle from a cell that cannot go on."""
 

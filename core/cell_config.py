@@ -61,13 +61,45 @@ class MotionLimits(StrictModel):
 
 
 class BoardPlacement(StrictModel):
-    """Nominal pose of the PCB's top surface centre in the cell frame."""
+    """Nominal pose of the PCB's top surface centre in the cell frame, and the board's outline."""
 
     position_mm: Vec3
     yaw_deg: float = 0.0
+    size_mm: tuple[Positive, Positive, Positive] = Field(description="length (board x), width (board y), thickness")
 
     def cell_from_board(self) -> Pose:
         return Pose(np.asarray(self.position_mm) * MM, rotation_z(np.deg2rad(self.yaw_deg)))
+
+
+class CellVolume(StrictModel):
+    """Where the TCP may ever be, in the cell frame: a box the cell's guarding and fixtures leave
+    free, and the sphere the robot reaches around its base. Every target is checked against both."""
+
+    min_mm: Vec3
+    max_mm: Vec3
+    robot_base_mm: Vec3 = Field(description="the robot's base origin (for a UR cell: the cell frame's origin)")
+    reach_mm: Positive = Field(description="the robot's reach from its base (UR5e 850, UR10e 1300, UR3e 500)")
+    max_insertion_tilt_deg: Annotated[float, Field(ge=0, le=60)] = Field(
+        10.0, description="largest angle between an insertion direction and the board's inward normal"
+    )
+
+    @model_validator(mode="after")
+    def _ordered(self) -> CellVolume:
+        for axis, low, high in zip("xyz", self.min_mm, self.max_mm, strict=True):
+            if low >= high:
+                raise ValueError(f"min_mm {axis} ({low}) must be below max_mm {axis} ({high})")
+        return self
+
+    def outside(self, point_mm: Vec3 | np.ndarray) -> str | None:
+        """Why a cell-frame point (mm) is not allowed, or None."""
+        point = np.asarray(point_mm, dtype=float)
+        for axis, value, low, high in zip("xyz", point, self.min_mm, self.max_mm, strict=True):
+            if not low <= value <= high:
+                return f"{axis} = {value:.1f} mm is outside the cell's workspace box [{low}, {high}] mm"
+        distance = float(np.linalg.norm(point - np.asarray(self.robot_base_mm)))
+        if distance > self.reach_mm:
+            return f"{distance:.0f} mm from the robot's base, beyond its reach of {self.reach_mm:.0f} mm"
+        return None
 
 
 class CellConfig(StrictModel):
@@ -79,6 +111,7 @@ class CellConfig(StrictModel):
     cameras: Annotated[list[CameraConfig], Field(min_length=2)]
     board: BoardPlacement
     motion: MotionLimits = MotionLimits()
+    workspace: CellVolume
     safe_height_mm: Positive = Field(30.0, description="transit height of the pin tips above the board")
     reject_position_mm: Vec3
     backend: dict[str, Any] = Field(description="type: the backend's registered name, plus its own settings")

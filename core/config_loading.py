@@ -14,9 +14,10 @@ ModelT = TypeVar("ModelT", bound=pydantic.BaseModel)
 
 
 class StrictModel(pydantic.BaseModel):
-    """Base of every YAML-backed model: unknown keys are errors, values are immutable."""
+    """Base of every YAML-backed model: unknown keys are errors, values are immutable, and every
+    number is finite (NaN and infinity are refused wherever they appear)."""
 
-    model_config = pydantic.ConfigDict(extra="forbid", frozen=True)
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 def read_yaml_mapping(path: Path) -> dict[str, object]:

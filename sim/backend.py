@@ -82,7 +82,7 @@ class SimBackend:
         self._cameras = {
             cam.name: sample_camera(cam.extrinsics.cell_from_camera(), u, self._cell_rng) for cam in self._cell.cameras
         }
-        self._scene = FixtureScene(self._settings, self._recipes)
+        self._scene = FixtureScene(self._settings, self._recipes, self._cell.board.size_mm)
         self._new_board()
 
     def disconnect(self) -> None:

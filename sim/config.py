@@ -137,8 +137,9 @@ class Lighting(StrictModel):
         return self
 
 
-class BoardGeometry(StrictModel):
-    size_mm: tuple[Positive, Positive, Positive] = (80.0, 60.0, 1.6)
+class BoardAppearance(StrictModel):
+    """How the board looks; its outline is the cell's (`board.size_mm`)."""
+
     color: tuple[float, float, float] = (0.05, 0.32, 0.12)
 
 
@@ -175,7 +176,7 @@ class SimBackendConfig(StrictModel):
     type: Literal["sim"]
     cell_seed: Annotated[int, Field(ge=0)] = 0  # this simulated cell's own, constant calibration errors
     shader: Literal["minimal", "default"] = "minimal"
-    board: BoardGeometry = BoardGeometry()
+    board: BoardAppearance = BoardAppearance()
     board_recipes: list[Path] = Field(
         default_factory=list, description="recipes whose footprints the simulated PCB carries"
     )

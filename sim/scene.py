@@ -51,13 +51,14 @@ def _x_along(direction: Vector) -> Vector:
 class FixtureScene:
     """Owns the SAPIEN scene. Created in the backend's connect(), never at import or init."""
 
-    def __init__(self, settings: SimBackendConfig, recipes: Sequence[Recipe]) -> None:
+    def __init__(self, settings: SimBackendConfig, recipes: Sequence[Recipe], board_size_mm: Sequence[float]) -> None:
         try:
             import sapien
         except ImportError as exc:  # pragma: no cover - depends on the installation
             raise BackendError(f"sim backend: SAPIEN is not installed ({exc}); run scripts/install.sh") from None
         self._sapien = sapien
         self._settings = settings
+        self._board_size_m = tuple(v * MM for v in board_size_mm)
         try:
             sapien.render.set_camera_shader_dir(settings.shader)
             self.scene = sapien.Scene()
@@ -105,7 +106,7 @@ class FixtureScene:
             self.scene.remove_actor(self._board)
         board = self._settings.board
         builder = self.scene.create_actor_builder()
-        sx, sy, thickness = (v * MM for v in board.size_mm)
+        sx, sy, thickness = self._board_size_m
         self._add_box(builder, np.array([0.0, 0.0, -thickness / 2]), (sx, sy, thickness), board.color, roughness=0.5)
         for name, recipe in self._recipes.items():
             target = recipe.target

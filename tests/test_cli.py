@@ -97,11 +97,15 @@ def test_same_seed_same_run_other_seed_other_run(tmp_path: Path, write_cell: Cal
     assert [{k: v for k, v in r.items() if k not in TIMES} for r in first] == [
         {k: v for k, v in r.items() if k not in TIMES} for r in second
     ]
-    assert all(abs(a["time_s"] - b["time_s"]) < 0.05 for a, b in zip(first, second, strict=True))
     assert [r["true_initial_error_mm"] for r in first] != [r["true_initial_error_mm"] for r in other]
     # without it, the same seed gives the same run to the last digit
     simulated_only = write_cell({"backend": {"time_model": {"charge_compute_time": False}}})
-    assert summary_records(tmp_path / "d", seed=11, cell=simulated_only) == summary_records(tmp_path / "e", seed=11, cell=simulated_only)
+    exact = summary_records(tmp_path / "d", seed=11, cell=simulated_only)
+    assert exact == summary_records(tmp_path / "e", seed=11, cell=simulated_only)
+    # and the charged runs differ from it by the controller's own time only: some, and a small part of a cycle
+    for charged in (first, second):
+        for with_compute, without in zip(charged, exact, strict=True):
+            assert 0 < with_compute["time_s"] - without["time_s"] < 0.1 * without["time_s"]
 
 
 def test_tree_and_check_commands() -> None:

@@ -18,6 +18,13 @@ cameras:
 board:
   position_mm: [400.0, 0.0, 20.0]   # top surface centre of the PCB in the fixture
   yaw_deg: 0.0
+  size_mm: [80.0, 60.0, 1.6]        # outline (board x, board y) and thickness
+workspace:                           # where the TCP may ever be (cell frame); every target is checked
+  min_mm: [150.0, -160.0, 15.0]      # the fixture's table and guarding leave this box free; the cameras (y -186) lie outside it
+  max_mm: [650.0, 250.0, 400.0]
+  robot_base_mm: [0.0, 0.0, 0.0]     # the cell frame is the robot's base frame
+  reach_mm: 850.0                    # UR5e
+  max_insertion_tilt_deg: 10.0
 motion:                              # UR e-series linear moves
   speed_mm_s: 250.0
   acceleration_mm_s2: 1200.0
