@@ -6,6 +6,8 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -46,6 +48,20 @@ def _fail(message: str) -> None:
     raise typer.Exit(EXIT_BAD_INPUT)
 
 
+@contextmanager
+def _writer_of(recipe: Path, workspace: Path, purpose: str) -> Iterator[None]:
+    """Hold the recipe's component's writer lock, or fail with one line naming its holder."""
+    from core.recipe import load_recipe
+    from core.workspace import Workspace, component_writer
+
+    with ExitStack() as stack:
+        try:
+            stack.enter_context(component_writer(Workspace(workspace).component_dir(load_recipe(recipe).name), purpose))
+        except CellError as exc:
+            _fail(str(exc))
+        yield
+
+
 RecipeArg = Annotated[Path, typer.Argument(help="component recipe YAML", show_default=False)]
 CellOpt = Annotated[Path, typer.Option("--cell", help="cell config YAML")]
 
@@ -66,50 +82,51 @@ def run(
 ) -> None:
     """Run N cell cycles of one component and write RUN_DIR/summary.json."""
     _configure_logging(verbose)
-    from cell.runner import CycleRunner, RunInterrupted, RunOptions
-    from core.cell_config import load_cell_config
-    from core.recipe import load_recipe
-    from core.workspace import Workspace
+    with _writer_of(recipe, workspace, "run"):  # first, so that a second writer is refused at once
+        from cell.runner import CycleRunner, RunInterrupted, RunOptions
+        from core.cell_config import load_cell_config
+        from core.recipe import load_recipe
+        from core.workspace import Workspace
 
-    try:
-        loaded_recipe = load_recipe(recipe)
-        loaded_cell = load_cell_config(cell)
-        options = RunOptions(
-            insertions, seed, initial_error_mm, record_snapshots=snapshots, record_frames=frames, learning=learning,
-            world_changes=tuple(shift or ()),
+        try:
+            loaded_recipe = load_recipe(recipe)
+            loaded_cell = load_cell_config(cell)
+            options = RunOptions(
+                insertions, seed, initial_error_mm, record_snapshots=snapshots, record_frames=frames, learning=learning,
+                world_changes=tuple(shift or ()),
+            )
+            progress = Progress(
+                TextColumn(f"[bold]{loaded_recipe.name}[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                TextColumn("{task.fields[last]}"), console=console,
+            )
+            with progress:
+                task = progress.add_task("cycles", total=insertions, last="")
+
+                def on_cycle(record: dict[str, Any], failed_snapshot: str | None) -> None:
+                    if failed_snapshot is not None:
+                        progress.console.print(failed_snapshot, highlight=False, markup=False)
+                    if record["success"]:
+                        last = f"#{record['index']} inserted in {record['time_s']:.1f} s, {record['attempts']} attempts"
+                    else:
+                        last = f"#{record['index']} FAILED: {record['failure_reason']}"
+                    progress.update(task, advance=1, last=last)
+
+                runner = CycleRunner(loaded_recipe, recipe, loaded_cell, cell, Workspace(workspace), options, on_cycle)
+                result = runner.run()
+        except CellError as exc:
+            _fail(str(exc))
+            return
+        except RunInterrupted as exc:
+            console.print(str(exc), highlight=False)
+            raise typer.Exit(130) from None
+        summary = json.loads((result.run_dir / "summary.json").read_text())
+        agg = summary["aggregate"]
+        mean = f"{agg['mean_time_s']:.1f} s" if agg["mean_time_s"] is not None else "n/a"
+        out.print(
+            f"{loaded_recipe.name}: {agg['successes']}/{agg['insertions']} inserted, mean time {mean}, "
+            f"{agg['center_hits']} at the first point; run directory {result.run_dir}",
+            highlight=False,
         )
-        progress = Progress(
-            TextColumn(f"[bold]{loaded_recipe.name}[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-            TextColumn("{task.fields[last]}"), console=console,
-        )
-        with progress:
-            task = progress.add_task("cycles", total=insertions, last="")
-
-            def on_cycle(record: dict[str, Any], failed_snapshot: str | None) -> None:
-                if failed_snapshot is not None:
-                    progress.console.print(failed_snapshot, highlight=False, markup=False)
-                if record["success"]:
-                    last = f"#{record['index']} inserted in {record['time_s']:.1f} s, {record['attempts']} attempts"
-                else:
-                    last = f"#{record['index']} FAILED: {record['failure_reason']}"
-                progress.update(task, advance=1, last=last)
-
-            runner = CycleRunner(loaded_recipe, recipe, loaded_cell, cell, Workspace(workspace), options, on_cycle)
-            result = runner.run()
-    except CellError as exc:
-        _fail(str(exc))
-        return
-    except RunInterrupted as exc:
-        console.print(str(exc), highlight=False)
-        raise typer.Exit(130) from None
-    summary = json.loads((result.run_dir / "summary.json").read_text())
-    agg = summary["aggregate"]
-    mean = f"{agg['mean_time_s']:.1f} s" if agg["mean_time_s"] is not None else "n/a"
-    out.print(
-        f"{loaded_recipe.name}: {agg['successes']}/{agg['insertions']} inserted, mean time {mean}, "
-        f"{agg['center_hits']} at the first point; run directory {result.run_dir}",
-        highlight=False,
-    )
 
 
 @app.command()
@@ -203,57 +220,58 @@ def train(
 ) -> None:
     """Train the servoing model from the collected data (no robot) and apply the servo gate."""
     _configure_logging(verbose)
-    from cell.model_report import evaluate_checkpoint
-    from core.dataset import Dataset, DatasetError
-    from core.errors import ModelError
-    from core.recipe import load_recipe
-    from core.servo_state import ServoState, judge_training
-    from core.training import CHECKPOINT, TrainingOutcome, train_config_for
-    from core.workspace import Workspace
-    from models.inference import load_for_recipe
-    from models.train import train as run_training
+    with _writer_of(recipe, workspace, "train"):  # before torch loads: a second writer is refused at once
+        from cell.model_report import evaluate_checkpoint
+        from core.dataset import Dataset, DatasetError
+        from core.errors import ModelError
+        from core.recipe import load_recipe
+        from core.servo_state import ServoState, judge_training
+        from core.training import CHECKPOINT, TrainingOutcome, train_config_for
+        from core.workspace import Workspace
+        from models.inference import load_for_recipe
+        from models.train import train as run_training
 
-    try:
-        loaded = load_recipe(recipe)
-        component_dir = Workspace(workspace).component_dir(loaded.name)
-        dataset = Dataset(component_dir / "dataset")
-        insertions = len(dataset.insertion_ids())
-        state = ServoState.load(component_dir, loaded.collection.insertions)
-        config = train_config_for(loaded, state.validation_from)
-        if max_minutes is not None:
-            config = config.model_copy(update={"max_minutes": max_minutes})
-        model_dir = component_dir / "models" / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"
-        out.print(f"{loaded.name}: training {config.architecture} on {insertions} insertions -> {model_dir}", highlight=False)
+        try:
+            loaded = load_recipe(recipe)
+            component_dir = Workspace(workspace).component_dir(loaded.name)
+            dataset = Dataset(component_dir / "dataset")
+            insertions = len(dataset.insertion_ids())
+            state = ServoState.load(component_dir, loaded.collection.insertions)
+            config = train_config_for(loaded, state.validation_from)
+            if max_minutes is not None:
+                config = config.model_copy(update={"max_minutes": max_minutes})
+            model_dir = component_dir / "models" / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"
+            out.print(f"{loaded.name}: training {config.architecture} on {insertions} insertions -> {model_dir}", highlight=False)
 
-        def report(entry: dict[str, Any]) -> None:
+            def report(entry: dict[str, Any]) -> None:
+                out.print(
+                    f"  epoch {entry['epoch']:3d}  train RMSE {entry['train_rmse_y'] * loaded.servo.crop_span_mm:.4f} mm  "
+                    f"validation RMSE {entry['val_rmse_mm']:.4f} mm  ({entry['elapsed_s']:.0f} s)",
+                    highlight=False,
+                )
+                out.file.flush()
+
+            metadata = run_training(dataset.root, model_dir, config, report)
+            outcome = TrainingOutcome(True, model_dir, metadata, f"validation RMSE {metadata['val_rmse_mm']:.4f} mm")
+            decision = judge_training(state, component_dir, loaded, insertions, outcome, load_for_recipe)
+            verdict = {
+                "enabled": "servoing enabled",
+                "more_data": f"needs more data (up to {state.required_insertions} insertions)",
+            }.get(decision.outcome, f"refused: {decision.message}")
             out.print(
-                f"  epoch {entry['epoch']:3d}  train RMSE {entry['train_rmse_y'] * loaded.servo.crop_span_mm:.4f} mm  "
-                f"validation RMSE {entry['val_rmse_mm']:.4f} mm  ({entry['elapsed_s']:.0f} s)",
+                f"{loaded.name}: validation RMSE {metadata['val_rmse_mm']:.4f} mm (threshold {loaded.training.rmse_threshold_mm} mm): {verdict}",
                 highlight=False,
             )
-            out.file.flush()
-
-        metadata = run_training(dataset.root, model_dir, config, report)
-        outcome = TrainingOutcome(True, model_dir, metadata, f"validation RMSE {metadata['val_rmse_mm']:.4f} mm")
-        decision = judge_training(state, component_dir, loaded, insertions, outcome, load_for_recipe)
-        verdict = {
-            "enabled": "servoing enabled",
-            "more_data": f"needs more data (up to {state.required_insertions} insertions)",
-        }.get(decision.outcome, f"refused: {decision.message}")
-        out.print(
-            f"{loaded.name}: validation RMSE {metadata['val_rmse_mm']:.4f} mm (threshold {loaded.training.rmse_threshold_mm} mm): {verdict}",
-            highlight=False,
-        )
-        report_data = evaluate_checkpoint(component_dir, model_dir / CHECKPOINT, loaded)
-        if report_data["rmse_vs_truth_mm"] is not None:
-            out.print(
-                f"{loaded.name}: held-out RMSE of q against the simulator's truth {report_data['rmse_vs_truth_mm']:.4f} mm "
-                f"(label noise {report_data['label_noise_rmse_mm']:.4f} mm)",
-                highlight=False,
-            )
-        (model_dir / "report.json").write_text(json.dumps(report_data, indent=2) + "\n", encoding="utf-8")
-    except (CellError, DatasetError, ModelError, ValueError) as exc:
-        _fail(str(exc))
+            report_data = evaluate_checkpoint(component_dir, model_dir / CHECKPOINT, loaded)
+            if report_data["rmse_vs_truth_mm"] is not None:
+                out.print(
+                    f"{loaded.name}: held-out RMSE of q against the simulator's truth {report_data['rmse_vs_truth_mm']:.4f} mm "
+                    f"(label noise {report_data['label_noise_rmse_mm']:.4f} mm)",
+                    highlight=False,
+                )
+            (model_dir / "report.json").write_text(json.dumps(report_data, indent=2) + "\n", encoding="utf-8")
+        except (CellError, DatasetError, ModelError, ValueError) as exc:
+            _fail(str(exc))
 
 
 @app.command()
@@ -264,13 +282,17 @@ def status(
     from rich.table import Table
 
     from cell.status import component_status
+    from core.workspace import WRITER_LOCK
 
     if not workspace.is_dir():
         _fail(f"{workspace}: no such workspace")
-    rows = [component_status(path) for path in sorted(workspace.iterdir()) if (path / "servo.json").is_file() or (path / "dataset").is_dir()]
+    rows = [
+        component_status(path) for path in sorted(workspace.iterdir())
+        if any((path / name).exists() for name in ("servo.json", "dataset", "runs", WRITER_LOCK))
+    ]
     if not rows:
         _fail(f"{workspace}: no components here yet (run `cell run RECIPE --workspace {workspace}`)")
-    table = Table("component", "servoing", "data", "model", "val RMSE", "monitor", "last decision")
+    table = Table("component", "servoing", "data", "model", "val RMSE", "monitor", "last decision", "writing now")
     for row in rows:
         table.add_row(*row.cells())
     out.print(table)

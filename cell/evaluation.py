@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -23,7 +24,7 @@ from core.cell_config import CellConfig
 from core.errors import CellError, ModelError
 from core.recipe import Recipe
 from core.servo_state import ServoState
-from core.workspace import Workspace, write_json_atomic
+from core.workspace import Workspace, component_writer, write_json_atomic
 from models.inference import load_for_recipe
 
 logger = logging.getLogger(__name__)
@@ -71,6 +72,12 @@ class Evaluation:
 
     def run(self) -> dict[str, Any]:
         self._check_options()
+        with ExitStack() as writers:  # every component it will write, before the first cycle
+            for component in self.components:
+                writers.enter_context(component_writer(self.workspace.component_dir(component.recipe.name), "evaluate"))
+            return self._run_all()
+
+    def _run_all(self) -> dict[str, Any]:
         results: dict[str, Any] = {}
         for component in self.components:
             name = component.recipe.name

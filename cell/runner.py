@@ -30,7 +30,7 @@ from core.geometry import MM, sample_disc
 from core.plan import plan_for
 from core.recipe import Recipe
 from core.truth import ProvidesTruth, TruthRecorder
-from core.workspace import EventLog, Workspace, write_json_atomic
+from core.workspace import EventLog, Workspace, component_writer, write_json_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -84,6 +84,10 @@ class CycleRunner:
     on_cycle: OnCycle | None = None
 
     def run(self) -> RunResult:
+        with component_writer(self.workspace.component_dir(self.recipe.name), "run"):
+            return self._run()
+
+    def _run(self) -> RunResult:
         run = _Run(self)
         try:
             run.connect()

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from core.workspace import current_writer
+
 
 @dataclass(frozen=True)
 class ComponentStatus:
@@ -18,6 +20,7 @@ class ComponentStatus:
     val_rmse_mm: float | None
     monitor: dict[str, Any] | None
     last_event: dict[str, Any] | None
+    writer: str | None = None
 
     def cells(self) -> list[str]:
         monitor = "-"
@@ -34,7 +37,7 @@ class ComponentStatus:
             last = f"{self.last_event.get('event')} at {self.last_event.get('insertions')} insertions"
         return [
             self.name, self.servoing, f"{self.insertions}/{self.required}", Path(self.model).parent.name if self.model else "-",
-            "-" if self.val_rmse_mm is None else f"{self.val_rmse_mm:.4f} mm", monitor, last,
+            "-" if self.val_rmse_mm is None else f"{self.val_rmse_mm:.4f} mm", monitor, last, self.writer or "-",
         ]
 
 
@@ -60,5 +63,5 @@ def component_status(component_dir: Path) -> ComponentStatus:
     return ComponentStatus(
         name=component_dir.name, servoing=servoing, insertions=count, required=int(state.get("required_insertions", 0) or 0),
         model=state.get("model"), val_rmse_mm=state.get("val_rmse_mm"), monitor=state.get("monitor_verdict"),
-        last_event=history[-1] if history else None,
+        last_event=history[-1] if history else None, writer=current_writer(component_dir),
     )

@@ -2,12 +2,23 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
+import logging
 import os
+import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+from core.errors import CellError
+
+logger = logging.getLogger(__name__)
+
+WRITER_LOCK = ".writer.lock"
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -47,6 +58,86 @@ class Workspace:
             except FileExistsError:
                 continue
         raise RuntimeError(f"could not create a run directory under {runs}")
+
+
+class WorkspaceBusy(CellError):
+    """Another live process is writing this component's data."""
+
+
+_held: dict[Path, tuple[int, int]] = {}  # this process's writer locks: path -> (fd, depth)
+
+
+@contextmanager
+def component_writer(component_dir: Path, purpose: str) -> Iterator[None]:
+    """Be the only process writing `component_dir` (dataset, models, servo.json, runs) while inside.
+
+    An exclusive `flock` on `component_dir/.writer.lock`, which also names its holder (pid, command,
+    since when). The kernel releases the lock when its holder exits, however it exits (SIGKILL and
+    power loss included), so a lock file left by a dead process is simply free: the next writer takes
+    it and says whose it was. Readers (`cell status`, `cell snapshots`) take no lock. Nested use in
+    one process is allowed (an evaluation's runs). Needs a local file system (flock over NFS is not
+    reliable)."""
+    path = (component_dir / WRITER_LOCK).resolve()
+    if path in _held:
+        fd, depth = _held[path]
+        _held[path] = (fd, depth + 1)
+        try:
+            yield
+        finally:
+            _held[path] = (fd, _held[path][1] - 1)
+        return
+    component_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _describe_holder(fd)
+        os.close(fd)
+        raise WorkspaceBusy(
+            f"{component_dir}: {holder} is writing this component; wait for it to end or stop it, then {purpose} again"
+        ) from None
+    previous = _describe_holder(fd, plain=True)
+    if previous:
+        logger.info("%s: took over the writer lock left by %s, which has exited", component_dir, previous)
+    record = {"pid": os.getpid(), "command": " ".join(["cell", *sys.argv[1:3]]) or purpose, "purpose": purpose,
+              "since": time.strftime("%Y-%m-%d %H:%M:%S")}
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, (json.dumps(record) + "\n").encode(), 0)
+    _held[path] = (fd, 1)
+    try:
+        yield
+    finally:
+        del _held[path]
+        os.ftruncate(fd, 0)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+def current_writer(component_dir: Path) -> str | None:
+    """Who is writing the component, for display: the lock file's holder if that process still lives.
+    Takes no lock (a reader must never make a writer fail)."""
+    try:
+        data = json.loads((component_dir / WRITER_LOCK).read_text(encoding="utf-8") or "null")
+        pid = int(data["pid"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None  # it died holding it; the kernel has already released the lock
+    except PermissionError:
+        pass  # alive, another user's
+    return f"pid {pid} ({data.get('command')})"
+
+
+def _describe_holder(fd: int, plain: bool = False) -> str:
+    try:
+        data = json.loads(os.pread(fd, 4096, 0).decode() or "null")
+    except (OSError, ValueError):
+        data = None
+    if not isinstance(data, dict):
+        return "" if plain else "another process"
+    return f"pid {data.get('pid')} ({data.get('command')}, since {data.get('since')})"
 
 
 class EventLog:
