@@ -326,6 +326,42 @@ def model_report(
         _fail(str(exc))
 
 
+@app.command(name="benchmark-kills")
+def benchmark_kills(
+    recipe: Annotated[Path, typer.Argument(help="a recipe (its learning is cut down so that every phase comes quickly)")] = Path("configs/components/led.yaml"),
+    cell: CellOpt = DEFAULT_CELL,
+    kills: Annotated[int, typer.Option(min=1, help="SIGKILLs, spread over the phases in turn")] = 200,
+    workspace: Annotated[Path, typer.Option(help="a fresh workspace for the harness")] = Path("workspace-kills"),
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    report_file: Annotated[Path | None, typer.Option("--out", help="write the report (JSON) here")] = None,
+) -> None:
+    """Kill `cell run` at many moments (spiral, collection, dataset commit, training, servo.json
+    update, summary rewrite, random) and check the workspace's invariants after each restart."""
+    _configure_logging(False)
+    from cell.kill_harness import quick_recipe, run_kill_harness
+
+    if workspace.exists() and any(workspace.iterdir()):
+        _fail(f"{workspace}: not empty; the harness needs a fresh workspace")
+    workspace.mkdir(parents=True, exist_ok=True)
+    quick = quick_recipe(recipe, workspace / f"quick-{recipe.name}")
+    started = time.monotonic()
+
+    def progress(k: int, phase: str, seen: bool) -> None:
+        console.print(f"kill {k + 1}/{kills}: {phase}{'' if seen else ' (not reached in time; killed anyway)'}", highlight=False)
+
+    report = run_kill_harness(quick, cell, workspace, kills, seed, on_kill=progress).as_dict()
+    report["wall_time_s"] = round(time.monotonic() - started, 1)
+    if report_file is not None:
+        report_file.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    out_text = f"{report['kills']} kills by phase {report['by_phase']}, not reached {report['phase_not_reached']}; "
+    out_text += f"{len(report['violations'])} violations; final run {'ok' if report['final_run_ok'] else 'FAILED'}"
+    out.print(out_text, highlight=False)
+    for violation in report["violations"]:
+        console.print(f"violation: {violation}", highlight=False, markup=False)
+    if report["violations"] or not report["final_run_ok"]:
+        raise typer.Exit(1)
+
+
 @app.command(name="benchmark-servo")
 def benchmark_servo(
     recipe: RecipeArg,

@@ -214,6 +214,8 @@ class _Run:
     def _finish_cycle(self, record: dict[str, Any], snapshot: dict[str, Any]) -> None:
         result = self.result
         result.records.append(record)
+        self.summary["aggregate"] = aggregate(result.records)
+        write_json_atomic(result.run_dir / "summary.json", self.summary)  # the record first, then the log line
         self.events.write("cycle_finished", **record)
         failed_snapshot = None
         if self.root.status == Status.FAILURE:
@@ -222,8 +224,6 @@ class _Run:
             logger.warning("cycle %d failed: %s", record["index"], record["failure_reason"])
         elif record["learning_failure"]:
             logger.warning("cycle %d: inserted, but learning failed: %s", record["index"], record["learning_failure"])
-        self.summary["aggregate"] = aggregate(result.records)
-        write_json_atomic(result.run_dir / "summary.json", self.summary)
         if self.runner.on_cycle is not None:
             self.runner.on_cycle(record, failed_snapshot)
         backend = self.worker.backend

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import subprocess
 import sys
 import time
@@ -44,7 +45,7 @@ class TrainingSupervisor:
         model_dir.mkdir(parents=True, exist_ok=True)
         self._log = (model_dir / "training.log").open("wb")
         command = [sys.executable, "-m", "models.train", "--dataset", str(self._component_dir / "dataset"),
-                   "--out", str(model_dir), "--config", config.model_dump_json()]
+                   "--out", str(model_dir), "--config", config.model_dump_json(), "--parent-pid", str(os.getpid())]
         self._process = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT)
         self._model_dir = model_dir
         self.started_wall = time.monotonic()

@@ -122,7 +122,19 @@ class Dataset:
             logger.warning("dataset: discarding the unfinished insertion in %s", stale)
             shutil.rmtree(stale, ignore_errors=True)
         self._ids = None
+        if self.insertion_ids() != self.indexed_insertions():
+            # the rename is the commit: a crash between it and the index rewrite leaves the index behind
+            logger.warning("dataset: index.json does not list %s; rebuilding it", self.insertions_dir)
+            self.write_index()
         return self
+
+    def indexed_insertions(self) -> list[int]:
+        """The insertions index.json lists ([] when there is none or it is unreadable)."""
+        try:
+            data = json.loads((self.root / "index.json").read_text(encoding="utf-8"))
+            return [int(i) for i in data["insertions"]]
+        except (OSError, ValueError, KeyError, TypeError):
+            return []
 
     def insertion_ids(self) -> list[int]:
         """Committed insertions (listed once, then kept up to date by this process's commits)."""
