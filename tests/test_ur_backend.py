@@ -118,6 +118,32 @@ def test_moves_below_the_safe_plane_stay_near_a_hole_or_feeder(write_ur_cell: Ca
         backend.attempt_insertion(far, plan.direction, plan.hover_clearance_m, plan.probe_depth_m, 5.0)
 
 
+@pytest.mark.parametrize(("shift_mm", "why"), [((0.0, 0.0, 500.0), "outside the cell's workspace box"),
+                                               ((0.0, 300.0, 0.0), "outside the cell's workspace box")])
+def test_a_target_outside_the_workspace_is_refused_before_anything_is_sent(
+    write_ur_cell: Callable[..., Path], shift_mm: tuple[float, float, float], why: str
+) -> None:
+    path = write_ur_cell()
+    cell = load_cell_config(path)
+    recipe = load_recipe(COMPONENTS / "led.yaml")
+    backend = create_backend(cell, path, {COMPONENTS / "led.yaml": recipe}, np.random.default_rng(0))
+    above = plan_for(recipe, cell).above_hole
+    target = above.with_position(above.position + np.asarray(shift_mm) * MM)  # above the safe plane
+    with pytest.raises(BackendError, match=why):
+        backend.move_linear(target)  # not connected: a move that passed the check would fail with "not connected"
+    with pytest.raises(BackendError, match="not connected"):
+        backend.move_linear(above)
+
+
+def test_beyond_the_robots_reach_is_refused(write_ur_cell: Callable[..., Path]) -> None:
+    path = write_ur_cell()
+    cell = load_cell_config(path).model_copy(update={"workspace": load_cell_config(path).workspace.model_copy(update={"reach_mm": 300.0})})
+    recipe = load_recipe(COMPONENTS / "led.yaml")
+    backend = create_backend(cell, path, {COMPONENTS / "led.yaml": recipe}, np.random.default_rng(0))
+    with pytest.raises(BackendError, match="beyond its reach of 300 mm"):
+        backend.move_linear(plan_for(recipe, cell).above_hole)
+
+
 def test_pose_vectors_round_trip() -> None:
     pose = Pose.from_xyz_yaw((0.4, 0.018, 0.03), 0.3)
     flipped = Pose(pose.position, pose.rotation @ np.diag([1.0, -1.0, -1.0]))  # tool pointing down

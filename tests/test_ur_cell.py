@@ -98,6 +98,17 @@ def test_cell_run_inserts_by_spiral_search_through_ur_rtde(ur_cell: Callable[...
         assert record["true_initial_error_mm"] is None, "a real cell has no hidden truth"
 
 
+@pytest.mark.timeout(120, method="thread")
+def test_a_gripper_whose_status_lags_by_50_ms_still_grasps_and_inserts(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell_path = ur_cell("127.78.0.9")
+    world = {**loopback_world(cell_path), "gripper_status_lag_s": 0.05}
+    with LoopbackController("127.78.0.9", world):
+        code, output = run_cell(cell_path, tmp_path / "ws", "--insertions", "2", "--no-learning", "--no-snapshots")
+    assert code == 0, output
+    records = summary_of(tmp_path / "ws")["records"]
+    assert [r["success"] for r in records] == [True, True], [r["failure_reason"] for r in records]
+
+
 def recipe_clearance_mm() -> float:
     return load_recipe(LED).insertion_tolerance_mm / 2
 

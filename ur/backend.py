@@ -110,6 +110,12 @@ class URBackend:
         return self._from_robot(self._arm.tcp_pose())
 
     def _check_travel(self, target: Pose) -> None:
+        """Before anything is sent: inside the cell's workspace box and the robot's reach, and below
+        the safe plane only near a hole or a feeder."""
+        outside = self._cell.workspace.outside(target.position / MM)
+        if outside is not None:
+            where = np.round(target.position / MM, 3).tolist()
+            raise BackendError(f"refused a move to {where} mm: {outside} (workspace in the cell config)")
         if target.position[2] >= self._safe_plane_z:
             return
         if any(zone.contains(target.position) for zone in self._zones):

@@ -88,6 +88,9 @@ class RobotiqGripper:
             raise BackendError(f"{self.name}: gripper fault {fault:02d}; clear it on the teach pendant")
         self.set({"POS": position, "SPE": speed, "FOR": force})
         self.set({"GTO": 1})
+        # The status registers trail the commands: until PRE echoes this request, OBJ is still the
+        # previous move's (ur_rtde's own RobotiqGripper waits the same way).
+        self._wait(lambda: self.get("PRE") == position, f"acknowledging a move to {position}")
         status: list[int] = []
 
         def settled() -> bool:

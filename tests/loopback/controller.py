@@ -9,6 +9,7 @@ import logging
 import math
 import os
 import threading
+from collections import deque
 import time
 from typing import Any
 
@@ -64,6 +65,7 @@ class Controller(ControlScriptMixin, GripperMixin):
         self.async_op_id = 0
         self.gripper = Gripper()
         self._gripper_t = 0.0
+        self._gripper_history: deque[tuple[float, dict[str, int]]] = deque()
         self.custom_program_until: float | None = None
         self.snapshot: dict[str, Any] = {}
         self._refresh_snapshot(self.now())

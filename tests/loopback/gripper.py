@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import socket
 import threading
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -54,6 +55,7 @@ class GripperMixin:
     actual: list[float]
     gripper: Gripper
     _gripper_t: float
+    _gripper_history: deque[tuple[float, dict[str, int]]]
 
     if TYPE_CHECKING:
 
@@ -78,6 +80,7 @@ class GripperMixin:
                 g.force = max(0, min(255, value))
             else:
                 logger.warning("gripper register %s set to %d: not emulated", name, value)
+            self._remember_gripper_status()
 
     def _gripper_activate(self, value: int) -> None:
         g = self.gripper
@@ -114,6 +117,7 @@ class GripperMixin:
         dt, self._gripper_t = max(t - self._gripper_t, 0.0), t
         if g.sta == 1 and g.activated_at is not None and t - g.activated_at >= 0.5:
             g.sta, g.pos, g.target = 3, 0.0, 0.0
+        self._remember_gripper_status()
         if not g.moving:
             return
         counts_per_s = 150.0 + 350.0 * g.spe / 255.0
@@ -124,9 +128,19 @@ class GripperMixin:
         else:
             g.pos += step if g.target > g.pos else -step
 
+    def _remember_gripper_status(self) -> None:
+        """What a GET will report `gripper_status_lag_s` from now."""
+        history = self._gripper_history
+        history.append((self.now(), self.gripper.registers()))
+        while len(history) > 1 and history[1][0] <= self.now() - self.world.gripper_status_lag_s:
+            history.popleft()
+
     def gripper_get(self, name: str) -> int | None:
         with self.lock:
-            return self.gripper.registers().get(name)
+            if self.world.gripper_status_lag_s <= 0 or not self._gripper_history:
+                return self.gripper.registers().get(name)
+            self._remember_gripper_status()
+            return self._gripper_history[0][1].get(name)
 
 
 class GripperPort:

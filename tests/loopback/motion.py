@@ -33,6 +33,7 @@ class WorldConfig:
     protective_stop_force_n: float = 150.0
     time_scale: float = 1.0
     unlock_delay_s: float = 0.0
+    gripper_status_lag_s: float = 0.0  # a real gripper's status registers trail its commands
     feeder_z_tolerance: float = 0.002
     part_contact_pos: int = 227
     max_output_hz: float = 500.0
@@ -45,6 +46,7 @@ class WorldConfig:
             "protective_stop_force_n": float,
             "time_scale": float,
             "unlock_delay_s": float,
+            "gripper_status_lag_s": float,
             "feeder_z_tolerance": float,
             "part_contact_pos": int,
             "max_output_hz": float,
