@@ -9,8 +9,8 @@ import logging
 import math
 import os
 import threading
-from collections import deque
 import time
+from collections import deque
 from typing import Any
 
 from tests.loopback.constants import (
