@@ -35,6 +35,7 @@ from core.workspace import EventLog, Workspace, component_writer, write_json_ato
 logger = logging.getLogger(__name__)
 
 CONNECT_TIMEOUT_S = 120.0
+CLOSE_TIMEOUT_S = 5.0
 IDLE_TICK_S = 0.05
 
 
@@ -288,15 +289,21 @@ class _Run:
         self.events.write("run_interrupted", cycles_recorded=len(self.result.records))
 
     def close(self) -> None:
+        """However the run ends (done, fault, Ctrl-C, an error): the arm stops first, every running
+        leaf is terminated (py_trees' shutdown() alone would not), and nothing below can hang."""
+        self.worker.backend.stop()  # thread-safe: the move in progress stops at its next poll
+        self.root.stop(Status.INVALID)
         self.tree.shutdown()
         if self.context is not None and self.context.trainer.running:
             logger.warning("%s: the run ended during training; training restarts on the next run", self.runner.recipe.name)
             self.events.write("training_stopped", reason="run ended")
             self.context.trainer.stop()
         try:
-            self.worker.call(lambda b: b.disconnect(), timeout_s=30.0)
+            self.worker.call(lambda b: b.disconnect(), timeout_s=CLOSE_TIMEOUT_S)
+        except TimeoutError:
+            logger.error("the backend did not disconnect within %.0f s; leaving it behind", CLOSE_TIMEOUT_S)
         finally:
-            self.worker.shutdown()
+            self.worker.shutdown(timeout_s=1.0)
             self.events.close()
             if self.snapshot_stream is not None:
                 self.snapshot_stream.close()

@@ -99,6 +99,14 @@ class ReplayableWorld(Protocol):
 
 
 @runtime_checkable
+class ClearsStop(Protocol):
+    """A backend whose stop request holds until cleared: every move after `stop()` is refused until
+    the next job starts (the worker clears it then), so a stop between two moves of a job is kept."""
+
+    def clear_stop(self) -> None: ...
+
+
+@runtime_checkable
 class DescribesBoard(Protocol):
     """Backend settings that name the other components on the board (their holes bound the search)."""
 

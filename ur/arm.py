@@ -12,18 +12,60 @@ import socket
 import struct
 import threading
 import time
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
 
+from core.backend_worker import leave_behind
 from core.errors import BackendError
 from core.geometry import MM, Pose, Vector
 from ur.config import RobotSettings
 
 logger = logging.getLogger(__name__)
+T = TypeVar("T")
 
 RTDE_PORT, DASHBOARD_PORT = 30004, 29999
+DISCONNECT_TIMEOUT_S = 1.0
+# ur_rtde safety modes (getSafetyMode): stopped by safety, and the emergency stops
+SAFETY_STOPS = {3: "protective stop", 5: "safeguard stop", 8: "safety violation", 9: "safety fault"}
+SAFETY_EMERGENCY = {6: "system emergency stop", 7: "robot emergency stop"}
+_abandoned: list[Any] = []  # interfaces done with, never to be destroyed
+
+
+def _abandon(interface: Any) -> None:
+    """Keep a ur_rtde interface alive for good once it is done with: its destructor joins its
+    receive thread, which blocks on a dead connection or, once that thread has thrown, aborts the
+    process ("terminate called without an active exception"); the CLI then exits without
+    finalising (core.backend_worker.left_behind)."""
+    import ctypes
+
+    _abandoned.append(interface)
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(interface))
+    leave_behind(interface)
+
+
+def call_bounded(function: Callable[..., T], *args: Any, timeout_s: float, what: str) -> T:
+    """Run a vendor call on a daemon thread and wait at most `timeout_s`; TimeoutError if it did not
+    return (the thread is left behind, blocked in the vendor library)."""
+    result: list[Any] = []
+    error: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            result.append(function(*args))
+        except BaseException as exc:  # re-raised in the caller's thread
+            error.append(exc)
+
+    thread = threading.Thread(target=run, name=f"ur-{what}", daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    if thread.is_alive():
+        raise TimeoutError(f"{what} did not return within {timeout_s:.1f} s")
+    if error:
+        raise error[0]
+    return result[0]
 RTDE_REQUEST_PROTOCOL_VERSION = 86
 POLL_S = 0.004
 REACHED_M = 0.05 * MM
@@ -103,27 +145,61 @@ class URArm:
         self.check()
 
     def disconnect(self) -> None:
-        """Always safe to call: a vanished controller must be disconnected before its objects go."""
+        """Always safe to call and bounded: ur_rtde's disconnect can wait forever on a controller
+        that stopped answering (its receive thread keeps reconnecting), so each runs on a daemon
+        thread for at most DISCONNECT_TIMEOUT_S; one that does not return is left behind."""
         for interface in (self._control, self._receive):
             if interface is None:
                 continue
             try:
-                interface.disconnect()
+                call_bounded(interface.disconnect, timeout_s=DISCONNECT_TIMEOUT_S, what="disconnect")
+            except TimeoutError:
+                logger.warning("%s: disconnect did not return within %.0f s; left behind", self.name, DISCONNECT_TIMEOUT_S)
             except RuntimeError as exc:
                 logger.warning("%s: disconnect: %s", self.name, exc)
+            _abandon(interface)  # never destroyed: see _abandon
         self._control = self._receive = None
 
     # -- state -----------------------------------------------------------------------------
     def _fail(self, message: str, stop: bool = True) -> None:
-        """Record the fault and raise; `stop`: send stopL first (never to a controller that went away:
-        a command to a vanished controller blocks for minutes)."""
-        self.fault = f"{self.name}: {message}"
+        """Latch the fault (the first cause stays the fault) and raise; `stop`: send stopL first (never
+        to a controller that went away: a command to a vanished controller blocks for minutes)."""
+        if self.fault is None:
+            self.fault = f"{self.name}: {message}"
         if stop:
             self._try_stop()
-        raise ArmFault(self.fault)
+        raise ArmFault(f"{self.name}: {message}")
+
+    def _fail_stalled_or(self, message: str) -> None:
+        """A command that failed on a controller that went away, or whose state stopped coming, is
+        reported as that (the first cause), not as a refusal."""
+        receive, control = self._receive, self._control
+        try:
+            connected = receive is not None and control is not None and receive.isConnected() and control.isConnected()
+        except RuntimeError:
+            connected = False
+        if not connected:
+            self._fail("connection lost", stop=False)
+        if receive is not None and self._last_timestamp is not None:
+            try:
+                stamp = float(receive.getTimestamp())
+            except RuntimeError:
+                stamp = self._last_timestamp[0]
+            # the controller's clock should have run on with ours; what it lags by came late or not at all
+            lag = (time.monotonic() - self._last_timestamp[1]) - (stamp - self._last_timestamp[0])
+            if lag > self.settings.stale_data_s:
+                self._fail(f"no fresh robot state for {lag:.1f} s (connection lost?)", stop=False)
+        self._fail(message)
+
+    def clear_fault(self) -> None:
+        """Only for a deliberate recovery: the arm accepts commands again."""
+        self.fault = None
 
     def check(self) -> None:
-        """Raise ArmFault unless the robot is connected, its data is fresh and it may move."""
+        """Raise ArmFault unless no fault is latched, the robot is connected, its data is fresh and
+        it may move."""
+        if self.fault is not None:
+            raise ArmFault(f"{self.fault} (latched: nothing moves until a recovery clears it)")
         receive = self._receive
         if receive is None or self._control is None:
             raise ArmFault(f"{self.name}: not connected")
@@ -134,10 +210,11 @@ class URArm:
             self._last_timestamp = (stamp, now)
         elif now - self._last_timestamp[1] > self.settings.stale_data_s:
             self._fail(f"no fresh robot state for {now - self._last_timestamp[1]:.1f} s (connection lost?)", stop=False)
-        if receive.isEmergencyStopped():
-            self._fail("emergency stop; release it and restart the program on the teach pendant")
-        if receive.isProtectiveStopped():
-            self._fail("protective stop; check the cell, then unlock it on the teach pendant")
+        mode = int(receive.getSafetyMode())
+        if receive.isEmergencyStopped() or mode in SAFETY_EMERGENCY:
+            self._fail(f"{SAFETY_EMERGENCY.get(mode, 'emergency stop')}; release it and restart the program on the teach pendant")
+        if receive.isProtectiveStopped() or mode in SAFETY_STOPS:
+            self._fail(f"{SAFETY_STOPS.get(mode, 'protective stop')}; check the cell, then unlock it on the teach pendant")
 
     def tcp_pose(self) -> Pose:
         self.check()
@@ -148,19 +225,30 @@ class URArm:
 
     def zero_force_sensor(self) -> None:
         self.check()
-        self._control.zeroFtSensor()
+        try:
+            self._command(self._control.zeroFtSensor)
+        except (RuntimeError, TimeoutError) as exc:
+            self._fail_stalled_or(f"zeroing the force/torque sensor failed ({exc})")
+
+    def _command(self, function: Callable[..., T], *args: Any) -> T:
+        """A command to the controller, bounded: a controller that stopped answering blocks ur_rtde."""
+        return call_bounded(function, *args, timeout_s=self.settings.command_ack_timeout_s, what=function.__name__)
 
     # -- motion ----------------------------------------------------------------------------
     def request_stop(self) -> None:
-        """From any thread: the running move stops at its next poll."""
+        """From any thread: the running move stops at its next poll, and every later move is refused
+        until `clear_stop()`."""
         self._stop_requested.set()
+
+    def clear_stop(self) -> None:
+        self._stop_requested.clear()
 
     def _try_stop(self) -> None:
         try:
             connected = self._receive is not None and self._receive.isConnected()
             if connected and self._control is not None and self._control.isConnected():
-                self._control.stopL(2.0)
-        except RuntimeError as exc:
+                self._command(self._control.stopL, 2.0)
+        except (RuntimeError, TimeoutError) as exc:
             logger.warning("%s: stopL: %s", self.name, exc)
 
     def move_linear(self, target: Pose, speed_m_s: float, acceleration_m_s2: float) -> None:
@@ -172,10 +260,17 @@ class URArm:
         return self._run_move(target, speed_m_s, acceleration_m_s2, contact_threshold_n=threshold_n)
 
     def _run_move(self, target: Pose, speed: float, acceleration: float, contact_threshold_n: float | None) -> float | None:
-        self._stop_requested.clear()
+        if self._stop_requested.is_set():
+            raise MotionStopped(f"{self.name}: a stop was requested; no further move in this job")
         self.check()
-        if not self._control.moveL(pose_to_vector(target), speed, acceleration, True):
-            self._fail(f"the controller refused a move to {np.round(target.position / MM, 3).tolist()} mm")
+        try:
+            accepted = self._command(self._control.moveL, pose_to_vector(target), speed, acceleration, True)
+        except (RuntimeError, TimeoutError) as exc:
+            accepted, why = False, f" ({exc})"
+        else:
+            why = ""
+        if not accepted:
+            self._fail_stalled_or(f"the controller refused a move to {np.round(target.position / MM, 3).tolist()} mm{why}")
         deadline = time.monotonic() + self.settings.command_timeout_s
         while True:
             time.sleep(POLL_S)

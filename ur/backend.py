@@ -60,6 +60,7 @@ class URBackend:
         calibration = {camera.name: camera for camera in cell.cameras}
         self._cameras = {name: OpenCVCamera(calibration[name], source) for name, source in settings.cameras.items()}
         self._zones = allowed_zones(cell, settings, recipes)
+        self._gripper_fault: str | None = None
         self._safe_plane_z = (cell.board.position_mm[2] + cell.safe_height_mm) * MM - 1e-6
         rx, ry, rz = np.deg2rad(settings.tool_rotation_xyz_deg)
         self._part_from_tool = rotation_z(rz) @ rotation_from_axis_angle(np.array([0.0, 1.0, 0.0]), ry) @ \
@@ -74,6 +75,7 @@ class URBackend:
             self._gripper.activate()
             for camera in self._cameras.values():
                 camera.open()
+            self._gripper_fault = None
         except BaseException:
             self.disconnect()
             raise
@@ -87,10 +89,26 @@ class URBackend:
                 logger.warning("disconnect: %s", exc)
 
     def fault(self) -> str | None:
-        return self._arm.fault
+        """The first cause that stopped the cell (latched until a deliberate recovery)."""
+        return self._arm.fault or self._gripper_fault
 
     def stop(self) -> None:
         self._arm.request_stop()
+
+    def clear_stop(self) -> None:
+        self._arm.clear_stop()
+
+    def _gripper_action(self, position: int) -> int:
+        """A gripper move, refused while a fault is latched; a gripper failure latches one."""
+        fault = self.fault()
+        if fault is not None:
+            raise BackendError(f"gripper command refused: {fault} (latched)")
+        gripper = self._settings.gripper
+        try:
+            return self._gripper.move(position, gripper.speed, gripper.force)
+        except BackendError as exc:
+            self._gripper_fault = self._gripper_fault or str(exc)
+            raise
 
     # -- clock -----------------------------------------------------------------------------
     def now(self) -> float:
@@ -154,12 +172,10 @@ class URBackend:
 
     # -- gripper ---------------------------------------------------------------------------
     def gripper_close(self) -> bool:
-        gripper = self._settings.gripper
-        return self._gripper.move(gripper.closed_position, gripper.speed, gripper.force) == OBJECT_CLOSING_CONTACT
+        return self._gripper_action(self._settings.gripper.closed_position) == OBJECT_CLOSING_CONTACT
 
     def gripper_open(self) -> None:
-        gripper = self._settings.gripper
-        self._gripper.move(gripper.open_position, gripper.speed, gripper.force)
+        self._gripper_action(self._settings.gripper.open_position)
 
     # -- cameras ---------------------------------------------------------------------------
     def capture(self, windows: dict[str, PixelWindow]) -> dict[str, Frame]:

@@ -24,6 +24,9 @@ class RobotSettings(StrictModel):
     max_force_n: Positive = Field(25.0, description="stop and fail above this force, whatever the recipe says")
     command_timeout_s: Positive = Field(30.0, description="longest any single motion may take")
     stale_data_s: Positive = Field(0.5, description="robot state older than this counts as a lost connection")
+    command_ack_timeout_s: Positive = Field(
+        1.0, description="longest a command (moveL, stopL, zeroFtSensor) may take to be accepted; normally a few ms"
+    )
 
 
 class GripperSettings(StrictModel):

@@ -1,0 +1,138 @@
+"""The arm stops when anything goes wrong, a fault latches, the process never hangs: `cell run` on
+the UR backend (ur_rtde against the loopback controller), read back from the controller's own log."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT, wait_for
+from tests.loopback import LoopbackController
+from tests.test_ur_cell import LED, loopback_world, summary_of
+from tests.test_ur_cell import ur_cell as ur_cell  # the fixture
+
+pytest.importorskip("rtde_control")
+
+MOVE = re.compile(r"move \d+: moveL")
+GRIPPER_COMMAND = re.compile(r"gripper: 'SET")
+
+
+def start_run(cell_path: Path, workspace: Path, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "cell.cli", "run", str(LED), "--cell", str(cell_path), "--workspace", str(workspace),
+         "--no-snapshots", "--no-learning", *extra],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "COLUMNS": "250"},
+    )
+
+
+def log_lines(log_dir: Path) -> list[str]:
+    path = log_dir / "controller.log"
+    return path.read_text().splitlines() if path.exists() else []
+
+
+def moves(lines: list[str]) -> int:
+    return sum(1 for line in lines if MOVE.search(line))
+
+
+def commands_after(lines: list[str], marker: re.Pattern[str]) -> list[str]:
+    """Motion and gripper commands the controller received after the first line matching `marker`."""
+    first = next((i for i, line in enumerate(lines) if marker.search(line)), None)
+    assert first is not None, f"no line matches {marker.pattern}"
+    return [line for line in lines[first + 1:] if MOVE.search(line) or GRIPPER_COMMAND.search(line)]
+
+
+def finish(process: subprocess.Popen[str], within_s: float) -> tuple[int, str]:
+    started = time.monotonic()
+    try:
+        _, stderr = process.communicate(timeout=within_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.communicate()
+        pytest.fail(f"the process did not exit within {within_s} s")
+    assert time.monotonic() - started <= within_s
+    return process.returncode, stderr
+
+
+def error_lines(stderr: str) -> list[str]:
+    return [line for line in stderr.splitlines() if line.startswith("error:")]
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_ctrl_c_mid_move_stops_the_arm_and_nothing_moves_after_it(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell_path = ur_cell("127.78.1.1")
+    with LoopbackController("127.78.1.1", loopback_world(cell_path, time_scale=1.0), log_dir=tmp_path / "ctl") as ctl:
+        run = start_run(cell_path, tmp_path / "ws", "--insertions", "5")
+        assert wait_for(lambda: moves(log_lines(tmp_path / "ctl")) >= 6, timeout_s=60), "the run never got going"
+        run.send_signal(signal.SIGINT)
+        code, stderr = finish(run, within_s=10)
+        assert ctl.alive
+    lines = log_lines(tmp_path / "ctl")
+    assert code == 130 and "interrupted:" in stderr and "Traceback" not in stderr
+    last_move = max(i for i, line in enumerate(lines) if MOVE.search(line))
+    assert any("stop a=" in line for line in lines[last_move + 1:]), "the move in progress was stopped"
+    assert commands_after(lines, re.compile(r"stop a=")) == [], "nothing was sent after the stop"
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_a_force_fault_latches_the_reject_branch_moves_nothing_and_the_run_exits_naming_it(
+    ur_cell: Callable[..., Path], tmp_path: Path
+) -> None:
+    cell_path = ur_cell("127.78.1.2", {"max_force_n": 3.0})  # below the recipe's contact threshold: the first contact faults
+    with LoopbackController("127.78.1.2", loopback_world(cell_path), log_dir=tmp_path / "ctl"):
+        code, stderr = finish(start_run(cell_path, tmp_path / "ws", "--insertions", "3"), within_s=60)
+    errors = error_lines(stderr)
+    assert code == 2 and len(errors) == 1 and "above the limit robot.max_force_n = 3.0 N" in errors[0], stderr
+    assert commands_after(log_lines(tmp_path / "ctl"), re.compile(r"stop a=")) == [], "no retract, no reject, no release"
+    summary = summary_of(tmp_path / "ws")
+    assert "max_force_n" in summary["fault"] and not any(r["success"] for r in summary["records"])
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_a_move_timeout_latches_and_no_cycle_after_it_is_a_success(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell_path = ur_cell("127.78.1.3", {"command_timeout_s": 0.05})
+    with LoopbackController("127.78.1.3", loopback_world(cell_path), log_dir=tmp_path / "ctl"):
+        code, stderr = finish(start_run(cell_path, tmp_path / "ws", "--insertions", "3"), within_s=60)
+    errors = error_lines(stderr)
+    assert code == 2 and len(errors) == 1 and "did not finish within" in errors[0], stderr
+    summary = summary_of(tmp_path / "ws")
+    assert len(summary["records"]) == 1 and not summary["records"][0]["success"]
+    assert commands_after(log_lines(tmp_path / "ctl"), re.compile(r"stop a=")) == []
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_a_frozen_stream_with_the_socket_open_exits_within_10_s_naming_the_stall(
+    ur_cell: Callable[..., Path], tmp_path: Path
+) -> None:
+    cell_path = ur_cell("127.78.1.4")
+    with LoopbackController("127.78.1.4", loopback_world(cell_path, time_scale=1.0), log_dir=tmp_path / "ctl") as ctl:
+        run = start_run(cell_path, tmp_path / "ws", "--insertions", "5")
+        assert wait_for(lambda: moves(log_lines(tmp_path / "ctl")) >= 4, timeout_s=60)
+        os.kill(ctl.pid, signal.SIGSTOP)  # every socket stays open, nothing is sent or answered
+        try:
+            code, stderr = finish(run, within_s=10)
+        finally:
+            os.kill(ctl.pid, signal.SIGCONT)
+    errors = error_lines(stderr)
+    assert code == 2 and len(errors) == 1 and "no fresh robot state" in errors[0], stderr
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_a_killed_controller_is_reported_as_the_first_cause_and_the_part_is_not_dropped(
+    ur_cell: Callable[..., Path], tmp_path: Path
+) -> None:
+    cell_path = ur_cell("127.78.1.5")
+    with LoopbackController("127.78.1.5", loopback_world(cell_path, time_scale=1.0), log_dir=tmp_path / "ctl") as ctl:
+        run = start_run(cell_path, tmp_path / "ws", "--insertions", "5")
+        assert wait_for(lambda: moves(log_lines(tmp_path / "ctl")) >= 5, timeout_s=60)
+        ctl.kill()
+        code, stderr = finish(run, within_s=10)
+    errors = error_lines(stderr)
+    assert code == 2 and len(errors) == 1 and "connection lost" in errors[0] and "Broken pipe" not in errors[0], stderr
