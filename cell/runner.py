@@ -21,7 +21,7 @@ from behaviors.tree import build_cycle_tree
 from cell.backends import check_feasible, create_backend
 from cell.learning import open_servo_context
 from cell.records import TruthFigures, aggregate, cycle_record
-from core.backend import FaultReporting, ReplayableWorld
+from core.backend import FaultReporting, RecoversFaults, ReplayableWorld
 from core.backend_worker import BackendWorker
 from core.cell_config import CellConfig
 from core.crops import servo_views
@@ -36,6 +36,7 @@ logger = logging.getLogger(__name__)
 
 CONNECT_TIMEOUT_S = 120.0
 CLOSE_TIMEOUT_S = 5.0
+RECOVERY_TIMEOUT_S = 120.0
 IDLE_TICK_S = 0.05
 
 
@@ -229,11 +230,24 @@ class _Run:
             self.runner.on_cycle(record, failed_snapshot)
         backend = self.worker.backend
         fault = backend.fault() if isinstance(backend, FaultReporting) else None
+        fault_line = fault
+        if fault is not None and isinstance(backend, RecoversFaults):
+            try:
+                done = self.worker.call(lambda b: b.recover(), timeout_s=RECOVERY_TIMEOUT_S)  # type: ignore[attr-defined]
+            except (BackendError, TimeoutError) as exc:
+                logger.error("no automatic recovery: %s", exc)
+                fault_line = str(exc)
+            else:
+                logger.warning("recovered from '%s': %s", fault, done)
+                self.events.write("recovered", fault=fault, actions=done, after_cycle=record["index"])
+                self.summary.setdefault("recoveries", []).append({"fault": fault, "actions": done, "after_cycle": record["index"]})
+                write_json_atomic(result.run_dir / "summary.json", self.summary)
+                return
         if fault is not None:
             self.summary["fault"] = fault
             write_json_atomic(result.run_dir / "summary.json", self.summary)
             self.events.write("run_stopped", reason=fault, cycles_recorded=len(result.records))
-            raise BackendError(f"{fault}; the run stopped after {len(result.records)} cycles, all recorded in {result.run_dir}")
+            raise BackendError(f"{fault_line}; the run stopped after {len(result.records)} cycles, all recorded in {result.run_dir}")
 
     # -- the simulator's truth, for the records only -------------------------------------------
     def _restart_world(self, rng: np.random.Generator) -> None:

@@ -114,6 +114,16 @@ class DescribesBoard(Protocol):
 
 
 @runtime_checkable
+class RecoversFaults(Protocol):
+    """A backend that can recover from some latched faults by itself (a real arm's protective stop)."""
+
+    def recover(self) -> str:
+        """Clear the latched fault and bring the cell to a state a new cycle may start from; returns
+        what was done. Raises BackendError (with the first cause) when it may not or cannot."""
+        ...
+
+
+@runtime_checkable
 class FaultReporting(Protocol):
     """A backend that can tell a failed cycle from a cell that cannot go on."""
 

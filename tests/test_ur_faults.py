@@ -136,3 +136,73 @@ def test_a_killed_controller_is_reported_as_the_first_cause_and_the_part_is_not_
         code, stderr = finish(run, within_s=10)
     errors = error_lines(stderr)
     assert code == 2 and len(errors) == 1 and "connection lost" in errors[0] and "Broken pipe" not in errors[0], stderr
+
+
+DESCENT = re.compile(r"moveL .* v=0\.01 ")  # the guarded probe (robot.probe_speed_mm_s = 10)
+
+
+def descents(log_dir: Path) -> int:
+    return sum(1 for line in log_lines(log_dir) if DESCENT.search(line))
+
+
+def stopping_world(cell_path: Path) -> dict:
+    return {**loopback_world(cell_path, time_scale=1.0), "unlock_delay_s": 1.0}
+
+
+@pytest.mark.timeout(180, method="thread")
+def test_protective_stops_during_insertions_recover_until_the_limit_then_the_run_stops_saying_so(
+    ur_cell: Callable[..., Path], tmp_path: Path
+) -> None:
+    cell_path = ur_cell("127.78.1.6", {"max_recoveries": 2})
+    log_dir = tmp_path / "ctl"
+    with LoopbackController("127.78.1.6", stopping_world(cell_path), log_dir=log_dir) as ctl:
+        run = start_run(cell_path, tmp_path / "ws", "--insertions", "40")
+        for stop in range(3):
+            assert wait_for(lambda: descents(log_dir) >= 3, timeout_s=60), "no insertion attempt to stop"
+            before = descents(log_dir)
+            ctl.protective_stop()
+            if stop < 2:  # recovered: the cell goes on searching
+                assert wait_for(lambda b=before: descents(log_dir) > b + 3, timeout_s=60), f"no recovery from stop {stop + 1}"
+        code, stderr = finish(run, within_s=30)
+    errors = error_lines(stderr)
+    assert code == 2 and len(errors) == 1, stderr
+    assert "protective stop" in errors[0] and "2 automatic recoveries already made in this run (robot.max_recoveries)" in errors[0]
+    summary = summary_of(tmp_path / "ws")
+    assert len(summary["recoveries"]) == 2 and "protective stop" in summary["fault"]
+    for recovery in summary["recoveries"]:
+        assert "unlocked" in recovery["actions"] and "reject bin" in recovery["actions"]
+    lines = log_lines(log_dir)
+    assert sum("protective stop unlocked" in line for line in lines) == 2
+    last_stop = max(i for i, line in enumerate(lines) if line.endswith("protective stop"))
+    assert [line for line in lines[last_stop + 1:] if MOVE.search(line)] == [], "nothing moved after the third stop"
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_one_protective_stop_recovers_and_the_run_completes(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell_path = ur_cell("127.78.1.7")
+    log_dir = tmp_path / "ctl"
+    with LoopbackController("127.78.1.7", stopping_world(cell_path), log_dir=log_dir) as ctl:
+        run = start_run(cell_path, tmp_path / "ws", "--insertions", "3")
+        assert wait_for(lambda: descents(log_dir) >= 2, timeout_s=60)
+        ctl.protective_stop()
+        code, stderr = finish(run, within_s=90)
+    assert code == 0, stderr
+    summary = summary_of(tmp_path / "ws")
+    assert summary["complete"] and len(summary["recoveries"]) == 1 and "fault" not in summary
+    assert summary["records"][-1]["success"], "the cycles after the recovery insert"
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_an_emergency_stop_is_never_recovered_automatically(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell_path = ur_cell("127.78.1.8")
+    log_dir = tmp_path / "ctl"
+    with LoopbackController("127.78.1.8", stopping_world(cell_path), log_dir=log_dir) as ctl:
+        run = start_run(cell_path, tmp_path / "ws", "--insertions", "5")
+        assert wait_for(lambda: descents(log_dir) >= 2, timeout_s=60)
+        ctl.emergency_stop()
+        code, stderr = finish(run, within_s=10)
+    errors = error_lines(stderr)
+    assert code == 2 and len(errors) == 1 and "emergency stop" in errors[0] and "not recovered automatically" in errors[0], stderr
+    lines = log_lines(log_dir)
+    assert commands_after(lines, re.compile(r"emergency stop$")) == []
+    assert not any("unlock" in line for line in lines)

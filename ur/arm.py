@@ -31,6 +31,7 @@ DISCONNECT_TIMEOUT_S = 1.0
 # ur_rtde safety modes (getSafetyMode): stopped by safety, and the emergency stops
 SAFETY_STOPS = {3: "protective stop", 5: "safeguard stop", 8: "safety violation", 9: "safety fault"}
 SAFETY_EMERGENCY = {6: "system emergency stop", 7: "robot emergency stop"}
+SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP = 1, 3
 _abandoned: list[Any] = []  # interfaces done with, never to be destroyed
 
 
@@ -122,6 +123,7 @@ class URArm:
         self._stop_requested = threading.Event()
         self._last_timestamp: tuple[float, float] | None = None
         self.fault: str | None = None
+        self.fault_kind: str | None = None
 
     @property
     def name(self) -> str:
@@ -141,7 +143,7 @@ class URArm:
         except RuntimeError as exc:
             self.disconnect()
             raise BackendError(f"{self.name}: ur_rtde could not connect ({exc})") from None
-        self.fault = None
+        self.fault = self.fault_kind = None
         self.check()
 
     def disconnect(self) -> None:
@@ -161,11 +163,12 @@ class URArm:
         self._control = self._receive = None
 
     # -- state -----------------------------------------------------------------------------
-    def _fail(self, message: str, stop: bool = True) -> None:
+    def _fail(self, message: str, stop: bool = True, kind: str = "fault") -> None:
         """Latch the fault (the first cause stays the fault) and raise; `stop`: send stopL first (never
-        to a controller that went away: a command to a vanished controller blocks for minutes)."""
+        to a controller that went away: a command to a vanished controller blocks for minutes).
+        `kind`: "protective" for a protective stop (the one fault recovered automatically)."""
         if self.fault is None:
-            self.fault = f"{self.name}: {message}"
+            self.fault, self.fault_kind = f"{self.name}: {message}", kind
         if stop:
             self._try_stop()
         raise ArmFault(f"{self.name}: {message}")
@@ -191,9 +194,65 @@ class URArm:
                 self._fail(f"no fresh robot state for {lag:.1f} s (connection lost?)", stop=False)
         self._fail(message)
 
-    def clear_fault(self) -> None:
-        """Only for a deliberate recovery: the arm accepts commands again."""
-        self.fault = None
+
+    def recover_from_protective_stop(self) -> str:
+        """Through the dashboard (port 29999): wait until the controller allows it (UR: 5 s after the
+        stop), close the safety popup, unlock, and re-upload the control script, which the stop ended.
+        Never for an emergency stop. Returns what was done; raises ArmFault when it cannot."""
+        receive = self._receive
+        if receive is None or self._control is None:
+            raise ArmFault(f"{self.name}: not connected; cannot recover")
+        import dashboard_client
+
+        dashboard = dashboard_client.DashboardClient(self.settings.host)
+        try:
+            call_bounded(dashboard.connect, timeout_s=self.settings.connect_timeout_s, what="dashboard connect")
+            deadline = time.monotonic() + self.settings.recovery_timeout_s
+            attempts = 0
+            while True:
+                mode = int(receive.getSafetyMode())
+                if mode in SAFETY_EMERGENCY or receive.isEmergencyStopped():
+                    raise ArmFault(f"{self.name}: {SAFETY_EMERGENCY.get(mode, 'emergency stop')}: never recovered automatically")
+                if mode == SAFETY_NORMAL and not receive.isProtectiveStopped():
+                    break
+                if time.monotonic() > deadline:
+                    raise ArmFault(f"{self.name}: the protective stop could not be unlocked within "
+                                   f"{self.settings.recovery_timeout_s:.0f} s (robot.recovery_timeout_s)")
+                attempts += 1
+                for request in (dashboard.closeSafetyPopup, dashboard.unlockProtectiveStop):
+                    try:
+                        call_bounded(request, timeout_s=self.settings.command_ack_timeout_s * 2, what=request.__name__)
+                    except (RuntimeError, TimeoutError) as exc:
+                        logger.info("%s: %s: %s", self.name, request.__name__, exc)
+                time.sleep(0.25)
+            call_bounded(dashboard.closeSafetyPopup, timeout_s=self.settings.command_ack_timeout_s * 2, what="closeSafetyPopup")
+            self._rebuild_control()
+        except (RuntimeError, TimeoutError, BackendError) as exc:
+            raise ArmFault(f"{self.name}: recovery failed ({exc})") from None
+        finally:
+            try:
+                call_bounded(dashboard.disconnect, timeout_s=DISCONNECT_TIMEOUT_S, what="dashboard disconnect")
+            except (RuntimeError, TimeoutError) as exc:
+                logger.info("%s: dashboard disconnect: %s", self.name, exc)
+            _abandon(dashboard)
+        self.fault, self.fault_kind, self._last_timestamp = None, None, None
+        self._stop_requested.clear()
+        self.check()
+        return f"protective stop unlocked after {attempts} request(s), control interface rebuilt"
+
+    def _rebuild_control(self) -> None:
+        """The stop ended the control script: a new control interface uploads and starts it again."""
+        import rtde_control
+
+        old, self._control = self._control, None
+        if old is not None:
+            try:
+                call_bounded(old.disconnect, timeout_s=DISCONNECT_TIMEOUT_S, what="disconnect")
+            except (RuntimeError, TimeoutError) as exc:
+                logger.info("%s: disconnect of the stopped control interface: %s", self.name, exc)
+            _abandon(old)
+        probe_controller(self.settings.host, self.settings.connect_timeout_s)  # its constructor would hang on silence
+        self._control = rtde_control.RTDEControlInterface(self.settings.host)
 
     def check(self) -> None:
         """Raise ArmFault unless no fault is latched, the robot is connected, its data is fresh and
@@ -214,7 +273,9 @@ class URArm:
         if receive.isEmergencyStopped() or mode in SAFETY_EMERGENCY:
             self._fail(f"{SAFETY_EMERGENCY.get(mode, 'emergency stop')}; release it and restart the program on the teach pendant")
         if receive.isProtectiveStopped() or mode in SAFETY_STOPS:
-            self._fail(f"{SAFETY_STOPS.get(mode, 'protective stop')}; check the cell, then unlock it on the teach pendant")
+            protective = mode == SAFETY_PROTECTIVE_STOP or mode not in SAFETY_STOPS  # else: safeguard stop, violation, fault
+            self._fail(f"{SAFETY_STOPS.get(mode, 'protective stop')}; check the cell, then unlock it on the teach pendant",
+                       kind="protective" if protective else "safety")
 
     def tcp_pose(self) -> Pose:
         self.check()

@@ -61,6 +61,7 @@ class URBackend:
         self._cameras = {name: OpenCVCamera(calibration[name], source) for name, source in settings.cameras.items()}
         self._zones = allowed_zones(cell, settings, recipes)
         self._gripper_fault: str | None = None
+        self._recoveries = 0
         self._safe_plane_z = (cell.board.position_mm[2] + cell.safe_height_mm) * MM - 1e-6
         rx, ry, rz = np.deg2rad(settings.tool_rotation_xyz_deg)
         self._part_from_tool = rotation_z(rz) @ rotation_from_axis_angle(np.array([0.0, 1.0, 0.0]), ry) @ \
@@ -97,6 +98,34 @@ class URBackend:
 
     def clear_stop(self) -> None:
         self._arm.clear_stop()
+
+    def recover(self) -> str:
+        """After a protective stop (the only fault recovered automatically, at most
+        robot.max_recoveries times per run): unlock, re-upload the control script, back off along the
+        insertion axis to the safe plane, re-zero the force sensor and take the part, if one is held,
+        to the reject bin; the next cycle starts afresh."""
+        fault, robot = self.fault(), self._settings.robot
+        if fault is None:
+            return "nothing to recover"
+        if self._arm.fault_kind != "protective" or self._gripper_fault is not None:
+            raise BackendError(f"{fault} (not recovered automatically)")
+        if self._recoveries >= robot.max_recoveries:
+            raise BackendError(f"{fault}; {self._recoveries} automatic recoveries already made in this run (robot.max_recoveries)")
+        self._recoveries += 1
+        done = [self._arm.recover_from_protective_stop()]
+        here = self.tcp_pose()
+        if here.position[2] < self._safe_plane_z:
+            axis = min(self._zones, key=lambda z: float(np.linalg.norm(project_inplane(here.position - z.centre, z.axis)))).axis
+            rise = (self._safe_plane_z + 1e-3 - here.position[2]) / max(abs(float(axis[2])), 1e-6)
+            self.move_linear(here.with_position(here.position - np.asarray(axis) * rise), fine=True)
+            done.append(f"backed off {rise / MM:.1f} mm along the insertion axis")
+        self.zero_force_sensor()
+        done.append("force sensor re-zeroed")
+        reject = Pose(np.asarray(self._cell.reject_position_mm) * MM, self.tcp_pose().rotation)
+        self.move_linear(reject)
+        self.gripper_open()
+        done.append("part, if any, left in the reject bin")
+        return "; ".join(done)
 
     def _gripper_action(self, position: int) -> int:
         """A gripper move, refused while a fault is latched; a gripper failure latches one."""

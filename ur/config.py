@@ -24,6 +24,12 @@ class RobotSettings(StrictModel):
     max_force_n: Positive = Field(25.0, description="stop and fail above this force, whatever the recipe says")
     command_timeout_s: Positive = Field(30.0, description="longest any single motion may take")
     stale_data_s: Positive = Field(0.5, description="robot state older than this counts as a lost connection")
+    max_recoveries: Annotated[int, Field(ge=0)] = Field(
+        3, description="automatic protective-stop recoveries per run before it stops and asks for a person (0: none)"
+    )
+    recovery_timeout_s: Positive = Field(
+        20.0, description="how long a recovery may wait for the controller to allow the unlock (UR: 5 s after the stop)"
+    )
     command_ack_timeout_s: Positive = Field(
         1.0, description="longest a command (moveL, stopL, zeroFtSensor) may take to be accepted; normally a few ms"
     )
