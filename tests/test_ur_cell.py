@@ -125,7 +125,7 @@ def test_nothing_answering_fails_within_the_timeout_in_one_line(ur_cell: Callabl
         code, output = run_cell(ur_cell("127.78.0.2", {"connect_timeout_s": 1.0}), tmp_path / "ws", "--insertions", "1")
     finally:
         server.close()
-    assert code == 2 and "no answer within 1.0 s" in output and "Traceback" not in output
+    assert code == 2 and "127.78.0.2:30004 (RTDE): no answer within 1.0 s" in output and "Traceback" not in output
     assert time.monotonic() - started < 10
 
 
@@ -235,7 +235,7 @@ def test_connect_errors_name_the_controller(ur_cell: Callable[..., Path]) -> Non
     cell_path = ur_cell("127.78.0.9")
     cell = load_cell_config(cell_path)
     backend = create_backend(cell, cell_path, {LED: load_recipe(LED)}, np.random.default_rng(0))
-    with pytest.raises(BackendError, match="127.78.0.9: connection refused"):
+    with pytest.raises(BackendError, match="127.78.0.9:30004: connection refused"):
         backend.connect()
 
 

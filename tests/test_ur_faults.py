@@ -206,3 +206,53 @@ def test_an_emergency_stop_is_never_recovered_automatically(ur_cell: Callable[..
     lines = log_lines(log_dir)
     assert commands_after(lines, re.compile(r"emergency stop$")) == []
     assert not any("unlock" in line for line in lines)
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_a_controller_silent_after_the_probe_fails_the_connect_within_10_s(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell_path = ur_cell("127.78.1.9", {"connect_timeout_s": 1.0})
+    world = {**loopback_world(cell_path), "rtde_answered_connections": 1}  # the probe is answered, ur_rtde is not
+    with LoopbackController("127.78.1.9", world, log_dir=tmp_path / "ctl"):
+        started = time.monotonic()
+        code, stderr = finish(start_run(cell_path, tmp_path / "ws", "--insertions", "1"), within_s=20)
+        elapsed = time.monotonic() - started
+    errors = error_lines(stderr)
+    assert code == 2 and len(errors) == 1 and "answered the connection probe, then went silent" in errors[0], stderr
+    assert elapsed < 10, f"{elapsed:.1f} s"
+    assert moves(log_lines(tmp_path / "ctl")) == 0
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_a_malformed_packet_that_crashes_ur_rtde_is_a_clean_fault_and_nothing_moves_after_it(
+    ur_cell: Callable[..., Path], tmp_path: Path
+) -> None:
+    cell_path = ur_cell("127.78.2.1")
+    world = {**loopback_world(cell_path, time_scale=1.0), "malformed_packet_after_s": 4.0}
+    with LoopbackController("127.78.2.1", world, log_dir=tmp_path / "ctl"):
+        code, stderr = finish(start_run(cell_path, tmp_path / "ws", "--insertions", "5"), within_s=40)
+    errors = error_lines(stderr)
+    assert code == 2 and len(errors) == 1, stderr
+    assert "the robot driver process died (signal SIGABRT)" in errors[0], errors
+    assert commands_after(log_lines(tmp_path / "ctl"), re.compile(r"packet whose size field")) == []
+
+
+@pytest.mark.timeout(180, method="thread")
+def test_a_lost_connection_is_reconnected_with_backoff_when_the_controller_comes_back(
+    ur_cell: Callable[..., Path], tmp_path: Path
+) -> None:
+    cell_path = ur_cell("127.78.2.2")
+    world = loopback_world(cell_path, time_scale=1.0)
+    first = LoopbackController("127.78.2.2", world, log_dir=tmp_path / "ctl1").start()
+    try:
+        run = start_run(cell_path, tmp_path / "ws", "--insertions", "3")
+        assert wait_for(lambda: moves(log_lines(tmp_path / "ctl1")) >= 5, timeout_s=60)
+        first.kill()  # the controller reboots
+    finally:
+        first.stop()
+    with LoopbackController("127.78.2.2", world, log_dir=tmp_path / "ctl2"):
+        code, stderr = finish(run, within_s=120)
+    assert code == 0, stderr
+    summary = summary_of(tmp_path / "ws")
+    assert summary["complete"] and len(summary["recoveries"]) == 1
+    assert "connection lost" in summary["recoveries"][0]["fault"] and "reconnected at attempt" in summary["recoveries"][0]["actions"]
+    assert summary["records"][-1]["success"]

@@ -91,8 +91,9 @@ def vector_to_pose(vector: list[float]) -> Pose:
 
 
 def probe_controller(host: str, timeout_s: float) -> None:
-    """Fail fast, with the reason, unless both the RTDE server and the dashboard answer."""
+    """Fail fast, naming the port and the reason, unless both the RTDE server and the dashboard answer."""
     where = f"UR controller {host}"
+    port = RTDE_PORT
     try:
         with socket.create_connection((host, RTDE_PORT), timeout=timeout_s) as connection:
             connection.settimeout(timeout_s)
@@ -100,27 +101,35 @@ def probe_controller(host: str, timeout_s: float) -> None:
             header = connection.recv(3)
             if len(header) < 3 or header[2] != RTDE_REQUEST_PROTOCOL_VERSION:
                 raise BackendError(f"{where}:{RTDE_PORT}: not an RTDE server (unexpected reply {header!r})")
+        port = DASHBOARD_PORT
         with socket.create_connection((host, DASHBOARD_PORT), timeout=timeout_s) as connection:
             connection.settimeout(timeout_s)
             greeting = connection.recv(256)
             if not greeting:
                 raise BackendError(f"{where}:{DASHBOARD_PORT}: the dashboard server closed the connection")
     except ConnectionRefusedError:
-        raise BackendError(f"{where}: connection refused; is the robot powered on and in remote control?") from None
+        raise BackendError(f"{where}:{port}: connection refused; is the robot powered on and in remote control?") from None
     except TimeoutError:
-        raise BackendError(f"{where}: no answer within {timeout_s:.1f} s (robot.connect_timeout_s); check robot.host") from None
+        raise BackendError(
+            f"{where}:{port} ({_PORT_NAMES[port]}): no answer within {timeout_s:.1f} s (robot.connect_timeout_s); check robot.host"
+        ) from None
     except socket.gaierror as exc:
         raise BackendError(f"{where}: unknown host ({exc}); check robot.host") from None
     except OSError as exc:
-        raise BackendError(f"{where}: cannot connect ({exc}); check robot.host and the network") from None
+        raise BackendError(f"{where}:{port}: cannot connect ({exc}); check robot.host and the network") from None
+
+
+_PORT_NAMES = {RTDE_PORT: "RTDE", DASHBOARD_PORT: "dashboard"}
 
 
 class URArm:
-    def __init__(self, settings: RobotSettings) -> None:
+    def __init__(self, settings: RobotSettings, stop_event: Any = None) -> None:
+        """`stop_event`: a threading.Event-like object shared with whoever may request a stop (a
+        multiprocessing.Event when the arm lives in the driver process)."""
         self.settings = settings
         self._control: Any = None
         self._receive: Any = None
-        self._stop_requested = threading.Event()
+        self._stop_requested = stop_event if stop_event is not None else threading.Event()
         self._last_timestamp: tuple[float, float] | None = None
         self.fault: str | None = None
         self.fault_kind: str | None = None
@@ -182,7 +191,7 @@ class URArm:
         except RuntimeError:
             connected = False
         if not connected:
-            self._fail("connection lost", stop=False)
+            self._fail("connection lost", stop=False, kind="connection")
         if receive is not None and self._last_timestamp is not None:
             try:
                 stamp = float(receive.getTimestamp())
@@ -191,7 +200,7 @@ class URArm:
             # the controller's clock should have run on with ours; what it lags by came late or not at all
             lag = (time.monotonic() - self._last_timestamp[1]) - (stamp - self._last_timestamp[0])
             if lag > self.settings.stale_data_s:
-                self._fail(f"no fresh robot state for {lag:.1f} s (connection lost?)", stop=False)
+                self._fail(f"no fresh robot state for {lag:.1f} s (connection lost?)", stop=False, kind="stall")
         self._fail(message)
 
 
@@ -263,12 +272,12 @@ class URArm:
         if receive is None or self._control is None:
             raise ArmFault(f"{self.name}: not connected")
         if not receive.isConnected() or not self._control.isConnected():
-            self._fail("connection lost", stop=False)
+            self._fail("connection lost", stop=False, kind="connection")
         stamp, now = float(receive.getTimestamp()), time.monotonic()
         if self._last_timestamp is None or stamp != self._last_timestamp[0]:
             self._last_timestamp = (stamp, now)
         elif now - self._last_timestamp[1] > self.settings.stale_data_s:
-            self._fail(f"no fresh robot state for {now - self._last_timestamp[1]:.1f} s (connection lost?)", stop=False)
+            self._fail(f"no fresh robot state for {now - self._last_timestamp[1]:.1f} s (connection lost?)", stop=False, kind="stall")
         mode = int(receive.getSafetyMode())
         if receive.isEmergencyStopped() or mode in SAFETY_EMERGENCY:
             self._fail(f"{SAFETY_EMERGENCY.get(mode, 'emergency stop')}; release it and restart the program on the teach pendant")

@@ -18,6 +18,7 @@ from core.recipe import Recipe
 from ur.arm import URArm, descent_target
 from ur.cameras import OpenCVCamera, capture_all
 from ur.config import URBackendConfig
+from ur.driver import ArmProcess
 from ur.robotiq import OBJECT_CLOSING_CONTACT, RobotiqGripper
 
 logger = logging.getLogger(__name__)
@@ -54,7 +55,7 @@ class URBackend:
     def __init__(self, cell: CellConfig, settings: URBackendConfig, recipes: Sequence[Recipe]) -> None:
         self._cell = cell
         self._settings = settings
-        self._arm = URArm(settings.robot)
+        self._arm: URArm | ArmProcess = ArmProcess(settings.robot) if settings.robot.driver == "process" else URArm(settings.robot)
         gripper = settings.gripper
         self._gripper = RobotiqGripper(gripper.host or settings.robot.host, gripper.port, gripper.timeout_s)
         calibration = {camera.name: camera for camera in cell.cameras}
@@ -100,19 +101,21 @@ class URBackend:
         self._arm.clear_stop()
 
     def recover(self) -> str:
-        """After a protective stop (the only fault recovered automatically, at most
-        robot.max_recoveries times per run): unlock, re-upload the control script, back off along the
-        insertion axis to the safe plane, re-zero the force sensor and take the part, if one is held,
-        to the reject bin; the next cycle starts afresh."""
+        """After a protective stop or a lost connection (the faults recovered automatically, at most
+        robot.max_recoveries times per run; never an emergency stop, a stall, a crash of the driver
+        or a force fault): unlock, or reconnect with backoff; then back off along the insertion axis
+        to the safe plane, re-zero the force sensor and take the part, if one is held, to the reject
+        bin. The next cycle starts afresh."""
         fault, robot = self.fault(), self._settings.robot
         if fault is None:
             return "nothing to recover"
-        if self._arm.fault_kind != "protective" or self._gripper_fault is not None:
+        kind = self._arm.fault_kind if self._arm.fault is not None else "gripper"
+        if kind not in ("protective", "connection", "gripper"):
             raise BackendError(f"{fault} (not recovered automatically)")
         if self._recoveries >= robot.max_recoveries:
             raise BackendError(f"{fault}; {self._recoveries} automatic recoveries already made in this run (robot.max_recoveries)")
         self._recoveries += 1
-        done = [self._arm.recover_from_protective_stop()]
+        done = [self._arm.recover_from_protective_stop() if kind == "protective" else self._reconnect(fault)]
         here = self.tcp_pose()
         if here.position[2] < self._safe_plane_z:
             axis = min(self._zones, key=lambda z: float(np.linalg.norm(project_inplane(here.position - z.centre, z.axis)))).axis
@@ -126,6 +129,25 @@ class URBackend:
         self.gripper_open()
         done.append("part, if any, left in the reject bin")
         return "; ".join(done)
+
+    def _reconnect(self, fault: str) -> str:
+        last: BackendError | None = None
+        for attempt, delay in enumerate(self._settings.robot.reconnect_backoff_s, start=1):
+            time.sleep(delay)
+            for close in (self._gripper.disconnect, self._arm.disconnect):
+                close()
+            try:
+                self._arm.connect()
+                self._gripper.connect()
+                self._gripper.activate()
+            except BackendError as exc:
+                last = exc
+                logger.warning("reconnect attempt %d: %s", attempt, exc)
+                continue
+            self._gripper_fault = None
+            return f"reconnected at attempt {attempt}"
+        tries = len(self._settings.robot.reconnect_backoff_s)
+        raise BackendError(f"{fault}; {tries} reconnect attempts with backoff failed (last: {last})")
 
     def _gripper_action(self, position: int) -> int:
         """A gripper move, refused while a fault is latched; a gripper failure latches one."""

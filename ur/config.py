@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, ValidationInfo, field_validator
 
@@ -27,8 +27,15 @@ class RobotSettings(StrictModel):
     max_recoveries: Annotated[int, Field(ge=0)] = Field(
         3, description="automatic protective-stop recoveries per run before it stops and asks for a person (0: none)"
     )
+    reconnect_backoff_s: list[Positive] = Field(
+        default_factory=lambda: [0.5, 1.0, 2.0],
+        description="after a lost connection: wait this long before each reconnect attempt (counts as one recovery)",
+    )
     recovery_timeout_s: Positive = Field(
         20.0, description="how long a recovery may wait for the controller to allow the unlock (UR: 5 s after the stop)"
+    )
+    driver: Literal["process", "thread"] = Field(
+        "process", description="process: ur_rtde in a supervised child (a crash or hang in it is a clean fault)"
     )
     command_ack_timeout_s: Positive = Field(
         1.0, description="longest a command (moveL, stopL, zeroFtSensor) may take to be accepted; normally a few ms"

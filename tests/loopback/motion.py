@@ -34,6 +34,8 @@ class WorldConfig:
     time_scale: float = 1.0
     unlock_delay_s: float = 0.0
     gripper_status_lag_s: float = 0.0  # a real gripper's status registers trail its commands
+    rtde_answered_connections: int = 1_000_000  # later RTDE connections are accepted, then never answered
+    malformed_packet_after_s: float = 0.0  # > 0: that long into the first output stream, one packet with a bad size
     feeder_z_tolerance: float = 0.002
     part_contact_pos: int = 227
     max_output_hz: float = 500.0
@@ -47,6 +49,8 @@ class WorldConfig:
             "time_scale": float,
             "unlock_delay_s": float,
             "gripper_status_lag_s": float,
+            "rtde_answered_connections": int,
+            "malformed_packet_after_s": float,
             "feeder_z_tolerance": float,
             "part_contact_pos": int,
             "max_output_hz": float,

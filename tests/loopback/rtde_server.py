@@ -17,6 +17,8 @@ logger = logging.getLogger(__name__)
 class RtdeSession:
     """One RTDE client connection: recipe setup, then data packages out at the recipe frequency and in as registers."""
 
+    malformed_sent = False  # one malformed packet per controller process (world.malformed_packet_after_s)
+
     def __init__(self, controller: Controller, conn: socket.socket, stopping: threading.Event) -> None:
         self.controller = controller
         self.conn = conn
@@ -90,10 +92,18 @@ class RtdeSession:
 
     def _write_loop(self) -> None:
         next_at = time.monotonic()
+        streaming_since: float | None = None
+        malformed_after = self.controller.world.malformed_packet_after_s
         while not self.stopping.is_set() and not self.closed.is_set():
             if not self.started.wait(0.05):
                 next_at = time.monotonic()
                 continue
+            streaming_since = streaming_since or time.monotonic()
+            if malformed_after > 0 and time.monotonic() - streaming_since > malformed_after and not RtdeSession.malformed_sent:
+                RtdeSession.malformed_sent = True
+                logger.info("rtde: sending a packet whose size field (2) is shorter than its header")
+                with self.send_lock:
+                    self.conn.sendall(rp.HEADER.pack(2, rp.DATA_PACKAGE) + b"\x00" * 16)
             recipe = self.output
             if recipe is not None:
                 payload = recipe.pack(self.controller.snapshot)  # the snapshot is replaced, never mutated

@@ -65,6 +65,7 @@ class LoopbackServer:
     def __init__(self, host: str, world: WorldConfig, die_after_moves: int | None, save_dir: Path | None) -> None:
         self.controller = Controller(world, die_after_moves)
         self.stopping = threading.Event()
+        self.rtde_connections = 0
         dashboard = Dashboard(self.controller)
         scripts = ScriptPort(self.controller, save_dir)
         gripper = GripperPort(self.controller)
@@ -77,6 +78,11 @@ class LoopbackServer:
         self.ticker = threading.Thread(target=self._tick_loop, name="tick", daemon=True)
 
     def _serve_rtde(self, conn: socket.socket) -> None:
+        self.rtde_connections += 1
+        if self.rtde_connections > self.controller.world.rtde_answered_connections:
+            logger.info("rtde: connection %d accepted and left unanswered", self.rtde_connections)
+            self.stopping.wait()  # the socket stays open; nothing is read or sent
+            return
         RtdeSession(self.controller, conn, self.stopping).run()
 
     def _tick_loop(self) -> None:
