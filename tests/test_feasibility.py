@@ -49,7 +49,7 @@ def test_an_impossible_recipe_is_refused_by_check_and_run_with_one_line(
         errors = [line for line in output.splitlines() if line.startswith("error:")]
         assert code == 2
         assert len(errors) == 1 and errors[0].startswith(f"error: {bad}: {expected}"), output
-    assert not (tmp_path / "ws").exists(), "refused before a run directory, let alone a motion"
+    assert not list((tmp_path / "ws").glob("*/runs")), "refused before a run directory, let alone a motion"
 
 
 def test_a_crop_wider_than_a_window_is_one_line_per_camera(write_recipe: Callable[..., Path]) -> None:

@@ -146,7 +146,7 @@ def descents(log_dir: Path) -> int:
 
 
 def stopping_world(cell_path: Path) -> dict:
-    return {**loopback_world(cell_path, time_scale=1.0), "unlock_delay_s": 1.0}
+    return {**loopback_world(cell_path, time_scale=4.0), "unlock_delay_s": 4.0}  # 1 s of wall time
 
 
 @pytest.mark.timeout(180, method="thread")
@@ -241,7 +241,7 @@ def test_a_lost_connection_is_reconnected_with_backoff_when_the_controller_comes
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:
     cell_path = ur_cell("127.78.2.2")
-    world = loopback_world(cell_path, time_scale=1.0)
+    world = loopback_world(cell_path, time_scale=4.0)
     first = LoopbackController("127.78.2.2", world, log_dir=tmp_path / "ctl1").start()
     try:
         run = start_run(cell_path, tmp_path / "ws", "--insertions", "3")
