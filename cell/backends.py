@@ -65,11 +65,12 @@ def create_backend(
     return factory(BackendRequest(cell, cell_path, settings, dict(recipes), rng, world_changes))
 
 
-def check_feasible(cell: CellConfig, cell_path: Path, recipes: Mapping[Path, Recipe]) -> None:
+def check_feasible(cell: CellConfig, cell_path: Path, recipes: Mapping[Path, Recipe], whole_board: bool = False) -> None:
     """Every physical check of each recipe in this cell, against the other components on the board
-    (the job's and those the backend's board carries); raises with one line per problem."""
+    (the job's, and those the backend's board carries unless the job is the `whole_board`); raises
+    with one line per problem."""
     settings = backend_settings(cell, cell_path)
-    board = settings.loaded_board_recipes() if isinstance(settings, DescribesBoard) else {}
+    board = settings.loaded_board_recipes() if isinstance(settings, DescribesBoard) and not whole_board else {}
     names = {recipe.name for recipe in recipes.values()}
     neighbours = {**{path: r for path, r in board.items() if r.name not in names}, **recipes}
     check_board_layout(neighbours)  # pads on top of each other first: the job's recipes are the ones blamed

@@ -52,8 +52,13 @@ def _fail(message: str) -> None:
 @contextmanager
 def _writer_of(recipe: Path, workspace: Path, purpose: str) -> Iterator[None]:
     """Hold the recipe's component's writer lock, or fail with one line naming its holder."""
+    from core.board_job import is_board_job
     from core.recipe import load_recipe
     from core.workspace import Workspace, component_writer
+
+    if is_board_job(recipe):
+        _fail(f"{recipe}: a board job; `cell check` validates it, but running whole boards is not built yet: "
+              "run its components one by one with `cell run RECIPE`")
 
     with ExitStack() as stack:
         try:
@@ -132,11 +137,12 @@ def run(
 
 @app.command()
 def check(
-    recipes: Annotated[list[Path], typer.Argument(help="recipes to validate", show_default=False)],
+    recipes: Annotated[list[Path], typer.Argument(help="recipes or board jobs to validate", show_default=False)],
     cell: CellOpt = DEFAULT_CELL,
 ) -> None:
     """Validate recipes and the cell config (with its backend's own section); print each component's insertion tolerance."""
     from cell.backends import backend_settings, check_feasible
+    from core.board_job import is_board_job, load_board_job
     from core.cell_config import load_cell_config
     from core.feasibility import search_reach_mm
     from core.recipe import load_recipe
@@ -144,8 +150,16 @@ def check(
     try:
         loaded_cell = load_cell_config(cell)
         backend_settings(loaded_cell, cell)
-        loaded = {path: load_recipe(path) for path in recipes}
+        jobs = [path for path in recipes if is_board_job(path)]
+        loaded = {path: load_recipe(path) for path in recipes if path not in jobs}
         check_feasible(loaded_cell, cell, loaded)
+        for job_path in jobs:
+            job, job_recipes = load_board_job(job_path)
+            check_feasible(loaded_cell.model_copy(update={"board": job.board}), cell, job_recipes, whole_board=True)
+            out.print(f"{job_path}: ok (board job '{job.name}': {job.boards} boards of {len(job_recipes)} components, "
+                      f"{', '.join(r.name for r in job_recipes.values())}; on a failure: {job.on_component_failure})",
+                      highlight=False)
+            loaded.update(job_recipes)
         out.print(f"{cell}: ok ({loaded_cell.backend_type} backend, {len(loaded_cell.cameras)} cameras)", highlight=False)
         for path, recipe in loaded.items():
             out.print(
