@@ -98,4 +98,5 @@ def test_a_moved_camera_is_detected_relearnt_on_new_data_and_servoing_comes_back
     assert status.exit_code == 0, status.output
     row = next(line for line in status.output.splitlines() if line.strip("│ ").startswith("led "))
     cells = [cell.strip() for cell in row.strip().strip("│").split("│")]
-    assert cells[0] == "led" and cells[1] == "on", row
+    # the table shows where the run ended: on, or off and re-learning
+    assert cells[0] == "led" and (cells[1] == "on" if switches[-1] else cells[1].startswith("off")), row

@@ -23,13 +23,15 @@ pytest.importorskip("rtde_control")
 
 MOVE = re.compile(r"move \d+: moveL")
 GRIPPER_COMMAND = re.compile(r"gripper: 'SET")
+TRANSIT = re.compile(r"moveL .* v=0\.25 ")  # motion.speed_mm_s
 
 
 def start_run(cell_path: Path, workspace: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "cell.cli", "run", str(LED), "--cell", str(cell_path), "--workspace", str(workspace),
          "--no-snapshots", "--no-learning", *extra],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "COLUMNS": "250"},
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "COLUMNS": "250", "PYTHONFAULTHANDLER": "1"},  # a hung run shows where, on SIGABRT
     )
 
 
@@ -54,9 +56,9 @@ def finish(process: subprocess.Popen[str], within_s: float) -> tuple[int, str]:
     try:
         _, stderr = process.communicate(timeout=within_s)
     except subprocess.TimeoutExpired:
-        process.kill()
-        process.communicate()
-        pytest.fail(f"the process did not exit within {within_s} s")
+        process.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack
+        _, stderr = process.communicate()
+        pytest.fail(f"the process did not exit within {within_s} s:\n{stderr[-6000:]}")
     assert time.monotonic() - started <= within_s
     return process.returncode, stderr
 
@@ -71,14 +73,19 @@ def test_ctrl_c_mid_move_stops_the_arm_and_nothing_moves_after_it(ur_cell: Calla
     with LoopbackController("127.78.1.1", loopback_world(cell_path, time_scale=1.0), log_dir=tmp_path / "ctl") as ctl:
         run = start_run(cell_path, tmp_path / "ws", "--insertions", "5")
         assert wait_for(lambda: moves(log_lines(tmp_path / "ctl")) >= 6, timeout_s=60), "the run never got going"
-        run.send_signal(signal.SIGINT)
+        transits = len(TRANSIT.findall("\n".join(log_lines(tmp_path / "ctl"))))
+        assert wait_for(lambda: len(TRANSIT.findall("\n".join(log_lines(tmp_path / "ctl")))) > transits, timeout_s=60)
+        sent_before = moves(log_lines(tmp_path / "ctl"))
+        run.send_signal(signal.SIGINT)  # a transit at 250 mm/s has just started: the arm is moving
         code, stderr = finish(run, within_s=10)
         assert ctl.alive
     lines = log_lines(tmp_path / "ctl")
     assert code == 130 and "interrupted:" in stderr and "Traceback" not in stderr
+    assert moves(lines) == sent_before, "no move was started after Ctrl-C"
     last_move = max(i for i, line in enumerate(lines) if MOVE.search(line))
-    assert any("stop a=" in line for line in lines[last_move + 1:]), "the move in progress was stopped"
-    assert commands_after(lines, re.compile(r"stop a=")) == [], "nothing was sent after the stop"
+    stops = [i for i, line in enumerate(lines) if i > last_move and "stop a=" in line]
+    assert stops, "the transit in progress was stopped"
+    assert [line for line in lines[stops[0] + 1:] if MOVE.search(line) or GRIPPER_COMMAND.search(line)] == []
 
 
 @pytest.mark.timeout(120, method="thread")
