@@ -10,7 +10,7 @@ import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import py_trees
 import typer
@@ -20,6 +20,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.text import Text
 
 from core.errors import CellError
+
+if TYPE_CHECKING:
+    from core.recipe import Recipe
 
 DEFAULT_CELL = Path("configs/cells/sim.yaml")
 DEFAULT_WORKSPACE = Path("workspace")
@@ -50,8 +53,9 @@ def _fail(message: str) -> None:
 
 
 @contextmanager
-def _writer_of(recipe: Path, workspace: Path, purpose: str) -> Iterator[None]:
-    """Hold the recipe's component's writer lock, or fail with one line naming its holder."""
+def _writer_of(recipe: Path, workspace: Path, purpose: str) -> Iterator[Recipe]:
+    """Load the recipe and hold its component's writer lock (yields the recipe), or fail with one
+    line naming what is wrong or who holds the lock."""
     from core.board_job import is_board_job
     from core.recipe import load_recipe
     from core.workspace import Workspace, component_writer
@@ -62,10 +66,11 @@ def _writer_of(recipe: Path, workspace: Path, purpose: str) -> Iterator[None]:
 
     with ExitStack() as stack:
         try:
-            stack.enter_context(component_writer(Workspace(workspace).component_dir(load_recipe(recipe).name), purpose))
+            loaded = load_recipe(recipe)
+            stack.enter_context(component_writer(Workspace(workspace).component_dir(loaded.name), purpose))
         except CellError as exc:
             _fail(str(exc))
-        yield
+        yield loaded
 
 
 RecipeArg = Annotated[Path, typer.Argument(help="component recipe YAML", show_default=False)]
@@ -88,14 +93,12 @@ def run(
 ) -> None:
     """Run N cell cycles of one component and write RUN_DIR/summary.json."""
     _configure_logging(verbose)
-    with _writer_of(recipe, workspace, "run"):  # first, so that a second writer is refused at once
+    with _writer_of(recipe, workspace, "run") as loaded_recipe:  # first: a second writer is refused at once
         from cell.runner import CycleRunner, RunInterrupted, RunOptions
         from core.cell_config import load_cell_config
-        from core.recipe import load_recipe
         from core.workspace import Workspace
 
         try:
-            loaded_recipe = load_recipe(recipe)
             loaded_cell = load_cell_config(cell)
             options = RunOptions(
                 insertions, seed, initial_error_mm, record_snapshots=snapshots, record_frames=frames, learning=learning,
@@ -235,11 +238,10 @@ def train(
 ) -> None:
     """Train the servoing model from the collected data (no robot) and apply the servo gate."""
     _configure_logging(verbose)
-    with _writer_of(recipe, workspace, "train"):  # before torch loads: a second writer is refused at once
+    with _writer_of(recipe, workspace, "train") as loaded:  # before torch loads: a second writer is refused at once
         from cell.model_report import evaluate_checkpoint
         from core.dataset import Dataset, DatasetError
         from core.errors import ModelError
-        from core.recipe import load_recipe
         from core.servo_state import ServoState, judge_training
         from core.training import CHECKPOINT, TrainingOutcome, train_config_for
         from core.workspace import Workspace
@@ -247,7 +249,6 @@ def train(
         from models.train import train as run_training
 
         try:
-            loaded = load_recipe(recipe)
             component_dir = Workspace(workspace).component_dir(loaded.name)
             dataset = Dataset(component_dir / "dataset")
             insertions = len(dataset.insertion_ids())

@@ -19,6 +19,7 @@ from torch.nn import functional
 
 from core.dataset import CropParameters, Dataset, DatasetError
 from core.errors import ModelError
+from core.process import die_with_parent
 from core.training import CHECKPOINT, METRICS, TrainConfig
 from models.data import TensorSet, load_tensors, split_by_insertion
 from models.regressor import Y_SCALE, build_regressor, to_input
@@ -169,18 +170,6 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
     return metadata
 
 
-def _die_with_parent(parent_pid: int) -> bool:
-    """Have the kernel send SIGTERM when the parent ends (Linux), so that a training never outlives
-    the run that started it, however that run ends. False when the parent is already gone."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-        import signal
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM))
-    return os.getppid() == parent_pid  # checked after prctl: a parent that died before it is seen here
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Train a servoing regressor from a collected dataset.")
     parser.add_argument("--dataset", type=Path, required=True)
@@ -188,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", type=str, required=True, help="TrainConfig as JSON")
     parser.add_argument("--parent-pid", type=int, default=None, help="end when this process ends")
     args = parser.parse_args(argv)
-    if args.parent_pid is not None and not _die_with_parent(args.parent_pid):
+    if args.parent_pid is not None and not die_with_parent(args.parent_pid):
         print("error: the process that started this training has already ended", file=sys.stderr, flush=True)
         return 3
     config = TrainConfig.model_validate_json(args.config)

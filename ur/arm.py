@@ -32,6 +32,9 @@ DISCONNECT_TIMEOUT_S = 1.0
 SAFETY_STOPS = {3: "protective stop", 5: "safeguard stop", 8: "safety violation", 9: "safety fault"}
 SAFETY_EMERGENCY = {6: "system emergency stop", 7: "robot emergency stop"}
 SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP = 1, 3
+RTDE_REQUEST_PROTOCOL_VERSION = 86
+POLL_S = 0.004
+REACHED_M = 0.05 * MM
 _abandoned: list[Any] = []  # interfaces done with, never to be destroyed
 
 
@@ -45,6 +48,16 @@ def _abandon(interface: Any) -> None:
     _abandoned.append(interface)
     ctypes.pythonapi.Py_IncRef(ctypes.py_object(interface))
     leave_behind(interface)
+
+
+def _retire(interface: Any, what: str, name: str) -> None:
+    """Disconnect a ur_rtde interface, bounded (its disconnect can wait forever on a controller that
+    stopped answering), then abandon it."""
+    try:
+        call_bounded(interface.disconnect, timeout_s=DISCONNECT_TIMEOUT_S, what=what)
+    except (RuntimeError, TimeoutError) as exc:
+        logger.warning("%s: %s: %s", name, what, exc)
+    _abandon(interface)
 
 
 def call_bounded(function: Callable[..., T], *args: Any, timeout_s: float, what: str) -> T:
@@ -67,9 +80,6 @@ def call_bounded(function: Callable[..., T], *args: Any, timeout_s: float, what:
     if error:
         raise error[0]
     return result[0]
-RTDE_REQUEST_PROTOCOL_VERSION = 86
-POLL_S = 0.004
-REACHED_M = 0.05 * MM
 
 
 class ArmFault(BackendError):
@@ -158,17 +168,10 @@ class URArm:
     def disconnect(self) -> None:
         """Always safe to call and bounded: ur_rtde's disconnect can wait forever on a controller
         that stopped answering (its receive thread keeps reconnecting), so each runs on a daemon
-        thread for at most DISCONNECT_TIMEOUT_S; one that does not return is left behind."""
+        thread for at most DISCONNECT_TIMEOUT_S; one that does not return is left behind (`_retire`)."""
         for interface in (self._control, self._receive):
-            if interface is None:
-                continue
-            try:
-                call_bounded(interface.disconnect, timeout_s=DISCONNECT_TIMEOUT_S, what="disconnect")
-            except TimeoutError:
-                logger.warning("%s: disconnect did not return within %.0f s; left behind", self.name, DISCONNECT_TIMEOUT_S)
-            except RuntimeError as exc:
-                logger.warning("%s: disconnect: %s", self.name, exc)
-            _abandon(interface)  # never destroyed: see _abandon
+            if interface is not None:
+                _retire(interface, "disconnect", self.name)
         self._control = self._receive = None
 
     # -- state -----------------------------------------------------------------------------
@@ -202,7 +205,6 @@ class URArm:
             if lag > self.settings.stale_data_s:
                 self._fail(f"no fresh robot state for {lag:.1f} s (connection lost?)", stop=False, kind="stall")
         self._fail(message)
-
 
     def recover_from_protective_stop(self) -> str:
         """Through the dashboard (port 29999): wait until the controller allows it (UR: 5 s after the
@@ -239,11 +241,7 @@ class URArm:
         except (RuntimeError, TimeoutError, BackendError) as exc:
             raise ArmFault(f"{self.name}: recovery failed ({exc})") from None
         finally:
-            try:
-                call_bounded(dashboard.disconnect, timeout_s=DISCONNECT_TIMEOUT_S, what="dashboard disconnect")
-            except (RuntimeError, TimeoutError) as exc:
-                logger.info("%s: dashboard disconnect: %s", self.name, exc)
-            _abandon(dashboard)
+            _retire(dashboard, "dashboard disconnect", self.name)
         self.fault, self.fault_kind, self._last_timestamp = None, None, None
         self._stop_requested.clear()
         self.check()
@@ -255,11 +253,7 @@ class URArm:
 
         old, self._control = self._control, None
         if old is not None:
-            try:
-                call_bounded(old.disconnect, timeout_s=DISCONNECT_TIMEOUT_S, what="disconnect")
-            except (RuntimeError, TimeoutError) as exc:
-                logger.info("%s: disconnect of the stopped control interface: %s", self.name, exc)
-            _abandon(old)
+            _retire(old, "disconnect of the stopped control interface", self.name)
         probe_controller(self.settings.host, self.settings.connect_timeout_s)  # its constructor would hang on silence
         self._control = rtde_control.RTDEControlInterface(self.settings.host)
 

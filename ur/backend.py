@@ -33,8 +33,12 @@ class AllowedZone:
     axis: Vector
     radius_m: float
 
+    def distance(self, point: Vector) -> float:
+        """From the zone's axis, in-plane."""
+        return float(np.linalg.norm(project_inplane(point - self.centre, self.axis)))
+
     def contains(self, point: Vector) -> bool:
-        return float(np.linalg.norm(project_inplane(point - self.centre, self.axis))) <= self.radius_m
+        return self.distance(point) <= self.radius_m
 
 
 def allowed_zones(cell: CellConfig, settings: URBackendConfig, recipes: Sequence[Recipe]) -> list[AllowedZone]:
@@ -118,7 +122,7 @@ class URBackend:
         done = [self._arm.recover_from_protective_stop() if kind == "protective" else self._reconnect(fault)]
         here = self.tcp_pose()
         if here.position[2] < self._safe_plane_z:
-            axis = min(self._zones, key=lambda z: float(np.linalg.norm(project_inplane(here.position - z.centre, z.axis)))).axis
+            axis = min(self._zones, key=lambda zone: zone.distance(here.position)).axis
             rise = (self._safe_plane_z + 1e-3 - here.position[2]) / max(abs(float(axis[2])), 1e-6)
             self.move_linear(here.with_position(here.position - np.asarray(axis) * rise), fine=True)
             done.append(f"backed off {rise / MM:.1f} mm along the insertion axis")

@@ -25,7 +25,7 @@ class RobotSettings(StrictModel):
     command_timeout_s: Positive = Field(30.0, description="longest any single motion may take")
     stale_data_s: Positive = Field(0.5, description="robot state older than this counts as a lost connection")
     max_recoveries: Annotated[int, Field(ge=0)] = Field(
-        3, description="automatic protective-stop recoveries per run before it stops and asks for a person (0: none)"
+        3, description="automatic recoveries (protective stop, lost connection) per run before it stops and asks for a person"
     )
     reconnect_backoff_s: list[Positive] = Field(
         default_factory=lambda: [0.5, 1.0, 2.0],

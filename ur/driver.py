@@ -17,6 +17,7 @@ from typing import Any
 
 from core.errors import BackendError
 from core.geometry import Pose
+from core.process import die_with_parent
 from ur.arm import ArmFault, MotionStopped, URArm
 from ur.config import RobotSettings
 
@@ -37,7 +38,8 @@ def _serve(settings: dict[str, Any], conn: Connection, stop: Any, parent_pid: in
         os._exit(1)
 
     signal.signal(signal.SIGTERM, parent_gone)
-    _die_with(parent_pid)
+    if not die_with_parent(parent_pid):
+        os._exit(1)
     while True:
         try:
             method, args = conn.recv()
@@ -50,16 +52,6 @@ def _serve(settings: dict[str, Any], conn: Connection, stop: Any, parent_pid: in
         conn.send(reply)
         if method == "disconnect":
             os._exit(0)
-
-
-def _die_with(parent_pid: int) -> None:
-    import ctypes
-    import sys
-
-    if sys.platform.startswith("linux"):
-        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
-    if os.getppid() != parent_pid:
-        os._exit(1)
 
 
 class ArmProcess:

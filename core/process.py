@@ -1,0 +1,19 @@
+"""Child processes that must not outlive the process that started them."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+
+
+def die_with_parent(parent_pid: int) -> bool:
+    """Have the kernel send SIGTERM to this process when its parent ends (Linux: PR_SET_PDEATHSIG),
+    however the parent ends. False when the parent is already gone (checked after the prctl, so a
+    parent that died before it is seen)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM))
+    return os.getppid() == parent_pid
