@@ -22,6 +22,7 @@ from core.predictor import ModelLoader, Predictor
 from core.recipe import Recipe
 from core.servo_state import GateDecision, ServoState, disable_for_drift
 from core.training import Trainer
+from core.training_queue import TrainingQueue
 from core.workspace import EventLog
 
 
@@ -40,6 +41,7 @@ class ServoContext:
     load_model: ModelLoader
     sample_rng: np.random.Generator
     events: EventLog | None = None
+    training_queue: TrainingQueue = field(default_factory=TrainingQueue)  # shared by a board job's components
     predictor: Predictor | None = None
     collection_enabled: bool = True
     notes: list[str] = field(default_factory=list)
@@ -73,6 +75,7 @@ class ServoContext:
             "insertions": self.collected,
             "required": self.required,
             "training": self.trainer.running,
+            "queued_for_training": self.training_queue.position(self.recipe.name),
             "relearning_from": self.state.validation_from,
         }
 

@@ -8,6 +8,7 @@ CYCLE = "/cycle"
 APPROACH_OFFSET = f"{CYCLE}/approach_offset_m"  # in-plane 2-vector the runner adds to the approach
 APPROACH_START = f"{CYCLE}/approach_start"  # TCP pose above the hole before any correction
 SEARCH_START = f"{CYCLE}/search_start"  # TCP pose where the spiral search starts (after servoing)
+CYCLE_STARTED_S = f"{CYCLE}/cycle_started_s"  # a board job: cell clock when this component's cycle began
 INSERTION_STARTED_S = f"{CYCLE}/insertion_started_s"
 SEARCH_STARTED_S = f"{CYCLE}/search_started_s"  # cell clock at the spiral's first attempt
 INSERTED_AT = f"{CYCLE}/inserted_at"  # TCP position (m) of the successful attempt
@@ -27,6 +28,7 @@ CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
     APPROACH_OFFSET: None,
     APPROACH_START: None,
     SEARCH_START: None,
+    CYCLE_STARTED_S: None,
     INSERTION_STARTED_S: None,
     SEARCH_STARTED_S: None,
     INSERTED_AT: None,
@@ -42,3 +44,11 @@ CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
     MONITOR_VERDICT: None,
     LEARNING_FAILURE: None,
 }
+
+ON_BOARD = "/board/on_board"  # a board job: this component is already in its holes on the board in the fixture
+
+
+def component_key(key: str, component: str | None) -> str:
+    """Where `key` is stored for `component` in a board job's tree (`/led/cycle/attempts`); a
+    one-component run keeps the plain key."""
+    return key if component is None else f"/{component}{key}"

@@ -14,7 +14,8 @@ logger = logging.getLogger(__name__)
 
 
 class TrainingGate(LearningLeaf):
-    """Runs beside the cycle and never finishes (RUNNING); never blocks.
+    """Runs beside the cycle and never finishes (RUNNING); never blocks. A component with its data
+    trains when the context's training queue admits it (one training at a time on a small machine).
 
     The trainer, not this leaf, owns the training process: it must outlive the cycle in which it
     started, so terminate() leaves it running and the runner stops it at shutdown."""
@@ -24,22 +25,39 @@ class TrainingGate(LearningLeaf):
         state = context.state
         outcome = context.trainer.poll()
         if outcome is not None:
+            context.training_queue.finished(context.recipe.name)
             self._judge(outcome)
         if context.servoing:
             self.feedback_message = f"servoing on (validation RMSE {state.val_rmse_mm:.4f} mm)"
         elif context.trainer.running:
             self.feedback_message = f"training on {context.trainer.started_on_insertions} insertions"
         elif not context.collection_enabled:
+            context.training_queue.withdraw(context.recipe.name)
             self.feedback_message = "dataset unusable: spiral search only"
         else:
-            count, crashed_at = context.collected, state.last_training_failed_at
-            if count >= state.required_insertions and count > state.trained_on_insertions and (crashed_at is None or count > crashed_at):
-                model_dir = context.trainer.start(train_config_for(context.recipe, state.validation_from), count)
-                context.event("training_started", insertions=count, model_dir=str(model_dir))
-                self.feedback_message = f"training on {count} insertions"
-            else:
-                self.feedback_message = f"collecting: {count}/{state.required_insertions} insertions"
+            self._train_when_ready()
         return Status.RUNNING
+
+    def _train_when_ready(self) -> None:
+        context, name = self.context, self.context.recipe.name
+        state, queue = context.state, context.training_queue
+        count, crashed_at = context.collected, state.last_training_failed_at
+        ready = count >= state.required_insertions and count > state.trained_on_insertions and (crashed_at is None or count > crashed_at)
+        if not ready:
+            queue.withdraw(name)
+            self.feedback_message = f"collecting: {count}/{state.required_insertions} insertions"
+            return
+        if not queue.admit(name):
+            busy = ", ".join(sorted(queue.running)) or "-"
+            self.feedback_message = f"{count} insertions: waiting to train (place {queue.position(name)} in the queue; training now: {busy})"
+            return
+        try:
+            model_dir = context.trainer.start(train_config_for(context.recipe, state.validation_from), count)
+        except BaseException:
+            queue.finished(name)
+            raise
+        context.event("training_started", insertions=count, model_dir=str(model_dir))
+        self.feedback_message = f"training on {count} insertions"
 
     def _judge(self, outcome: TrainingOutcome) -> None:
         context, name = self.context, self.context.recipe.name

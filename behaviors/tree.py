@@ -87,7 +87,7 @@ def reject_part(plan: CyclePlan, safe_height_m: float, name: str = "RejectPart")
     )
 
 
-def build_cycle_tree(
+def build_cycle(
     recipe: Recipe,
     plan: CyclePlan,
     safe_height_m: float,
@@ -96,11 +96,8 @@ def build_cycle_tree(
     frame_windows: Mapping[str, PixelWindow] | None = None,
     frames_directory: Callable[[], Path] | None = None,
 ) -> Behaviour:
-    """One cell cycle: grasp, approach, (servo), spiral search, (learn), release; reject on failure.
-
-    With `learning`, leaves need setup(servo=...) and, with `collect` too, the cycle monitors the
-    servoing and collects data while the component needs it after each insertion, and the training
-    gate runs beside the cycle."""
+    """One cell cycle, `Cycle[<component>]`: grasp, approach, (servo), spiral search, (learn),
+    release; reject on failure."""
     insert_children: list[Behaviour] = [
         MoveAboveHole("MoveAboveHole", plan),
         servo_branch(recipe, plan, learning),
@@ -122,7 +119,24 @@ def build_cycle_tree(
     steps = [grasp_from_feeder(recipe, plan), insert]
     if learning and collect:
         steps.append(learn_branch(recipe, plan, safe_height_m))
-    cycle = Sequence(f"Cycle[{recipe.name}]", memory=True, children=[*steps, release])
+    return Sequence(f"Cycle[{recipe.name}]", memory=True, children=[*steps, release])
+
+
+def build_cycle_tree(
+    recipe: Recipe,
+    plan: CyclePlan,
+    safe_height_m: float,
+    learning: bool = True,
+    collect: bool = True,
+    frame_windows: Mapping[str, PixelWindow] | None = None,
+    frames_directory: Callable[[], Path] | None = None,
+) -> Behaviour:
+    """A one-component run's tree: the cycle, and beside it the training gate.
+
+    With `learning`, leaves need setup(servo=...) and, with `collect` too, the cycle monitors the
+    servoing and collects data while the component needs it after each insertion, and the training
+    gate runs beside the cycle."""
+    cycle = build_cycle(recipe, plan, safe_height_m, learning, collect, frame_windows, frames_directory)
     if not (learning and collect):
         return cycle
     return Parallel(

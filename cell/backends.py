@@ -12,10 +12,12 @@ import numpy as np
 import pydantic
 
 from core.backend import BackendFactory, BackendRequest, CellBackend, DescribesBoard
+from core.board_job import BoardJob
 from core.cell_config import CellConfig
 from core.config_loading import validation_error_to_config_error
 from core.errors import ConfigError
 from core.feasibility import InfeasibleRecipe, Problem, check_recipe_in_cell
+from core.occlusion import check_insertion_order
 from core.recipe import Recipe, check_board_layout
 
 
@@ -57,12 +59,12 @@ def backend_settings(cell: CellConfig, cell_path: Path) -> pydantic.BaseModel:
 
 def create_backend(
     cell: CellConfig, cell_path: Path, recipes: Mapping[Path, Recipe], rng: np.random.Generator,
-    world_changes: tuple[str, ...] = (),
+    world_changes: tuple[str, ...] = (), whole_board: bool = False,
 ) -> CellBackend:
     """Validate the backend's section and build it with its own factory."""
     settings = backend_settings(cell, cell_path)
     factory: BackendFactory = _resolve(REGISTRY[cell.backend_type].factory)
-    return factory(BackendRequest(cell, cell_path, settings, dict(recipes), rng, world_changes))
+    return factory(BackendRequest(cell, cell_path, settings, dict(recipes), rng, world_changes, whole_board))
 
 
 def check_feasible(cell: CellConfig, cell_path: Path, recipes: Mapping[Path, Recipe], whole_board: bool = False) -> None:
@@ -77,5 +79,15 @@ def check_feasible(cell: CellConfig, cell_path: Path, recipes: Mapping[Path, Rec
     problems: list[Problem] = []
     for path, recipe in recipes.items():
         problems += check_recipe_in_cell(recipe, path, cell, cell_path, neighbours)
+    if problems:
+        raise InfeasibleRecipe(problems)
+
+
+def check_job_feasible(job_path: Path, job: BoardJob, recipes: Mapping[Path, Recipe], cell: CellConfig, cell_path: Path) -> None:
+    """Every physical check of a board job's components on its board, and no component hidden from a
+    camera by one inserted before it."""
+    job_cell = cell.model_copy(update={"board": job.board})
+    check_feasible(job_cell, cell_path, recipes, whole_board=True)
+    problems = check_insertion_order(job_path, list(recipes.values()), job_cell)
     if problems:
         raise InfeasibleRecipe(problems)

@@ -61,8 +61,7 @@ def _writer_of(recipe: Path, workspace: Path, purpose: str) -> Iterator[Recipe]:
     from core.workspace import Workspace, component_writer
 
     if is_board_job(recipe):
-        _fail(f"{recipe}: a board job; `cell check` validates it, but running whole boards is not built yet: "
-              "run its components one by one with `cell run RECIPE`")
+        _fail(f"{recipe}: a board job; `cell {purpose}` takes one component's recipe (`cell run` takes a board job too)")
 
     with ExitStack() as stack:
         try:
@@ -74,14 +73,17 @@ def _writer_of(recipe: Path, workspace: Path, purpose: str) -> Iterator[Recipe]:
 
 
 RecipeArg = Annotated[Path, typer.Argument(help="component recipe YAML", show_default=False)]
+RecipeOrJobArg = Annotated[Path, typer.Argument(help="component recipe YAML, or a board job (configs/boards/)", show_default=False)]
 CellOpt = Annotated[Path, typer.Option("--cell", help="cell config YAML")]
 
 
 @app.command()
 def run(
-    recipe: RecipeArg,
+    recipe: RecipeOrJobArg,
     cell: CellOpt = DEFAULT_CELL,
     insertions: Annotated[int, typer.Option(min=1, help="cell cycles to run")] = 10,
+    boards: Annotated[int | None, typer.Option(min=1, help="a board job: boards in all (default: the job file's)")] = None,
+    restart: Annotated[bool, typer.Option(help="a board job: start over instead of resuming an interrupted run")] = False,
     seed: Annotated[int, typer.Option(min=0)] = 0,
     workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
     initial_error_mm: Annotated[float, typer.Option(min=0.0, help="extra in-plane approach error, uniform in a disc")] = 0.0,
@@ -91,8 +93,16 @@ def run(
     shift: Annotated[list[str] | None, typer.Option(help="sim only: change the world unannounced, KIND@N (camera_moved, lighting, supplier_change; from grasp N on)")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
-    """Run N cell cycles of one component and write RUN_DIR/summary.json."""
+    """Run N cell cycles of one component, or a board job's boards, and write RUN_DIR/summary.json."""
     _configure_logging(verbose)
+    from core.board_job import is_board_job
+
+    if is_board_job(recipe):
+        from cell.job_runner import JobOptions
+
+        _run_board_job(recipe, cell, workspace, JobOptions(boards, seed, initial_error_mm, record_snapshots=snapshots,
+                                                           learning=learning, restart=restart, world_changes=tuple(shift or ())))
+        return
     with _writer_of(recipe, workspace, "run") as loaded_recipe:  # first: a second writer is refused at once
         from cell.runner import CycleRunner, RunInterrupted, RunOptions
         from core.cell_config import load_cell_config
@@ -138,13 +148,47 @@ def run(
         )
 
 
+def _run_board_job(job_path: Path, cell: Path, workspace: Path, options: Any) -> None:
+    from cell.job_report import board_line, job_report
+    from cell.job_runner import JobRunner
+    from cell.runner import RunInterrupted
+    from core.board_job import load_board_job
+    from core.cell_config import load_cell_config
+    from core.workspace import Workspace
+
+    try:
+        job, recipes = load_board_job(job_path)
+        loaded_cell = load_cell_config(cell)
+        progress = Progress(TextColumn(f"[bold]{job.name}[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                            TextColumn("{task.fields[last]}"), console=console)
+        with progress:
+            task = progress.add_task("boards", total=options.boards or job.boards, last="")
+
+            def on_component(board: int, name: str, record: dict[str, Any]) -> None:
+                state = f"{record['time_s']:.1f} s" if record["success"] else f"FAILED: {record['failure_reason']}"
+                progress.update(task, last=f"board {board}: {name} {state}")
+
+            def on_board(record: dict[str, Any]) -> None:
+                progress.console.print(board_line(record), highlight=False)
+                progress.update(task, completed=record["board"] + 1)
+
+            result = JobRunner(job, job_path, recipes, loaded_cell, cell, Workspace(workspace), options, on_component, on_board).run()
+    except CellError as exc:
+        _fail(str(exc))
+        return
+    except RunInterrupted as exc:
+        console.print(f"{exc}; `cell run {job_path}` resumes the job", highlight=False)
+        raise typer.Exit(130) from None
+    out.print(job_report(json.loads((result.run_dir / "summary.json").read_text())), highlight=False)
+
+
 @app.command()
 def check(
     recipes: Annotated[list[Path], typer.Argument(help="recipes or board jobs to validate", show_default=False)],
     cell: CellOpt = DEFAULT_CELL,
 ) -> None:
     """Validate recipes and the cell config (with its backend's own section); print each component's insertion tolerance."""
-    from cell.backends import backend_settings, check_feasible
+    from cell.backends import backend_settings, check_feasible, check_job_feasible
     from core.board_job import is_board_job, load_board_job
     from core.cell_config import load_cell_config
     from core.feasibility import search_reach_mm
@@ -158,7 +202,7 @@ def check(
         check_feasible(loaded_cell, cell, loaded)
         for job_path in jobs:
             job, job_recipes = load_board_job(job_path)
-            check_feasible(loaded_cell.model_copy(update={"board": job.board}), cell, job_recipes, whole_board=True)
+            check_job_feasible(job_path, job, job_recipes, loaded_cell, cell)
             out.print(f"{job_path}: ok (board job '{job.name}': {job.boards} boards of {len(job_recipes)} components, "
                       f"{', '.join(r.name for r in job_recipes.values())}; on a failure: {job.on_component_failure})",
                       highlight=False)
@@ -176,20 +220,29 @@ def check(
 
 
 @app.command()
-def tree(recipe: RecipeArg, cell: CellOpt = DEFAULT_CELL) -> None:
-    """Print the cell-cycle tree of a component (no robot needed)."""
+def tree(recipe: RecipeOrJobArg, cell: CellOpt = DEFAULT_CELL) -> None:
+    """Print the cell-cycle tree of a component, or a board job's tree (no robot needed)."""
+    from behaviors.job_tree import JobComponent, build_job_tree
     from behaviors.tree import build_cycle_tree
+    from core.board_job import is_board_job, load_board_job
     from core.cell_config import load_cell_config
     from core.geometry import MM
     from core.plan import plan_for
     from core.recipe import load_recipe
 
     try:
-        loaded_recipe, loaded_cell = load_recipe(recipe), load_cell_config(cell)
+        loaded_cell = load_cell_config(cell)
+        if is_board_job(recipe):
+            job, recipes = load_board_job(recipe)
+            job_cell = loaded_cell.model_copy(update={"board": job.board})
+            components = [JobComponent(r, plan_for(r, job_cell)) for r in recipes.values()]
+            root = build_job_tree(job.name, components, job_cell.safe_height_mm * MM, job.on_component_failure).root
+        else:
+            loaded_recipe = load_recipe(recipe)
+            root = build_cycle_tree(loaded_recipe, plan_for(loaded_recipe, loaded_cell), loaded_cell.safe_height_mm * MM, learning=True)
     except CellError as exc:
         _fail(str(exc))
         return
-    root = build_cycle_tree(loaded_recipe, plan_for(loaded_recipe, loaded_cell), loaded_cell.safe_height_mm * MM, learning=True)
     out.print(py_trees.display.unicode_tree(root), highlight=False, markup=False)
 
 
@@ -465,7 +518,7 @@ class _EvaluationProgress:
 
 @app.command()
 def evaluate(
-    recipes: Annotated[list[Path] | None, typer.Argument(help="recipes (default: PH, LED, C1, DSUB, C2)", show_default=False)] = None,
+    recipes: Annotated[list[Path] | None, typer.Argument(help="recipes, or one board job (default: PH, LED, C1, DSUB, C2)", show_default=False)] = None,
     cell: CellOpt = DEFAULT_CELL,
     trials: Annotated[int, typer.Option(min=1, help="trials per component and mode")] = 10,
     error_radius_mm: Annotated[float, typer.Option(min=0.0, help="sampled in-plane approach error, uniform in a disc")] = 1.0,
@@ -483,6 +536,7 @@ def evaluate(
     from cell.evaluation import MODES, Component, Evaluation, EvaluationOptions
     from cell.evaluation_report import write_reports
     from cell.runner import RunInterrupted
+    from core.board_job import is_board_job, load_board_job
     from core.cell_config import load_cell_config
     from core.recipe import load_recipe
     from core.workspace import Workspace
@@ -490,6 +544,13 @@ def evaluate(
     paths = recipes or PAPER_RECIPES
     try:
         loaded_cell = load_cell_config(cell)
+        jobs = [path for path in paths if is_board_job(path)]
+        if jobs and len(paths) > 1:
+            _fail(f"{jobs[0]}: a board job is evaluated on its own (its components on its board); give it alone")
+        if jobs:
+            job, job_recipes = load_board_job(jobs[0])
+            loaded_cell = loaded_cell.model_copy(update={"board": job.board})
+            paths = list(job_recipes)
         components = [Component(load_recipe(path), path) for path in paths]
         names = [c.recipe.name for c in components]
         if len(set(names)) != len(names):

@@ -12,24 +12,23 @@ from typing import IO, Any
 
 import numpy as np
 import py_trees
-from py_trees.common import Access, Status
+from py_trees.common import Status
 
-from behaviors import keys
-from behaviors.context import ServoContext
 from behaviors.snapshots import SNAPSHOT_FILE, SnapshotRecorder, render_snapshot
 from behaviors.tree import build_cycle_tree
 from cell.backends import check_feasible, create_backend
+from cell.component_slot import ComponentSlot
 from cell.learning import open_servo_context
-from cell.records import TruthFigures, aggregate, cycle_record
+from cell.records import aggregate
 from core.backend import FaultReporting, RecoversFaults, ReplayableWorld
 from core.backend_worker import BackendWorker
 from core.cell_config import CellConfig
 from core.crops import servo_views
 from core.errors import BackendError
-from core.geometry import MM, sample_disc
+from core.geometry import MM
 from core.plan import plan_for
 from core.recipe import Recipe
-from core.truth import ProvidesTruth, TruthRecorder
+from core.truth import ProvidesTruth
 from core.workspace import EventLog, Workspace, component_writer, write_json_atomic
 
 logger = logging.getLogger(__name__)
@@ -115,28 +114,29 @@ class _Run:
         self.runner, self.options, recipe = runner, runner.options, runner.recipe
         seed = self.options.seed
         check_feasible(runner.cell, runner.cell_path, {runner.recipe_path: recipe})  # before anything can move
-        self.plan = plan_for(recipe, runner.cell)
-        self.views = servo_views(runner.cell, recipe, self.plan)
+        plan = plan_for(recipe, runner.cell)
+        views = servo_views(runner.cell, recipe, plan)
+        self.slot = ComponentSlot.create(recipe, runner.recipe_path, plan, views, scoped=False)
         backend = create_backend(runner.cell, runner.cell_path, {runner.recipe_path: recipe},
                                  np.random.default_rng([seed, 0]), self.options.world_changes)
         self.approach_rng = np.random.default_rng([seed, 1])
         self.result = RunResult(runner.workspace.new_run_dir(recipe.name, seed))
         run_dir = self.result.run_dir
         self.events = EventLog(run_dir / "events.jsonl")
-        self.context: ServoContext | None = None
         if self.options.learning:
             try:
-                self.context = open_servo_context(recipe, self.views, runner.workspace, self.events, np.random.default_rng([seed, 2]))
+                self.slot.context = open_servo_context(recipe, views, runner.workspace, self.events, np.random.default_rng([seed, 2]))
             except BaseException:
                 self.events.close()
                 raise
-        self.truth: TruthRecorder | None = backend.truth_recorder(self.plan) if isinstance(backend, ProvidesTruth) else None
+        self.context = self.slot.context
+        self.slot.truth = backend.truth_recorder(plan) if isinstance(backend, ProvidesTruth) else None
         self.worker = BackendWorker(backend)
         self.worker.start()
         self.cycle_index = 0
         self.root = build_cycle_tree(
-            recipe, self.plan, runner.cell.safe_height_mm * MM, learning=self.options.learning, collect=self.options.collect,
-            frame_windows=self.views.windows if self.options.record_frames else None,
+            recipe, plan, runner.cell.safe_height_mm * MM, learning=self.options.learning, collect=self.options.collect,
+            frame_windows=views.windows if self.options.record_frames else None,
             frames_directory=lambda: run_dir / "frames" / f"{self.cycle_index:04d}",
         )
         self.tree = py_trees.trees.BehaviourTree(self.root)
@@ -150,10 +150,7 @@ class _Run:
             "spiral_tolerance_mm": recipe.spiral.tolerance_mm, "learning": self.options.learning,
             "notes": list(self.context.notes) if self.context else [], "complete": False, "records": self.result.records,
         }
-        self.client = py_trees.blackboard.Client(name="CycleRunner")
-        for key in keys.CYCLE_KEYS_WITH_DEFAULTS:
-            self.client.register_key(key, access=Access.WRITE)
-        self.pacer = _TrainingPacer()
+        self.pacer = TrainingPacer()
         self.wall_start = time.monotonic()
 
     def connect(self) -> None:
@@ -174,27 +171,18 @@ class _Run:
     def _begin_cycle(self, index: int) -> np.ndarray:
         """Reset the cycle's blackboard, restart a replayed world, draw the approach offset."""
         self.cycle_index = index
-        for key, default in keys.CYCLE_KEYS_WITH_DEFAULTS.items():
-            self.client.set(key, default)
         if self.options.replay_seeded_cycles:
             seed, component_key = self.options.seed, zlib.crc32(self.runner.recipe.name.encode())  # components do not share trials
             self.approach_rng = np.random.default_rng([seed, 1, index, component_key])
             self._restart_world(np.random.default_rng([seed, 0, index, component_key]))
-        offset = sample_disc(self.approach_rng, self.options.initial_error_mm * MM)
-        self.client.set(keys.APPROACH_OFFSET, offset)
-        return offset
+        return self.slot.begin_cycle(self.approach_rng, self.options.initial_error_mm)
 
     def _tick_until_done(self, index: int) -> dict[str, Any]:
-        truth_iterations = 0
         while True:
             self.tree.tick()
-            iterations = self.client.get(keys.SERVO_ITERATIONS) or []
-            extra = None
-            if len(iterations) != truth_iterations:
-                truth_iterations = len(iterations)
-                extra = self._servo_truth(iterations[-1]) if iterations else None
+            truth = self.slot.new_servo_truth(self.worker)
             snapshot = self.recorder.record(self.tree.count, index, self.worker.backend.now(),
-                                            time.monotonic() - self.wall_start, extra)
+                                            time.monotonic() - self.wall_start, None if truth is None else {"truth": truth})
             if self.root.status != Status.RUNNING:
                 return snapshot
             self.worker.wait_for_activity(IDLE_TICK_S)
@@ -205,12 +193,7 @@ class _Run:
         offset = self._begin_cycle(index)
         cycle_started = self.worker.call(lambda b: b.now())
         snapshot = self._tick_until_done(index)
-        record = cycle_record(
-            index, self.root.status, self.client.get, self.plan.direction, offset,
-            self.worker.call(lambda b: b.now()) - cycle_started, self._truth_figures(),
-        ).as_dict()
-        if self.context is not None and record["collected_insertion"] is not None:
-            self._write_label_truth(self.context, int(record["collected_insertion"]))
+        record = self.slot.record(index, self.root.status, self.worker, offset, self.worker.call(lambda b: b.now()) - cycle_started)
         self._finish_cycle(record, snapshot)
 
     def _finish_cycle(self, record: dict[str, Any], snapshot: dict[str, Any]) -> None:
@@ -228,28 +211,20 @@ class _Run:
             logger.warning("cycle %d: inserted, but learning failed: %s", record["index"], record["learning_failure"])
         if self.runner.on_cycle is not None:
             self.runner.on_cycle(record, failed_snapshot)
-        backend = self.worker.backend
-        fault = backend.fault() if isinstance(backend, FaultReporting) else None
-        fault_line = fault
-        if fault is not None and isinstance(backend, RecoversFaults):
-            try:
-                done = self.worker.call(lambda b: b.recover(), timeout_s=RECOVERY_TIMEOUT_S)  # type: ignore[attr-defined]
-            except (BackendError, TimeoutError) as exc:
-                logger.error("no automatic recovery: %s", exc)
-                fault_line = str(exc)
-            else:
-                logger.warning("recovered from '%s': %s", fault, done)
-                self.events.write("recovered", fault=fault, actions=done, after_cycle=record["index"])
-                self.summary.setdefault("recoveries", []).append({"fault": fault, "actions": done, "after_cycle": record["index"]})
-                write_json_atomic(result.run_dir / "summary.json", self.summary)
-                return
-        if fault is not None:
-            self.summary["fault"] = fault
+        fault = recover_after_fault(self.worker)
+        if fault is None:
+            return
+        if fault.actions is not None:
+            self.events.write("recovered", fault=fault.fault, actions=fault.actions, after_cycle=record["index"])
+            self.summary.setdefault("recoveries", []).append({"fault": fault.fault, "actions": fault.actions, "after_cycle": record["index"]})
             write_json_atomic(result.run_dir / "summary.json", self.summary)
-            self.events.write("run_stopped", reason=fault, cycles_recorded=len(result.records))
-            raise BackendError(f"{fault_line}; the run stopped after {len(result.records)} cycles, all recorded in {result.run_dir}")
+            return
+        self.summary["fault"] = fault.fault
+        write_json_atomic(result.run_dir / "summary.json", self.summary)
+        self.events.write("run_stopped", reason=fault.fault, cycles_recorded=len(result.records))
+        raise BackendError(f"{fault.message}; the run stopped after {len(result.records)} cycles, all recorded in {result.run_dir}")
 
-    # -- the simulator's truth, for the records only -------------------------------------------
+    # -- paired trials ------------------------------------------------------------------------
     def _restart_world(self, rng: np.random.Generator) -> None:
         if not isinstance(self.worker.backend, ReplayableWorld):
             raise BackendError(
@@ -257,33 +232,6 @@ class _Run:
                 "paired trials need the simulator"
             )
         self.worker.call(lambda b: b.restart_world(rng))  # type: ignore[attr-defined]
-
-    def _truth_error(self, position: np.ndarray) -> float | None:
-        truth = self.truth
-        return None if truth is None else self.worker.call(lambda _: truth.error_mm(position))
-
-    def _servo_truth(self, last: dict[str, Any]) -> dict[str, Any] | None:
-        if "tcp_after_mm" not in last:
-            return None
-        residual = self._truth_error(np.asarray(last["tcp_after_mm"]) * MM)
-        if residual is None:
-            return None
-        return {"truth": {"servo_iteration": last["iteration"], "residual_mm": round(residual, 5)}}
-
-    def _truth_figures(self) -> TruthFigures:
-        approach, search_start = self.client.get(keys.APPROACH_START), self.client.get(keys.SEARCH_START)
-        if self.truth is None or approach is None:
-            return TruthFigures()
-        servoed = bool(self.client.get(keys.SERVO_ITERATIONS)) and search_start is not None
-        return TruthFigures(self._truth_error(approach.position), self._truth_error(search_start.position) if servoed else None)
-
-    def _write_label_truth(self, context: ServoContext, insertion: int) -> None:
-        truth = self.truth
-        if truth is None:
-            return
-        labels = context.dataset.labels(insertion)
-        directory = context.dataset.insertions_dir / f"{insertion:06d}"
-        self.worker.call(lambda _: truth.write_label_truth(directory, labels, context.crops))
 
     # -- the end ----------------------------------------------------------------------------
     def complete(self) -> None:
@@ -323,7 +271,31 @@ class _Run:
                 self.snapshot_stream.close()
 
 
-class _TrainingPacer:
+@dataclass(frozen=True)
+class FaultOutcome:
+    fault: str
+    actions: str | None  # what the automatic recovery did; None: the cell cannot go on
+    message: str
+
+
+def recover_after_fault(worker: BackendWorker) -> FaultOutcome | None:
+    """After a cycle: None when the cell is fine; else the fault, and what recovered it if anything did."""
+    backend = worker.backend
+    fault = backend.fault() if isinstance(backend, FaultReporting) else None
+    if fault is None:
+        return None
+    if not isinstance(backend, RecoversFaults):
+        return FaultOutcome(fault, None, fault)
+    try:
+        done = worker.call(lambda b: b.recover(), timeout_s=RECOVERY_TIMEOUT_S)  # type: ignore[attr-defined]
+    except (BackendError, TimeoutError) as exc:
+        logger.error("no automatic recovery: %s", exc)
+        return FaultOutcome(fault, None, str(exc))
+    logger.warning("recovered from '%s': %s", fault, done)
+    return FaultOutcome(fault, str(done), fault)
+
+
+class TrainingPacer:
     """While training runs, the simulated cell may not run ahead of the wall clock: on a real cell
     the spiral-only cycles and the training share one time base."""
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -99,6 +99,13 @@ class ReplayableWorld(Protocol):
 
 
 @runtime_checkable
+class ChangesBoards(Protocol):
+    """A cell that puts the next board in the fixture itself (the sim; a conveyor on a real line)."""
+
+    def load_board(self, already_on_board: Sequence[str] = ()) -> None: ...
+
+
+@runtime_checkable
 class ClearsStop(Protocol):
     """A backend whose stop request holds until cleared: every move after `stop()` is refused until
     the next job starts (the worker clears it then), so a stop between two moves of a job is kept."""
@@ -143,6 +150,7 @@ class BackendRequest:
     recipes: Mapping[Path, Recipe]
     rng: np.random.Generator
     world_changes: tuple[str, ...] = ()  # scripted changes of a simulated world (`cell run --shift`)
+    whole_board: bool = False  # the recipes are every component on the board (a board job)
 
 
 class BackendFactory(Protocol):

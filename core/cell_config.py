@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -114,6 +114,9 @@ class CellConfig(StrictModel):
     workspace: CellVolume
     safe_height_mm: Positive = Field(30.0, description="transit height of the pin tips above the board")
     reject_position_mm: Vec3
+    training_slots: int | Literal["auto"] = Field(
+        "auto", description="trainings at once on the controller: auto is one on a small CPU machine, more with cores or a GPU"
+    )
     backend: dict[str, Any] = Field(description="type: the backend's registered name, plus its own settings")
 
     @model_validator(mode="after")

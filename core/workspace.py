@@ -37,8 +37,12 @@ def write_json_atomic(path: Path, data: Any) -> None:
         raise
 
 
+JOBS_DIR = "_jobs"  # not a component name: those start with a letter or digit
+
+
 class Workspace:
-    """`ROOT/<component>/runs/<run-id>/` holds each run's summary, event log and snapshots."""
+    """`ROOT/<component>/runs/<run-id>/` holds each run's summary, event log and snapshots;
+    `ROOT/_jobs/<job>/runs/<run-id>/` each board job's."""
 
     def __init__(self, root: Path) -> None:
         self.root = root
@@ -46,18 +50,27 @@ class Workspace:
     def component_dir(self, component: str) -> Path:
         return self.root / component
 
+    def job_dir(self, job: str) -> Path:
+        return self.root / JOBS_DIR / job
+
     def new_run_dir(self, component: str, seed: int) -> Path:
-        runs = self.component_dir(component) / "runs"
-        runs.mkdir(parents=True, exist_ok=True)
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        for suffix in range(1000):
-            candidate = runs / f"{stamp}-seed{seed}" if suffix == 0 else runs / f"{stamp}-seed{seed}-{suffix}"
-            try:
-                candidate.mkdir()
-                return candidate
-            except FileExistsError:
-                continue
-        raise RuntimeError(f"could not create a run directory under {runs}")
+        return _new_run_dir(self.component_dir(component) / "runs", seed)
+
+    def new_job_run_dir(self, job: str, seed: int) -> Path:
+        return _new_run_dir(self.job_dir(job) / "runs", seed)
+
+
+def _new_run_dir(runs: Path, seed: int) -> Path:
+    runs.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for suffix in range(1000):
+        candidate = runs / f"{stamp}-seed{seed}" if suffix == 0 else runs / f"{stamp}-seed{seed}-{suffix}"
+        try:
+            candidate.mkdir()
+            return candidate
+        except FileExistsError:
+            continue
+    raise RuntimeError(f"could not create a run directory under {runs}")
 
 
 class WorkspaceBusy(CellError):

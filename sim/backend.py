@@ -179,7 +179,7 @@ class SimBackend:
         if self._rng.uniform() < self._settings.uncertainty.grasp_failure_probability:
             logger.debug("sim: misfeed, no %s under the gripper", recipe.name)
             return False
-        if self._inserted:
+        if recipe.name in self._inserted:  # a board takes each component once: this one is for the next board
             self._new_board()
         self._held = HeldPart(recipe, sample_in_hand(self._settings.uncertainty, self._rng))
         self._held.tip_offsets = sample_lead_tips(recipe, self._settings.uncertainty, self._rng)
@@ -321,6 +321,19 @@ class SimBackend:
         correction = centering_correction(recipe, nominal_tcp @ self._held.tcp_from_part, holes, direction, self._held.tip_offsets)
         self._last_centered_tcp = nominal_tcp.position + correction
 
+    def load_board(self, already_on_board: Sequence[str] = ()) -> None:
+        """The next board in the fixture, with the listed components already in their holes (a board
+        whose job was interrupted comes back as it was left)."""
+        if self._scene is None:
+            raise BackendError("sim backend: load_board() before connect()")
+        self._new_board()
+        assert self._board is not None
+        by_name = {recipe.name: recipe for recipe in self._recipes}
+        for name in already_on_board:
+            if name not in by_name:
+                raise BackendError(f"sim backend: load_board() names '{name}', which is not on this cell's board")
+            self._inserted[name] = _seated(by_name[name], self._board)
+
     def _new_board(self) -> None:
         self._board = sample_board(self._cell, self._recipes, self._settings.uncertainty, self._rng)
         self._lighting = sample_lighting(self._settings.lighting, self._rng)
@@ -329,16 +342,29 @@ class SimBackend:
             self._scene.rebuild_board(self._board.cell_from_board, self._board.hole_errors)
 
 
+def _seated(recipe: Recipe, board: BoardTruth) -> Pose:
+    """Where a part that sits in its holes is (for the picture of a populated board)."""
+    target = recipe.target
+    mean_error = board.hole_errors[recipe.name].mean(axis=0)
+    board_from_part = Pose.from_xyz_yaw(
+        (target.board_position_mm[0] * MM + mean_error[0], target.board_position_mm[1] * MM + mean_error[1], 0.0),
+        math.radians(target.board_rotation_deg),
+    )
+    return board.cell_from_board @ board_from_part
+
+
 def create_sim_backend(request: BackendRequest) -> SimBackend:
     """The simulated cell: the job's recipes plus every footprint the simulated board carries
-    (`backend.board_recipes`, checked for pads on top of each other), with the world changes of
+    (`backend.board_recipes`, checked for pads on top of each other; none for a board job, whose
+    components are the whole board), with the world changes of
     `backend.shifts` and those asked for by the job (`KIND@N`)."""
     settings = request.settings
     if not isinstance(settings, SimBackendConfig):
         raise ConfigError(request.cell_path, "backend", "sim backend needs a sim backend section")
     job = dict(request.recipes)
     names = {recipe.name for recipe in job.values()}
-    others = {path: recipe for path, recipe in settings.loaded_board_recipes().items() if recipe.name not in names}
+    board = {} if request.whole_board else settings.loaded_board_recipes()
+    others = {path: recipe for path, recipe in board.items() if recipe.name not in names}
     check_board_layout({**others, **job})  # the job's recipes last: they are the ones blamed
     try:
         extra = [parse_shift(text) for text in request.world_changes]

@@ -1,0 +1,86 @@
+"""What a board job leaves in its summary.json: one record per board, and where an interrupted job
+stands (for `cell run JOB` to resume it and `cell status` to show it)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SUMMARY = "summary.json"
+COMPARED_BOARDS = 5
+
+
+def component_entry(record: dict[str, Any]) -> dict[str, Any]:
+    """A component's line in a board record, from its cycle record."""
+    return {
+        "outcome": record["outcome"], "time_s": record["time_s"], "cycle_time_s": record["cycle_time_s"],
+        "servoed": record["servo_used"], "attempts": record["attempts"],
+        "collected": record["collected_insertion"] is not None,
+    }
+
+
+def board_record(index: int, time_s: float, components: dict[str, dict[str, Any]], order: list[str], stopped: str | None) -> dict[str, Any]:
+    entries = {name: components.get(name, {"outcome": "not_attempted"}) for name in order}
+    placed = [name for name, entry in entries.items() if entry["outcome"] in ("inserted", "already_on_board")]
+    return {
+        "board": index,
+        "time_s": round(time_s, 4),
+        "complete": len(placed) == len(order),
+        "stopped": stopped,
+        "servoed": [name for name, entry in entries.items() if entry.get("servoed")],
+        "rejects": sum(1 for entry in entries.values() if entry["outcome"] == "rejected"),
+        "components": entries,
+    }
+
+
+def _mean(values: list[float]) -> float | None:
+    return round(float(np.mean(values)), 3) if values else None
+
+
+def board_aggregate(boards: list[dict[str, Any]]) -> dict[str, Any]:
+    """Board cycle time overall and of the first and last boards (the learning shows as the difference)."""
+    times = [board["time_s"] for board in boards]
+    n = min(COMPARED_BOARDS, len(boards))
+    return {
+        "boards": len(boards),
+        "complete_boards": sum(1 for board in boards if board["complete"]),
+        "rejects": sum(board["rejects"] for board in boards),
+        "mean_board_time_s": _mean(times),
+        "compared_boards": n,
+        "first_boards_mean_time_s": _mean(times[:n]),
+        "last_boards_mean_time_s": _mean(times[-n:]) if n else None,
+        "servoed_per_board": [len(board["servoed"]) for board in boards],
+    }
+
+
+@dataclass(frozen=True)
+class JobProgress:
+    """Where the job's latest run left off."""
+
+    run_dir: Path | None = None
+    boards_done: int = 0
+    complete: bool = True
+    board_in_progress: dict[str, Any] | None = None  # the interrupted board: its index and finished components
+    previous: dict[str, Any] = field(default_factory=dict)  # that run's summary
+
+    @property
+    def resumable(self) -> bool:
+        return self.run_dir is not None and not self.complete
+
+
+def latest_job_run(job_dir: Path) -> JobProgress:
+    runs = job_dir / "runs"
+    candidates = sorted((path for path in runs.iterdir() if (path / SUMMARY).is_file()), key=lambda p: p.stat().st_mtime) if runs.is_dir() else []
+    if not candidates:
+        return JobProgress()
+    run_dir = candidates[-1]
+    try:
+        summary = json.loads((run_dir / SUMMARY).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{run_dir / SUMMARY}: unreadable ({exc}); move the run directory aside to start the job over") from None
+    done = int(summary.get("first_board", 0)) + len(summary.get("boards", []))
+    return JobProgress(run_dir, done, bool(summary.get("complete")), summary.get("board_in_progress"), summary)

@@ -1,0 +1,46 @@
+"""What a board job's summary says, as a person reads it at the end of a run or in `cell status`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def board_line(record: dict[str, Any]) -> str:
+    parts = []
+    for name, entry in record["components"].items():
+        outcome = entry["outcome"]
+        if outcome == "inserted":
+            parts.append(f"{name} {entry['time_s']:.1f} s{' servo' if entry['servoed'] else ''}")
+        else:
+            parts.append(f"{name} {outcome.replace('_', ' ')}")
+    stopped = f", stopped ({record['stopped']})" if record["stopped"] else ""
+    return f"board {record['board']}: {record['time_s']:.1f} s{stopped} | " + ", ".join(parts)
+
+
+def _fmt(value: float | None, unit: str = " s") -> str:
+    return "-" if value is None else f"{value:.1f}{unit}"
+
+
+def job_report(summary: dict[str, Any]) -> str:
+    boards = summary.get("board_aggregate") or {}
+    lines = [f"job {summary['job']}: boards {summary['first_board']}..{summary['first_board'] + boards.get('boards', 0) - 1} "
+             f"of {summary['boards_requested']}, {boards.get('complete_boards', 0)} complete, {boards.get('rejects', 0)} rejects"]
+    if boards.get("boards"):
+        lines.append(f"board cycle time (cell clock): first {boards['compared_boards']} boards {_fmt(boards['first_boards_mean_time_s'])}, "
+                     f"last {boards['compared_boards']} boards {_fmt(boards['last_boards_mean_time_s'])}, "
+                     f"mean {_fmt(boards['mean_board_time_s'])}")
+    lines.append(f"{'component':<10} {'inserted':>9} {'spiral-only':>12} {'servoed':>9} {'first point':>12} {'servo from board':>17}")
+    for name, records in summary.get("records", {}).items():
+        inserted = [r for r in records if r["success"]]
+        spiral = [r["time_s"] for r in inserted if not r["servo_used"]]
+        servoed = [r["time_s"] for r in inserted if r["servo_used"]]
+        first_servo = next((r["board"] for r in records if r["servo_used"]), None)
+        hits = sum(1 for r in inserted if r["center_hit"])
+        lines.append(
+            f"{name:<10} {len(inserted):>4}/{len(records):<4} {_fmt(sum(spiral) / len(spiral) if spiral else None):>12} "
+            f"{_fmt(sum(servoed) / len(servoed) if servoed else None):>9} {hits:>5}/{len(inserted):<6} "
+            f"{'-' if first_servo is None else first_servo:>17}"
+        )
+    if summary.get("run_dir"):
+        lines.append(f"run directory {summary['run_dir']}")
+    return "\n".join(lines)
