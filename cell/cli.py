@@ -347,11 +347,12 @@ def train(
 def status(
     workspace: Annotated[Path, typer.Argument(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
 ) -> None:
-    """Per component: data collected, model in use, validation error, drift monitor, servoing on/off."""
-    from rich.table import Table
+    """Per component: data collected, model in use, validation error, drift monitor, servoing on/off;
+    per board job: where its latest run stands."""
+    from rich.table import Column, Table
 
-    from cell.status import component_status
-    from core.workspace import WRITER_LOCK
+    from cell.status import component_status, job_status
+    from core.workspace import JOBS_DIR, WRITER_LOCK
 
     if not workspace.is_dir():
         _fail(f"{workspace}: no such workspace")
@@ -361,10 +362,19 @@ def status(
     ]
     if not rows:
         _fail(f"{workspace}: no components here yet (run `cell run RECIPE --workspace {workspace}`)")
-    table = Table("component", "servoing", "data", "model", "val RMSE", "monitor", "last decision", "writing now")
+    table = Table(Column("component", no_wrap=True, min_width=max(len(row.name) for row in rows)),
+                  "servoing", "data", "model", "val RMSE", "monitor", "last decision", "writing now")
     for row in rows:
         table.add_row(*row.cells())
     out.print(table)
+    jobs_dir = workspace / JOBS_DIR
+    jobs = [job_status(path) for path in sorted(jobs_dir.iterdir()) if path.is_dir()] if jobs_dir.is_dir() else []
+    if jobs:
+        job_table = Table(Column("board job", no_wrap=True, min_width=max(len(job.name) for job in jobs)),
+                          Column("state", min_width=11), "boards", "board cycle time", "servoed (last board)", "latest run", "writing now")
+        for job in jobs:
+            job_table.add_row(*job.cells())
+        out.print(job_table)
 
 
 @app.command(name="model-report")

@@ -41,7 +41,7 @@ from core.geometry import MM
 from core.plan import plan_for
 from core.recipe import Recipe
 from core.training_queue import TrainingQueue, auto_training_slots
-from core.truth import ProvidesTruth
+from core.truth import CountsParts, ProvidesTruth
 from core.workspace import EventLog, Workspace, component_writer, write_json_atomic
 
 logger = logging.getLogger(__name__)
@@ -207,6 +207,7 @@ class _JobRun:
         on_board = [name for name, entry in already.items() if entry["outcome"] in ("inserted", "already_on_board")]
         if isinstance(self.worker.backend, ChangesBoards):
             self.worker.call(lambda b: b.load_board(on_board))  # type: ignore[attr-defined]
+        self.events.write("board_started", board=index, already_on_board=on_board)
         offsets = {
             name: slot.begin_cycle(self.approach_rng, self.options.initial_error_mm, on_board=name in on_board)
             for name, slot in self.slots.items()
@@ -235,6 +236,9 @@ class _JobRun:
         self.result.boards.append(record)
         self.summary["board_in_progress"] = None
         self.summary["board_aggregate"] = board_aggregate(self.result.boards)
+        backend = self.worker.backend
+        if isinstance(backend, CountsParts):
+            self.summary["sim_truth"] = self.worker.call(lambda _: backend.part_counts())
         write_json_atomic(self.result.run_dir / "summary.json", self.summary)
         self.events.write("board_finished", **record)
         if self.runner.on_board is not None:

@@ -65,3 +65,50 @@ def component_status(component_dir: Path) -> ComponentStatus:
         model=state.get("model"), val_rmse_mm=state.get("val_rmse_mm"), monitor=state.get("monitor_verdict"),
         last_event=history[-1] if history else None, writer=current_writer(component_dir),
     )
+
+
+@dataclass(frozen=True)
+class JobStatus:
+    name: str
+    state: str
+    boards: str
+    board_time: str
+    servoed: str
+    run_dir: str
+    writer: str | None = None
+
+    def cells(self) -> list[str]:
+        return [self.name, self.state, self.boards, self.board_time, self.servoed, self.run_dir, self.writer or "-"]
+
+
+def job_status(job_dir: Path) -> JobStatus:
+    """A board job as its latest run left it: done, running, interrupted (resumable) or stopped."""
+    from cell.board_records import latest_job_run
+
+    writer = current_writer(job_dir)
+    try:
+        progress = latest_job_run(job_dir)
+    except ValueError as exc:
+        return JobStatus(job_dir.name, f"unreadable: {exc}", "-", "-", "-", "-", writer)
+    summary = progress.previous
+    if progress.run_dir is None:
+        return JobStatus(job_dir.name, "no runs", "-", "-", "-", "-", writer)
+    if writer is not None:
+        state = "running"
+    elif progress.complete:
+        state = "done"
+    elif summary.get("fault") or any(b.get("stopped") == "stop_job" for b in summary.get("boards", [])):
+        state = f"stopped: {summary.get('fault') or 'a component failed for good'} (resumable)"
+    else:
+        state = "interrupted (resumable)"
+    in_progress = summary.get("board_in_progress")
+    boards = f"{progress.boards_done}/{summary.get('boards_requested', '?')}"
+    if in_progress:
+        placed = [n for n, e in in_progress.get("components", {}).items() if e.get("outcome") in ("inserted", "already_on_board")]
+        boards += f", board {in_progress['board']} has {', '.join(placed) or 'nothing'}"
+    aggregate = summary.get("board_aggregate") or {}
+    first, last = aggregate.get("first_boards_mean_time_s"), aggregate.get("last_boards_mean_time_s")
+    board_time = "-" if first is None else f"first {aggregate['compared_boards']}: {first:.1f} s, last: {last:.1f} s"
+    last_board = (summary.get("boards") or [{}])[-1]
+    servoed = ", ".join(last_board.get("servoed", [])) or "-"
+    return JobStatus(job_dir.name, state, boards, board_time, servoed, progress.run_dir.name, writer)

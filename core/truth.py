@@ -28,3 +28,12 @@ class TruthRecorder(Protocol):
 @runtime_checkable
 class ProvidesTruth(Protocol):
     def truth_recorder(self, plan: CyclePlan) -> TruthRecorder: ...
+
+
+@runtime_checkable
+class CountsParts(Protocol):
+    """A simulator that knows where every released part went (the reject bin, or lost)."""
+
+    def part_counts(self) -> dict[str, int]:
+        """{"rejected_parts": in the reject bin, "dropped_parts": released anywhere but a hole or the bin}"""
+        ...

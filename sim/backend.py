@@ -300,6 +300,9 @@ class SimBackend:
         """Where the arm really is (its reported pose carries the encoders' error)."""
         return self._pose_at(self._time_s)
 
+    def part_counts(self) -> dict[str, int]:
+        return {"rejected_parts": self.rejected_parts, "dropped_parts": self.dropped_parts}
+
     def truth_recorder(self, plan: CyclePlan) -> SimTruthRecorder:
         return SimTruthRecorder(self.true_centered_tcp, plan.direction)
 

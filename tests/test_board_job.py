@@ -88,6 +88,16 @@ def test_a_bad_failure_policy_names_the_field(write_job: Callable[..., Path]) ->
     assert info.value.field == "on_component_failure"
 
 
-def test_running_a_board_job_says_it_is_not_built_yet(tmp_path: Path) -> None:
-    result = CliRunner().invoke(app, ["run", str(JOB), "--workspace", str(tmp_path / "ws")])
-    assert result.exit_code == 2 and "running whole boards is not built yet" in result.output
+def test_a_component_hidden_by_one_inserted_before_it_is_refused_with_the_order_that_works(write_job: Callable[..., Path]) -> None:
+    path = write_job(components=[str(COMPONENTS / f"{name}.yaml") for name in ("dsub", "ph")])
+    code, errors = check(path)
+    assert code == 2 and errors == [
+        f"error: {path}: components[1]: 'ph': 'dsub', inserted before it, hides part of its crop from camera 'cam_right' "
+        "(4 of 5 crop points); insert 'ph' before 'dsub'"
+    ]
+    assert check(write_job(components=[str(COMPONENTS / f"{name}.yaml") for name in ("ph", "dsub")])) == (0, [])
+
+
+def test_commands_that_take_one_component_refuse_a_board_job_with_what_takes_it(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["train", str(JOB), "--workspace", str(tmp_path / "ws")])
+    assert result.exit_code == 2 and "`cell train` takes one component's recipe (`cell run` takes a board job too)" in result.output
