@@ -100,7 +100,7 @@ class JobRunner:
             run.complete()
         except KeyboardInterrupt:
             run.mark_interrupted()
-            raise RunInterrupted(run.result.run_dir, len(run.result.boards)) from None
+            raise RunInterrupted(run.result.run_dir, len(run.result.boards), "boards") from None
         finally:
             run.close()
         return run.result

@@ -42,8 +42,8 @@ IDLE_TICK_S = 0.05
 class RunInterrupted(Exception):
     """The operator stopped the run; every finished cycle is on disk."""
 
-    def __init__(self, run_dir: Path, cycles: int) -> None:
-        super().__init__(f"interrupted: {cycles} finished cycles recorded in {run_dir}")
+    def __init__(self, run_dir: Path, finished: int, unit: str = "cycles") -> None:
+        super().__init__(f"interrupted: {finished} finished {unit} recorded in {run_dir}")
         self.run_dir = run_dir
 
 

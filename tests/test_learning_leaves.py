@@ -46,6 +46,8 @@ def test_gate_trains_when_data_is_in_and_asks_for_more_when_not_good_enough(tmp_
     assert gate.status == Status.RUNNING and supervisor.started == [] and "collecting: 9/10" in gate.feedback_message
     add_insertions(context, 10)
     gate.tick_once()
+    assert supervisor.started == [] and "waiting to train (place 1 in the queue" in gate.feedback_message
+    gate.tick_once()
     assert supervisor.started == [10] and "training on 10" in gate.feedback_message
     gate.tick_once()
     assert supervisor.started == [10], "polls the running training, never starts a second"
@@ -59,6 +61,7 @@ def test_gate_trains_when_data_is_in_and_asks_for_more_when_not_good_enough(tmp_
     gate.tick_once()
     assert supervisor.started == [10]
     add_insertions(context, 15)
+    gate.tick_once()
     gate.tick_once()
     assert supervisor.started == [10, 15]
     assert (tmp_path / "servo.json").is_file()
