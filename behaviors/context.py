@@ -20,7 +20,7 @@ from core.crops import CropGeometry, cut_crop
 from core.dataset import CropParameters, Dataset
 from core.predictor import ModelLoader, Predictor
 from core.recipe import Recipe
-from core.servo_state import GateDecision, ServoState, disable_for_drift
+from core.servo_state import FINAL, GateDecision, ServoState, disable_for_drift
 from core.training import Trainer
 from core.training_queue import TrainingQueue
 from core.workspace import EventLog
@@ -55,6 +55,11 @@ class ServoContext:
         return self.state.enabled and self.predictor is not None
 
     @property
+    def final(self) -> bool:
+        """Servoing with a model that passed the final threshold (not a provisional one)."""
+        return self.servoing and self.state.stage == FINAL
+
+    @property
     def collected(self) -> int:
         return len(self.dataset.insertion_ids()) if self.collection_enabled else 0
 
@@ -70,6 +75,7 @@ class ServoContext:
         """The component's learning state, as the snapshots record it."""
         return {
             "servoing": self.servoing,
+            "stage": self.state.stage if self.servoing else None,
             "model": self.state.model,
             "val_rmse_mm": self.state.val_rmse_mm,
             "insertions": self.collected,
@@ -81,7 +87,7 @@ class ServoContext:
 
     def apply(self, decision: GateDecision) -> None:
         """A finished training's verdict (from `core.servo_state.judge_training`)."""
-        if decision.outcome == "enabled":
+        if decision.outcome in ("enabled", "provisional"):
             self.predictor = decision.predictor
 
     def disable_for_drift(self, verdict: dict[str, Any]) -> None:

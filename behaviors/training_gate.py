@@ -27,7 +27,7 @@ class TrainingGate(LearningLeaf):
         if outcome is not None:
             context.training_queue.finished(context.recipe.name)
             self._judge(outcome)
-        if context.servoing:
+        if context.final:
             self.feedback_message = f"servoing on (validation RMSE {state.val_rmse_mm:.4f} mm)"
         elif context.trainer.running:
             self.feedback_message = f"training on {context.trainer.started_on_insertions} insertions"
@@ -45,7 +45,8 @@ class TrainingGate(LearningLeaf):
         ready = count >= state.required_insertions and count > state.trained_on_insertions and (crashed_at is None or count > crashed_at)
         if not ready:
             queue.withdraw(name)
-            self.feedback_message = f"collecting: {count}/{state.required_insertions} insertions"
+            servoing = f"servoing provisionally (validation RMSE {state.val_rmse_mm:.4f} mm), " if context.servoing else ""
+            self.feedback_message = f"{servoing}collecting: {count}/{state.required_insertions} insertions"
             return
         if not queue.admit(name):
             busy = ", ".join(sorted(queue.running)) or "-"
@@ -75,6 +76,12 @@ class TrainingGate(LearningLeaf):
         elif decision.outcome == "enabled":
             context.event("servo_enabled", **decision.figures)
             logger.info("%s: servoing enabled, %s", name, decision.message)
+        elif decision.outcome == "provisional":
+            context.event("servo_provisional", required=context.state.required_insertions, **decision.figures)
+            logger.info("%s: %s", name, decision.message)
+        elif decision.outcome == "kept":
+            context.event("model_kept", required=context.state.required_insertions, **decision.figures)
+            logger.info("%s: %s", name, decision.message)
         else:
             context.event("more_data_requested", required=context.state.required_insertions, **decision.figures)
             logger.info("%s: %s", name, decision.message)

@@ -100,6 +100,9 @@ def run(
     if is_board_job(recipe):
         from cell.job_runner import JobOptions
 
+        if frames:
+            _fail(f"{recipe}: --frames records one component's camera frames; run that component alone with `cell run RECIPE --frames`")
+
         _run_board_job(recipe, cell, workspace, JobOptions(boards, seed, initial_error_mm, record_snapshots=snapshots,
                                                            learning=learning, restart=restart, world_changes=tuple(shift or ())))
         return
@@ -326,6 +329,8 @@ def train(
             verdict = {
                 "enabled": "servoing enabled",
                 "more_data": f"needs more data (up to {state.required_insertions} insertions)",
+                "provisional": f"servoing provisionally, needs more data for the final model (up to {state.required_insertions} insertions)",
+                "kept": f"no better than the model in use, which stays (up to {state.required_insertions} insertions)",
             }.get(decision.outcome, f"refused: {decision.message}")
             out.print(
                 f"{loaded.name}: validation RMSE {metadata['val_rmse_mm']:.4f} mm (threshold {loaded.training.rmse_threshold_mm} mm): {verdict}",
@@ -467,6 +472,40 @@ def benchmark_servo(
         _fail(str(exc))
         return
     out.print(json.dumps(result, indent=2), highlight=False)
+
+
+@app.command(name="benchmark-training")
+def benchmark_training_command(
+    recipe: RecipeArg,
+    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+    option: Annotated[list[str] | None, typer.Option(help="an option by name (repeat; default: all)")] = None,
+) -> None:
+    """Held-out accuracy against training time for the training options, on the component's dataset."""
+    from cell.training_benchmark import OPTIONS, benchmark_training
+    from core.dataset import DatasetError
+    from core.errors import ModelError
+
+    unknown = [name for name in option or [] if name not in OPTIONS]
+    if unknown:
+        _fail(f"unknown option(s) {unknown}; known: {', '.join(OPTIONS)}")
+    with _writer_of(recipe, workspace, "benchmark-training") as loaded:
+        from core.workspace import Workspace
+
+        def report(row: dict[str, Any]) -> None:
+            truth = "-" if row["rmse_vs_truth_mm"] is None else f"{row['rmse_vs_truth_mm']:.4f}"
+            out.print(f"| {row['option']} | {row['epochs']} | {row['train_s']:.0f} | {row['s_per_epoch']:.1f} | "
+                      f"{row['val_rmse_vs_labels_mm']:.4f} | {truth} |", highlight=False)
+
+        out.print("| option | epochs | training (s) | s/epoch | held-out RMSE vs labels (mm) | vs sim truth (mm) |\n|---|---:|---:|---:|---:|---:|",
+                  highlight=False)
+        try:
+            rows = benchmark_training(loaded, Workspace(workspace).component_dir(loaded.name), option or list(OPTIONS), report)
+        except (CellError, DatasetError, ModelError) as exc:
+            _fail(str(exc))
+            return
+        path = Workspace(workspace).component_dir(loaded.name) / "benchmarks" / "training" / "table.json"
+        path.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+        out.print(f"written to {path}", highlight=False)
 
 
 @app.command(name="fit-time-model")

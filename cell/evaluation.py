@@ -23,7 +23,7 @@ from cell.runner import CycleRunner, RunOptions
 from core.cell_config import CellConfig
 from core.errors import CellError, ModelError
 from core.recipe import Recipe
-from core.servo_state import ServoState
+from core.servo_state import FINAL, ServoState
 from core.workspace import Workspace, component_writer, write_json_atomic
 from models.inference import load_for_recipe
 
@@ -114,7 +114,7 @@ class Evaluation:
             state = ServoState.load(component_dir, recipe.collection.insertions)
         except ValueError as exc:
             raise EvaluationError(str(exc)) from None
-        if not state.enabled or state.model is None:
+        if not state.enabled or state.model is None or state.stage != FINAL:
             return False
         try:
             load_for_recipe(component_dir / state.model, recipe)

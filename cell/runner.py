@@ -58,7 +58,7 @@ class RunOptions:
     collect: bool = True  # with learning; off: servo with the model in use, no collection or training
     replay_seeded_cycles: bool = False  # cycle i's world and approach error from (seed, i, component) alone
     first_cycle: int = 0
-    until_servo_enabled: bool = False  # stop after the cycle in which servoing switched on
+    until_servo_enabled: bool = False  # stop after the cycle in which servoing switched on with a final model
     world_changes: tuple[str, ...] = ()  # a simulated world's scripted changes, KIND@N (`--shift`)
 
 
@@ -95,7 +95,7 @@ class CycleRunner:
             first = self.options.first_cycle
             for index in range(first, first + self.options.insertions):
                 run.cycle(index)
-                if self.options.until_servo_enabled and run.context is not None and run.context.servoing:
+                if self.options.until_servo_enabled and run.context is not None and run.context.final:
                     run.events.write("servo_enabled_stop", cycles=len(run.result.records))
                     break
             run.complete()

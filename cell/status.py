@@ -52,7 +52,7 @@ def component_status(component_dir: Path) -> ComponentStatus:
     insertions_dir = component_dir / "dataset" / "insertions"
     count = sum(1 for path in insertions_dir.iterdir() if path.is_dir() and path.name.isdigit()) if insertions_dir.is_dir() else 0
     if state.get("enabled"):
-        servoing = "on"
+        servoing = "on (provisional: collecting, retraining)" if state.get("stage") == "provisional" else "on"
     elif state.get("validation_from") is not None:
         servoing = "off: re-learning after drift"
     elif state.get("model"):

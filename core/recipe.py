@@ -126,8 +126,9 @@ class Collection(StrictModel):
 
 
 class Training(StrictModel):
-    architecture: Literal["resnet18", "resnet50"] = "resnet18"
+    architecture: Literal["resnet18", "resnet50", "smallcnn"] = "resnet18"
     weights: Literal["none", "imagenet"] = "none"
+    input_px: Annotated[int | None, Field(ge=32, description="the network's input size, the crops scaled to it (default: the crop size)")] = None
     learning_rate: PositiveMm = 1e-3
     batch_size: Annotated[int, Field(ge=1)] = 32
     max_epochs: Annotated[int, Field(ge=1)] = 14
@@ -136,6 +137,7 @@ class Training(StrictModel):
     max_minutes: PositiveMm = 11.0
     seed: Annotated[int, Field(ge=0)] = 0
     rmse_threshold_mm: PositiveMm = 0.05
+    provisional_rmse_mm: Annotated[float | None, Field(gt=0, description="servo provisionally below this held-out error (default: four spiral pitches, at most half the search radius)")] = None
 
 
 class Monitor(StrictModel):

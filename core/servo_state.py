@@ -19,9 +19,14 @@ logger = logging.getLogger(__name__)
 STATE_FILE = "servo.json"
 
 
+PROVISIONAL = "provisional"  # servoing with a model inside the provisional limit; collecting and retraining
+FINAL = "final"  # servoing with a model that passed `training.rmse_threshold_mm`
+
+
 @dataclass
 class ServoState:
     enabled: bool = False
+    stage: str | None = None  # PROVISIONAL or FINAL while enabled
     model: str | None = None  # path relative to the component directory
     val_rmse_mm: float | None = None
     required_insertions: int = 0
@@ -43,35 +48,64 @@ class ServoState:
         except (OSError, json.JSONDecodeError, TypeError) as exc:
             raise ValueError(f"{path}: unreadable servo state ({exc}); move it aside to start over") from None
         state.required_insertions = max(state.required_insertions, default_required)
+        if state.enabled and state.stage is None:
+            state.stage = FINAL  # written before stages existed: only a final model could be enabled
         return state
 
     def save(self, component_dir: Path) -> None:
         write_json_atomic(component_dir / STATE_FILE, asdict(self))
 
 
+def provisional_limit_mm(recipe: Recipe) -> float:
+    """The held-out error below which a model already pays: its servoed start lies within four
+    spiral pitches of the hole, where the spiral (whose attempts grow as the square of the distance)
+    finds it in a few dozen attempts rather than the hundreds a millimetre costs. Never above half
+    the search radius, and never below the final threshold."""
+    configured = recipe.training.provisional_rmse_mm
+    if configured is not None:
+        return configured
+    derived = min(4 * recipe.spiral.tolerance_mm, recipe.spiral.search_radius_mm / 2)
+    return max(derived, recipe.training.rmse_threshold_mm)
+
+
 def _apply_training_result(
-    state: ServoState, component_dir: Path, insertions: int, val_rmse_mm: float, threshold_mm: float,
-    more_insertions: int, checkpoint: Path,
+    state: ServoState, component_dir: Path, insertions: int, val_rmse_mm: float, recipe: Recipe, checkpoint: Path,
 ) -> str:
-    """The gate's decision on a finished training: 'enabled' or 'more_data'. Updates `state`."""
+    """The gate's decision on a finished training: 'enabled' (final), 'provisional', 'kept' (a
+    retrain no better than the provisional model in use) or 'more_data'. Updates `state`."""
+    threshold, limit = recipe.training.rmse_threshold_mm, provisional_limit_mm(recipe)
+    more_insertions = recipe.collection.more_insertions
     state.trained_on_insertions = insertions
-    entry = {"insertions": insertions, "val_rmse_mm": val_rmse_mm, "threshold_mm": threshold_mm, "model": str(checkpoint)}
-    if val_rmse_mm <= threshold_mm:
-        state.enabled = True
-        state.val_rmse_mm = val_rmse_mm
-        state.model = str(checkpoint.relative_to(component_dir))
-        state.validation_from = None
-        state.monitor, state.monitor_verdict = [], None
+    entry = {"insertions": insertions, "val_rmse_mm": val_rmse_mm, "threshold_mm": threshold,
+             "provisional_limit_mm": limit, "model": str(checkpoint)}
+    in_use = state.val_rmse_mm if state.enabled else None
+    if val_rmse_mm <= threshold and (in_use is None or state.stage != FINAL or val_rmse_mm <= in_use):
+        _use(state, component_dir, checkpoint, val_rmse_mm, FINAL)
         state.history.append({"event": "servo_enabled", **entry})
         return "enabled"
     state.required_insertions = insertions + more_insertions
+    if val_rmse_mm <= limit and (in_use is None or val_rmse_mm < in_use):
+        _use(state, component_dir, checkpoint, val_rmse_mm, PROVISIONAL)
+        state.history.append({"event": "servo_provisional", "required": state.required_insertions, **entry})
+        return "provisional"
+    if in_use is not None:
+        state.history.append({"event": "model_kept", "in_use_val_rmse_mm": in_use, "required": state.required_insertions, **entry})
+        return "kept"
     state.history.append({"event": "more_data_requested", "required": state.required_insertions, **entry})
     return "more_data"
 
 
+def _use(state: ServoState, component_dir: Path, checkpoint: Path, val_rmse_mm: float, stage: str) -> None:
+    state.enabled, state.stage = True, stage
+    state.val_rmse_mm = val_rmse_mm
+    state.model = str(checkpoint.relative_to(component_dir))
+    state.validation_from = None
+    state.monitor, state.monitor_verdict = [], None
+
+
 def disable_for_drift(state: ServoState, insertions: int, recollect: int, verdict: dict[str, Any]) -> None:
     """Servoing off; collect `recollect` more insertions; validate the next model on those alone."""
-    state.enabled = False
+    state.enabled, state.stage = False, None
     state.required_insertions = insertions + recollect
     state.validation_from = insertions
     state.monitor_verdict = verdict
@@ -85,7 +119,7 @@ class GateDecision:
     """What became of a finished training: servoing on (with the loaded model), more data needed,
     the model refused when loaded, or the training itself failed."""
 
-    outcome: Literal["enabled", "more_data", "rejected", "failed"]
+    outcome: Literal["enabled", "provisional", "kept", "more_data", "rejected", "failed"]
     insertions: int
     message: str
     predictor: Predictor | None = None
@@ -103,11 +137,13 @@ def judge_training(
         state.save(component_dir)
         return GateDecision("failed", insertions, outcome.message)
     rmse = float(outcome.metrics["val_rmse_mm"])
-    threshold = recipe.training.rmse_threshold_mm
+    threshold, limit = recipe.training.rmse_threshold_mm, provisional_limit_mm(recipe)
     checkpoint = outcome.model_dir / CHECKPOINT
-    figures = {"insertions": insertions, "val_rmse_mm": rmse, "threshold_mm": threshold, "model_dir": str(outcome.model_dir)}
+    figures = {"insertions": insertions, "val_rmse_mm": rmse, "threshold_mm": threshold, "provisional_limit_mm": limit,
+               "model_dir": str(outcome.model_dir)}
     predictor = None
-    if rmse <= threshold:
+    in_use = state.val_rmse_mm if state.enabled else None
+    if rmse <= max(threshold, limit) and (in_use is None or rmse <= in_use):
         try:
             predictor = load_model(checkpoint, recipe)
         except ModelError as exc:
@@ -115,14 +151,16 @@ def judge_training(
             state.history.append({"event": "model_rejected", "message": str(exc), **figures})
             state.save(component_dir)
             return GateDecision("rejected", insertions, str(exc), figures=figures)
-    decision = _apply_training_result(
-        state, component_dir, insertions, rmse, threshold, recipe.collection.more_insertions, checkpoint
-    )
+    decision = _apply_training_result(state, component_dir, insertions, rmse, recipe, checkpoint)
     state.save(component_dir)
     if decision == "enabled":
         return GateDecision("enabled", insertions, f"validation RMSE {rmse:.4f} mm <= {threshold} mm", predictor, figures)
-    return GateDecision(
-        "more_data", insertions,
-        f"validation RMSE {rmse:.4f} mm > {threshold} mm: collecting up to {state.required_insertions} insertions",
-        figures=figures,
-    )
+    more = f"collecting up to {state.required_insertions} insertions"
+    if decision == "provisional":
+        return GateDecision("provisional", insertions,
+                            f"validation RMSE {rmse:.4f} mm <= provisional limit {limit:.3f} mm: servoing provisionally, {more}",
+                            predictor, figures)
+    if decision == "kept":
+        return GateDecision("kept", insertions, f"validation RMSE {rmse:.4f} mm is no better than the model in use "
+                                                f"({in_use:.4f} mm): keeping it, {more}", figures=figures)
+    return GateDecision("more_data", insertions, f"validation RMSE {rmse:.4f} mm > {threshold} mm: {more}", figures=figures)

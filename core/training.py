@@ -25,6 +25,7 @@ class TrainConfig(BaseModel):
     crop_span_mm: float
     architecture: str = "resnet18"
     weights: str = "none"
+    input_px: int | None = None  # the network's input size; the crops are scaled to it (None: the crop size)
     learning_rate: float = 1e-3
     batch_size: int = 32
     max_epochs: int = 14
@@ -46,6 +47,7 @@ def train_config_for(recipe: Recipe, validation_from: int | None = None) -> Trai
         crop_span_mm=recipe.servo.crop_span_mm,
         architecture=training.architecture,
         weights=training.weights,
+        input_px=training.input_px,
         learning_rate=training.learning_rate,
         batch_size=training.batch_size,
         max_epochs=training.max_epochs,

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from core.dataset import CropParameters
 from core.errors import ModelError
 from core.recipe import Recipe
-from models.regressor import build_regressor, to_input
+from models.regressor import build_regressor, compute_device, to_input
 
 logger = logging.getLogger(__name__)
 
@@ -24,7 +24,8 @@ class ServoModel:
     def __init__(self, model: torch.nn.Module, metadata: dict[str, Any], path: Path) -> None:
         # channels-last runs the CPU's convolutions ~1.8x faster at inference (measured: 2 crops of
         # 128 px through resnet18, 24 ms instead of 43 ms on 2 cores); training is faster without.
-        self._model = model.eval().to(memory_format=torch.channels_last)
+        self.device = compute_device()
+        self._model = model.eval().to(self.device).to(memory_format=torch.channels_last)
         self.metadata = metadata
         self.path = path
         self.last_inference_s = 0.0
@@ -63,8 +64,8 @@ class ServoModel:
         started = time.perf_counter()
         batch = torch.from_numpy(np.ascontiguousarray(np.stack(crops)))
         with torch.inference_mode():
-            x = to_input(batch).contiguous(memory_format=torch.channels_last)
-            y = self._model(x).squeeze(1).double().numpy() * self.y_scale
+            x = to_input(batch, self.metadata.get("input_px")).to(self.device).contiguous(memory_format=torch.channels_last)
+            y = self._model(x).squeeze(1).double().cpu().numpy() * self.y_scale
         self.last_inference_s = time.perf_counter() - started
         return y
 

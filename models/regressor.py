@@ -7,10 +7,11 @@ from typing import Literal
 
 import torch
 from torch import nn
+from torch.nn import functional
 
 from core.errors import ModelError
 
-Architecture = Literal["resnet18", "resnet50"]
+Architecture = Literal["resnet18", "resnet50", "smallcnn"]
 Weights = Literal["none", "imagenet"]
 
 # Labels are fractions of the crop width (|y| <~ 0.3); the network regresses y / Y_SCALE.
@@ -33,9 +34,30 @@ def _imagenet_state(architecture: Architecture) -> dict[str, torch.Tensor]:
     return torch.load(cached, map_location="cpu", weights_only=True)
 
 
+def _small_cnn() -> nn.Module:
+    """Four stride-2 stages of two 3x3 convolutions (16 to 128 channels) for crops of 32 to 128 px,
+    pooled to 4x4 so that where things are in the crop survives into the head: a sixth of
+    resnet18's arithmetic at 128 px."""
+
+    def stage(c_in: int, c_out: int) -> list[nn.Module]:
+        return [
+            nn.Conv2d(c_in, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
+            nn.Conv2d(c_out, c_out, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True),
+        ]
+
+    return nn.Sequential(
+        *stage(3, 16), *stage(16, 32), *stage(32, 64), *stage(64, 128),
+        nn.AdaptiveAvgPool2d(4), nn.Flatten(), nn.Linear(128 * 16, 128), nn.ReLU(inplace=True), nn.Linear(128, 1),
+    )
+
+
 def build_regressor(architecture: Architecture = "resnet18", weights: Weights = "none") -> nn.Module:
     from torchvision import models
 
+    if architecture == "smallcnn":
+        if weights != "none":
+            raise ModelError("smallcnn has no pretrained weights: set training.weights: none")
+        return _small_cnn()
     constructors = {"resnet18": models.resnet18, "resnet50": models.resnet50}
     if architecture not in constructors:
         raise ModelError(f"unknown architecture '{architecture}' (known: {', '.join(constructors)})")
@@ -47,9 +69,18 @@ def build_regressor(architecture: Architecture = "resnet18", weights: Weights = 
     return model
 
 
-def to_input(batch_uint8: torch.Tensor) -> torch.Tensor:
-    """(N, H, W, 3) uint8 RGB -> normalized (N, 3, H, W) float."""
+def to_input(batch_uint8: torch.Tensor, input_px: int | None = None) -> torch.Tensor:
+    """(N, H, W, 3) uint8 RGB -> normalized (N, 3, input_px, input_px) float. The label y is a
+    fraction of the crop's width, so a crop scaled down to the network's input keeps it."""
     x = batch_uint8.permute(0, 3, 1, 2).float().div_(255.0)
+    if input_px is not None and input_px != x.shape[-1]:
+        x = functional.interpolate(x, size=(input_px, input_px), mode="area")
     mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
     return (x - mean) / std
+
+
+def compute_device(cuda_available: bool | None = None) -> torch.device:
+    """The GPU when this machine has one, else the CPU."""
+    available = torch.cuda.is_available() if cuda_available is None else cuda_available
+    return torch.device("cuda" if available else "cpu")

@@ -22,7 +22,7 @@ from core.errors import ModelError
 from core.process import die_with_parent
 from core.training import CHECKPOINT, METRICS, TrainConfig
 from models.data import TensorSet, load_tensors, split_by_insertion
-from models.regressor import Y_SCALE, build_regressor, to_input
+from models.regressor import Y_SCALE, build_regressor, compute_device, to_input
 
 FORMAT_VERSION = 1
 
@@ -43,12 +43,14 @@ def augment(batch: torch.Tensor, generator: torch.Generator, max_shift: int = 3)
     return (x.mul(255.0)).round_().to(torch.uint8).permute(0, 2, 3, 1)
 
 
-def predict(model: nn.Module, images: torch.Tensor, batch_size: int = 64) -> torch.Tensor:
+def predict(model: nn.Module, images: torch.Tensor, batch_size: int = 64, input_px: int | None = None) -> torch.Tensor:
     model.eval()
+    device = next(model.parameters()).device
     outputs = []
     with torch.inference_mode():
         for start in range(0, images.shape[0], batch_size):
-            outputs.append(model(to_input(images[start : start + batch_size])).squeeze(1) * Y_SCALE)
+            x = to_input(images[start : start + batch_size], input_px).to(device)
+            outputs.append(model(x).squeeze(1).cpu() * Y_SCALE)
     return torch.cat(outputs)
 
 
@@ -75,7 +77,8 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
     split = split_by_insertion(dataset.insertion_ids(), config.validation_insertions, config.seed, config.validation_from)
     train_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.train_ids], crop)
     val_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.validation_ids], crop)
-    model = build_regressor(config.architecture, config.weights)  # type: ignore[arg-type]
+    device = compute_device()
+    model = build_regressor(config.architecture, config.weights).to(device)  # type: ignore[arg-type]
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     # From scratch, Adam at 1e-3 learns fast but its validation error jumps by 3x between epochs;
     # a cosine decay to zero over the planned epochs settles it (see README, "Training defaults").
@@ -104,14 +107,14 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
             images = train_set.images[index]
             if config.augment:
                 images = augment(images, generator)
-            target = train_set.y[index] / Y_SCALE
-            loss = functional.mse_loss(model(to_input(images)).squeeze(1), target)
+            target = (train_set.y[index] / Y_SCALE).to(device)
+            loss = functional.mse_loss(model(to_input(images, config.input_px).to(device)).squeeze(1), target)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
             total += float(loss.detach()) * index.numel()
             count += index.numel()
-        val_rmse_y = rmse(predict(model, val_set.images), val_set.y)
+        val_rmse_y = rmse(predict(model, val_set.images, input_px=config.input_px), val_set.y)
         if epoch == 0:
             epoch_s = time.monotonic() - started
             planned_epochs = max(1, min(config.max_epochs, int(config.max_minutes * 60 / epoch_s)))
@@ -144,6 +147,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
         if epoch + 1 == planned_epochs and planned_epochs < config.max_epochs:
             stop_reason = "time_budget"
     model.load_state_dict(best_state)
+    model.cpu()
     out_dir.mkdir(parents=True, exist_ok=True)
     metadata = {
         "format": FORMAT_VERSION,
@@ -151,6 +155,8 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
         "recipe_hash": config.recipe_hash,
         "architecture": config.architecture,
         "weights": config.weights,
+        "input_px": config.input_px,
+        "trained_on": device.type,
         "crop": crop.as_dict(),
         "y_scale": Y_SCALE,
         "val_rmse_y": best["val_rmse_y"],

@@ -101,3 +101,9 @@ def test_a_component_hidden_by_one_inserted_before_it_is_refused_with_the_order_
 def test_commands_that_take_one_component_refuse_a_board_job_with_what_takes_it(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["train", str(JOB), "--workspace", str(tmp_path / "ws")])
     assert result.exit_code == 2 and "`cell train` takes one component's recipe (`cell run` takes a board job too)" in result.output
+
+
+def test_a_board_job_is_evaluated_on_its_own(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["evaluate", str(JOB), str(COMPONENTS / "led.yaml"), "--workspace", str(tmp_path / "ws"),
+                                      "--out", str(tmp_path / "eval")])
+    assert result.exit_code == 2 and f"{JOB}: a board job is evaluated on its own" in result.output

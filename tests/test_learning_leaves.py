@@ -51,8 +51,7 @@ def test_gate_trains_when_data_is_in_and_asks_for_more_when_not_good_enough(tmp_
     assert supervisor.started == [10] and "training on 10" in gate.feedback_message
     gate.tick_once()
     assert supervisor.started == [10], "polls the running training, never starts a second"
-    threshold = recipe.training.rmse_threshold_mm
-    supervisor.outcome = TrainingOutcome(True, tmp_path / "m", {"val_rmse_mm": threshold * 1.5}, "")
+    supervisor.outcome = TrainingOutcome(True, tmp_path / "m", {"val_rmse_mm": recipe.spiral.search_radius_mm}, "")  # no use even provisionally
     gate.tick_once()
     assert context.state.enabled is False
     assert context.state.required_insertions == 10 + recipe.collection.more_insertions

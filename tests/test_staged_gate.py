@@ -1,0 +1,101 @@
+"""Servoing in stages: a provisional model as soon as it pays, the final one once it passes the
+threshold; a model no better than spiral search is never used, and a worse retrain never replaces
+a better model."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import py_trees
+import pytest
+
+from behaviors.training_gate import TrainingGate
+from core.servo_state import FINAL, PROVISIONAL, provisional_limit_mm
+from core.training import TrainingOutcome
+from tests.learning_helpers import FixedModel, ScriptedSupervisor, add_insertions, make_context
+from tests.sim_helpers import sim_backend
+
+
+@pytest.fixture(autouse=True)
+def clean_blackboard() -> Iterator[None]:
+    py_trees.blackboard.Blackboard.clear()
+    yield
+    py_trees.blackboard.Blackboard.clear()
+
+
+class Models:
+    """Loads a stand-in model per checkpoint, so a test can tell which model is in use."""
+
+    def __init__(self) -> None:
+        self.loaded: list[Path] = []
+
+    def __call__(self, checkpoint: Path, recipe: Any) -> FixedModel:
+        self.loaded.append(checkpoint)
+        model = FixedModel(0.0)
+        model.path = checkpoint
+        return model
+
+
+def gate_for(tmp_path: Path) -> tuple[TrainingGate, Any, ScriptedSupervisor, Models]:
+    _, recipe, plan = sim_backend("led")
+    models = Models()
+    context = make_context(tmp_path, recipe, plan, load_model=models)
+    gate = TrainingGate("TrainingGate")
+    gate.setup(servo=context)
+    return gate, context, context.trainer, models  # type: ignore[return-value]
+
+
+def train_to(gate: TrainingGate, context: Any, supervisor: ScriptedSupervisor, insertions: int, rmse_mm: float, tmp_path: Path) -> None:
+    add_insertions(context, insertions)
+    gate.tick_once()
+    gate.tick_once()
+    assert supervisor.started[-1] == insertions, gate.feedback_message
+    supervisor.outcome = TrainingOutcome(True, tmp_path / f"models/n{insertions}", {"val_rmse_mm": rmse_mm}, "")
+    gate.tick_once()
+
+
+def test_the_limit_is_four_spiral_pitches_inside_half_the_search_radius() -> None:
+    _, recipe, _ = sim_backend("led")
+    assert provisional_limit_mm(recipe) == pytest.approx(min(4 * recipe.spiral.tolerance_mm, recipe.spiral.search_radius_mm / 2))
+    assert provisional_limit_mm(recipe) > recipe.training.rmse_threshold_mm
+
+
+def test_provisional_then_final(tmp_path: Path) -> None:
+    gate, context, supervisor, models = gate_for(tmp_path)
+    limit, threshold = provisional_limit_mm(context.recipe), context.recipe.training.rmse_threshold_mm
+    more = context.recipe.collection.more_insertions
+    train_to(gate, context, supervisor, 10, (limit + threshold) / 2, tmp_path)
+    assert context.servoing and context.state.stage == PROVISIONAL and not context.final
+    assert context.predictor.path == tmp_path / "models/n10/model.pt"
+    assert context.needs_data and context.required == 10 + more, "keeps collecting while provisional"
+    assert context.status()["stage"] == PROVISIONAL
+    assert "servoing provisionally" in gate.feedback_message
+    train_to(gate, context, supervisor, 10 + more, threshold / 2, tmp_path)
+    assert context.final and context.state.stage == FINAL and context.predictor.path == tmp_path / f"models/n{10 + more}/model.pt"
+    assert [e["event"] for e in context.state.history] == ["servo_provisional", "servo_enabled"]
+    add_insertions(context, 30)
+    gate.tick_once()
+    gate.tick_once()
+    assert supervisor.started == [10, 10 + more], "a final model is not retrained"
+
+
+def test_a_model_no_better_than_spiral_search_is_never_switched_on(tmp_path: Path) -> None:
+    gate, context, supervisor, models = gate_for(tmp_path)
+    train_to(gate, context, supervisor, 10, provisional_limit_mm(context.recipe) * 1.01, tmp_path)
+    assert not context.servoing and context.state.stage is None and models.loaded == []
+    assert context.state.history[-1]["event"] == "more_data_requested"
+
+
+def test_a_regressing_retrain_does_not_replace_the_better_model(tmp_path: Path) -> None:
+    gate, context, supervisor, models = gate_for(tmp_path)
+    limit, threshold = provisional_limit_mm(context.recipe), context.recipe.training.rmse_threshold_mm
+    more = context.recipe.collection.more_insertions
+    good = threshold + (limit - threshold) / 4
+    train_to(gate, context, supervisor, 10, good, tmp_path)
+    in_use = context.predictor.path
+    train_to(gate, context, supervisor, 10 + more, good * 1.5, tmp_path)
+    assert context.servoing and context.predictor.path == in_use and context.state.val_rmse_mm == good
+    assert context.state.history[-1]["event"] == "model_kept" and context.required == 10 + 2 * more
+    assert models.loaded == [in_use], "the worse model was never loaded"
