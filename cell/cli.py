@@ -479,17 +479,33 @@ def benchmark_training_command(
     recipe: RecipeArg,
     workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
     option: Annotated[list[str] | None, typer.Option(help="an option by name (repeat; default: all)")] = None,
+    warm_start_from: Annotated[list[Path] | None, typer.Option(help="instead: warm start from a model of these recipes' data (repeat)")] = None,
 ) -> None:
-    """Held-out accuracy against training time for the training options, on the component's dataset."""
-    from cell.training_benchmark import OPTIONS, benchmark_training
+    """Held-out accuracy against training time for the training options, on the component's dataset
+    (or, with --warm-start-from, from scratch against a warm start on fewer insertions)."""
+    from cell.training_benchmark import OPTIONS, benchmark_training, benchmark_warm_start
     from core.dataset import DatasetError
     from core.errors import ModelError
+    from core.recipe import load_recipe
 
     unknown = [name for name in option or [] if name not in OPTIONS]
     if unknown:
         _fail(f"unknown option(s) {unknown}; known: {', '.join(OPTIONS)}")
     with _writer_of(recipe, workspace, "benchmark-training") as loaded:
         from core.workspace import Workspace
+
+        if warm_start_from:
+            try:
+                others = [load_recipe(path) for path in warm_start_from]
+                rows = benchmark_warm_start(loaded, others, workspace, (option or ["smallcnn 64px 14ep"])[0], [3, 6],
+                                            lambda row: out.print(json.dumps(row), highlight=False))
+            except (CellError, DatasetError, ModelError) as exc:
+                _fail(str(exc))
+                return
+            path = Workspace(workspace).component_dir(loaded.name) / "benchmarks" / "warm-start" / "table.json"
+            path.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+            out.print(f"written to {path}", highlight=False)
+            return
 
         def report(row: dict[str, Any]) -> None:
             truth = "-" if row["rmse_vs_truth_mm"] is None else f"{row['rmse_vs_truth_mm']:.4f}"

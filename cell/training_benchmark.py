@@ -22,7 +22,33 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "smallcnn 64px 6ep": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 6},
     "smallcnn 64px 14ep bs64": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 14, "batch_size": 64},
     "smallcnn 64px 14ep 1 thread": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 14, "threads": 1},
+    "smallcnn 64px 14ep, 30 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 14, "samples": 30},
+    "smallcnn 64px 14ep, 6 insertions": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 14, "insertions": 6},
 }
+
+
+def _subset(component_dir: Path, insertions: int | None, samples: int | None) -> Path:
+    """A view of the dataset with only its first `insertions` insertions and the first `samples`
+    positions of each (both cameras), as if the cell had collected that much: labels rewritten,
+    crops and the sim's truth linked."""
+    import json
+
+    source = component_dir / "dataset"
+    ids = sorted(int(p.name) for p in (source / "insertions").iterdir() if p.is_dir() and p.name.isdigit())
+    view = component_dir / "benchmarks" / "training" / f"_data-i{insertions or 'all'}-s{samples or 'all'}"
+    for insertion in ids[:insertions] if insertions else ids:
+        name = f"{insertion:06d}"
+        target = view / "insertions" / name
+        target.mkdir(parents=True, exist_ok=True)
+        labels = json.loads((source / "insertions" / name / "labels.json").read_text(encoding="utf-8"))
+        if samples is not None:
+            labels["samples"] = [entry for entry in labels["samples"] if int(entry["sample"]) < samples]
+        (target / "labels.json").write_text(json.dumps(labels), encoding="utf-8")
+        for item in (source / "insertions" / name).iterdir():
+            link = target / item.name
+            if item.name != "labels.json" and not link.exists():
+                link.symlink_to(item.resolve())
+    return view
 
 
 def benchmark_training(
@@ -34,14 +60,16 @@ def benchmark_training(
     for name in names:
         changes = dict(OPTIONS[name])
         threads = int(changes.pop("threads", 2))
+        insertions, samples = changes.pop("insertions", None), changes.pop("samples", None)
+        dataset_dir = _subset(component_dir, insertions, samples) if insertions or samples else component_dir / "dataset"
         config = train_config_for(recipe).model_copy(update={**changes, "threads": threads, "max_minutes": 30.0, "patience": 100})
         out_dir = component_dir / "benchmarks" / "training" / name.replace(" ", "-")
         started = time.monotonic()
-        metadata = train(component_dir / "dataset", out_dir, config)
+        metadata = train(dataset_dir, out_dir, config)
         wall_s = time.monotonic() - started
-        evaluated = evaluate_checkpoint(component_dir, out_dir / CHECKPOINT, recipe)
+        evaluated = evaluate_checkpoint(component_dir, out_dir / CHECKPOINT, recipe)  # on the full held-out insertions
         row = {
-            "option": name, **changes, "threads": threads, "epochs": metadata["epochs_run"], "train_s": round(wall_s, 1),
+            "option": name, **changes, "threads": threads, "insertions": insertions, "samples_per_insertion": samples, "epochs": metadata["epochs_run"], "train_s": round(wall_s, 1),
             "s_per_epoch": round(wall_s / max(metadata["epochs_run"], 1), 1),
             "val_rmse_vs_labels_mm": evaluated["val_rmse_vs_labels_mm"], "rmse_vs_truth_mm": evaluated["rmse_vs_truth_mm"],
             "train_crops": metadata["train_crops"],
@@ -49,4 +77,63 @@ def benchmark_training(
         rows.append(row)
         if report is not None:
             report(row)
+    return rows
+
+
+def _merged(workspace_root: Path, others: list[Recipe], target: Recipe, view: Path) -> Path:
+    """The other components' insertions as one dataset in the target's crop terms (the crops are
+    canonical and y is a fraction of the crop's width, so only the stated span differs)."""
+    import json
+
+    from core.dataset import CropParameters
+
+    crop = CropParameters.of(target).as_dict()
+    next_id = 0
+    for recipe in others:
+        source = workspace_root / recipe.name / "dataset" / "insertions"
+        for directory in sorted(p for p in source.iterdir() if p.is_dir() and p.name.isdigit()):
+            out = view / "insertions" / f"{next_id:06d}"
+            out.mkdir(parents=True, exist_ok=True)
+            labels = json.loads((directory / "labels.json").read_text(encoding="utf-8"))
+            labels.update({"insertion": next_id, "crop": crop})
+            (out / "labels.json").write_text(json.dumps(labels), encoding="utf-8")
+            for item in directory.iterdir():
+                if item.suffix == ".png" and not (out / item.name).exists():
+                    (out / item.name).symlink_to(item.resolve())
+            next_id += 1
+    return view
+
+
+def benchmark_warm_start(
+    recipe: Recipe, others: list[Recipe], workspace_root: Path, option: str, insertion_counts: list[int],
+    report: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Train one model on the other components, then the held-out component on its first N
+    insertions from scratch and from that model; accuracy against the truth on its held-out insertions."""
+    from models.train import train
+
+    component_dir = workspace_root / recipe.name
+    changes = {k: v for k, v in OPTIONS[option].items() if k not in ("insertions", "samples", "threads")}
+    base = train_config_for(recipe).model_copy(update={**changes, "max_minutes": 30.0, "patience": 100, "validation_insertions": 2})
+    root = component_dir / "benchmarks" / "warm-start"
+    started = time.monotonic()
+    shared = _merged(workspace_root, others, recipe, root / "_shared-data")
+    shared_meta = train(shared, root / "shared", base)
+    rows = [{"run": f"shared model on {', '.join(r.name for r in others)}", "train_s": round(time.monotonic() - started, 1),
+             "epochs": shared_meta["epochs_run"], "rmse_vs_truth_mm": None}]
+    if report is not None:
+        report(rows[-1])
+    for count in insertion_counts:
+        data = _subset(component_dir, count, None)
+        for start_from in (None, root / "shared" / CHECKPOINT):
+            config = base.model_copy(update={"init_from": None if start_from is None else str(start_from), "validation_insertions": 1})
+            out_dir = root / f"n{count}-{'warm' if start_from else 'scratch'}"
+            started = time.monotonic()
+            metadata = train(data, out_dir, config)
+            evaluated = evaluate_checkpoint(component_dir, out_dir / CHECKPOINT, recipe)
+            rows.append({"run": f"{recipe.name}, {count} insertions, {'warm start' if start_from else 'from scratch'}",
+                         "train_s": round(time.monotonic() - started, 1), "epochs": metadata["epochs_run"],
+                         "rmse_vs_truth_mm": evaluated["rmse_vs_truth_mm"]})
+            if report is not None:
+                report(rows[-1])
     return rows

@@ -26,6 +26,7 @@ class TrainConfig(BaseModel):
     architecture: str = "resnet18"
     weights: str = "none"
     input_px: int | None = None  # the network's input size; the crops are scaled to it (None: the crop size)
+    init_from: str | None = None  # a checkpoint of the same network to start from (warm start), else from scratch
     learning_rate: float = 1e-3
     batch_size: int = 32
     max_epochs: int = 14

@@ -67,6 +67,19 @@ def save_atomic(obj: Any, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _warm_start(model: nn.Module, checkpoint: Path, config: TrainConfig) -> None:
+    """Start from another model's weights (one trained on the cell's other components, say)."""
+    try:
+        saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
+        metadata, state = saved["metadata"], saved["state_dict"]
+    except Exception as exc:  # torch raises many types for a truncated or foreign file
+        raise ModelError(f"{checkpoint}: not a readable servocell model to start from ({type(exc).__name__}: {exc})") from None
+    if metadata.get("architecture") != config.architecture or metadata.get("input_px") != config.input_px:
+        raise ModelError(f"{checkpoint}: a {metadata.get('architecture')} at {metadata.get('input_px')} px cannot start a "
+                         f"{config.architecture} at {config.input_px} px")
+    model.load_state_dict(state)
+
+
 def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
@@ -78,7 +91,10 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
     train_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.train_ids], crop)
     val_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.validation_ids], crop)
     device = compute_device()
-    model = build_regressor(config.architecture, config.weights).to(device)  # type: ignore[arg-type]
+    model = build_regressor(config.architecture, config.weights)  # type: ignore[arg-type]
+    if config.init_from is not None:
+        _warm_start(model, Path(config.init_from), config)
+    model = model.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     # From scratch, Adam at 1e-3 learns fast but its validation error jumps by 3x between epochs;
     # a cosine decay to zero over the planned epochs settles it (see README, "Training defaults").
@@ -157,6 +173,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
         "weights": config.weights,
         "input_px": config.input_px,
         "trained_on": device.type,
+        "init_from": config.init_from,
         "crop": crop.as_dict(),
         "y_scale": Y_SCALE,
         "val_rmse_y": best["val_rmse_y"],

@@ -93,3 +93,39 @@ def test_imagenet_weights_missing_is_a_clear_error(tmp_path: Path, monkeypatch: 
     monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path))
     with pytest.raises(ModelError, match="ImageNet weights for resnet18 are not on this machine"):
         build_regressor("resnet18", "imagenet")
+
+
+def test_the_small_cnn_learns_from_crops_scaled_to_its_input_and_serves_them_the_same_way(tmp_path: Path) -> None:
+    dataset = synthetic_dataset(tmp_path / "dataset", insertions=4, samples=24, seed=1)
+    metadata = train(dataset.root, tmp_path / "model", config(architecture="smallcnn", input_px=SIZE // 2, max_epochs=12,
+                                                              learning_rate=3e-3, augment=False))
+    assert metadata["architecture"] == "smallcnn" and metadata["input_px"] == SIZE // 2 and metadata["trained_on"] == "cpu"
+    assert metadata["val_rmse_y"] < 0.08, "learns where the bar is (labels spread +-0.2, std 0.115)"
+    model = ServoModel.load(tmp_path / "model" / CHECKPOINT, CropParameters(**CROP), "abc")
+    crops = [np.zeros((SIZE, SIZE, 3), dtype=np.uint8) for _ in range(2)]
+    for crop, y in zip(crops, (-0.15, 0.15), strict=True):
+        x = int(round(SIZE / 2 + y * SIZE))
+        crop[:, x - 1 : x + 2] = 220
+    left, right = model.predict(crops)
+    assert left < 0 < right, "the served model takes full-size crops and scales them as in training"
+
+
+def test_a_warm_start_loads_the_other_models_weights_and_refuses_another_network(tmp_path: Path) -> None:
+    dataset = synthetic_dataset(tmp_path / "dataset", insertions=3, samples=8)
+    train(dataset.root, tmp_path / "shared", config(architecture="smallcnn", max_epochs=1))
+    warm = train(dataset.root, tmp_path / "warm", config(architecture="smallcnn", max_epochs=1, init_from=str(tmp_path / "shared" / CHECKPOINT)))
+    cold = train(dataset.root, tmp_path / "cold", config(architecture="smallcnn", max_epochs=1))
+    assert warm["init_from"] == str(tmp_path / "shared" / CHECKPOINT) and cold["init_from"] is None
+    assert warm["val_rmse_y"] != cold["val_rmse_y"], "the warm start began from the shared weights, not from the seed's"
+    with pytest.raises(ModelError, match="a smallcnn at None px cannot start a resnet18 at None px"):
+        train(dataset.root, tmp_path / "wrong", config(max_epochs=1, init_from=str(tmp_path / "shared" / CHECKPOINT)))
+
+
+def test_training_and_serving_use_the_gpu_only_where_there_is_one() -> None:
+    import torch
+
+    from models.regressor import compute_device
+
+    assert compute_device(cuda_available=False) == torch.device("cpu")
+    assert compute_device(cuda_available=True) == torch.device("cuda")
+    assert compute_device() == torch.device("cuda" if torch.cuda.is_available() else "cpu")
