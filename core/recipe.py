@@ -126,15 +126,15 @@ class Collection(StrictModel):
 
 
 class Training(StrictModel):
-    architecture: Literal["resnet18", "resnet50", "smallcnn"] = "resnet18"
+    architecture: Literal["resnet18", "resnet50", "smallcnn"] = "smallcnn"
     weights: Literal["none", "imagenet"] = "none"
-    input_px: Annotated[int | None, Field(ge=32, description="the network's input size, the crops scaled to it (default: the crop size)")] = None
+    input_px: Annotated[int | None, Field(ge=32, description="the network's input size, the crops scaled to it (none: the crop size)")] = 64
     learning_rate: PositiveMm = 1e-3
     batch_size: Annotated[int, Field(ge=1)] = 32
     max_epochs: Annotated[int, Field(ge=1)] = 14
     patience: Annotated[int, Field(ge=1)] = 5
     validation_insertions: Annotated[int, Field(ge=1)] = 2
-    max_minutes: PositiveMm = 11.0
+    max_minutes: PositiveMm = 5.0
     seed: Annotated[int, Field(ge=0)] = 0
     rmse_threshold_mm: PositiveMm = 0.05
     provisional_rmse_mm: Annotated[float | None, Field(gt=0, description="servo provisionally below this held-out error (default: four spiral pitches, at most half the search radius)")] = None

@@ -23,7 +23,7 @@ class TrainConfig(BaseModel):
     recipe_hash: str
     crop_size_px: int
     crop_span_mm: float
-    architecture: str = "resnet18"
+    architecture: str = "smallcnn"
     weights: str = "none"
     input_px: int | None = None  # the network's input size; the crops are scaled to it (None: the crop size)
     init_from: str | None = None  # a checkpoint of the same network to start from (warm start), else from scratch

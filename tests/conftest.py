@@ -66,7 +66,7 @@ def write_recipe(tmp_path: Path) -> Callable[..., Path]:
 
 
 # A small but real configuration: 6 collected insertions of 30 samples, 64 px crops, 10 epochs of
-# resnet18 (about 0.05 mm on the held-out insertion, half a minute of training on 2 cores).
+# the default small CNN at 64 px.
 SMALL_LEARNING = {
     "servo": {"crop_size_px": 64, "crop_span_mm": 5.0, "max_correction_mm": 1.5},
     "collection": {"insertions": 6, "samples_per_insertion": 30, "refine_steps": 4, "more_insertions": 1},

@@ -118,7 +118,7 @@ def test_a_warm_start_loads_the_other_models_weights_and_refuses_another_network
     assert warm["init_from"] == str(tmp_path / "shared" / CHECKPOINT) and cold["init_from"] is None
     assert warm["val_rmse_y"] != cold["val_rmse_y"], "the warm start began from the shared weights, not from the seed's"
     with pytest.raises(ModelError, match="a smallcnn at None px cannot start a resnet18 at None px"):
-        train(dataset.root, tmp_path / "wrong", config(max_epochs=1, init_from=str(tmp_path / "shared" / CHECKPOINT)))
+        train(dataset.root, tmp_path / "wrong", config(architecture="resnet18", max_epochs=1, init_from=str(tmp_path / "shared" / CHECKPOINT)))
 
 
 def test_training_and_serving_use_the_gpu_only_where_there_is_one() -> None:
