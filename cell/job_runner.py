@@ -24,11 +24,11 @@ from cell.component_slot import ComponentSlot
 from cell.learning import open_servo_context
 from cell.records import aggregate
 from cell.runner import (
-    CLOSE_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
     IDLE_TICK_S,
     RunInterrupted,
     TrainingPacer,
+    disconnect_and_close,
     recover_after_fault,
 )
 from core.backend import ChangesBoards
@@ -327,12 +327,4 @@ class _JobRun:
                 logger.warning("%s: the job ended during training; training restarts on the next run", slot.name)
                 context.event("training_stopped", reason="job ended")
                 context.trainer.stop()
-        try:
-            self.worker.call(lambda b: b.disconnect(), timeout_s=CLOSE_TIMEOUT_S)
-        except TimeoutError:
-            logger.error("the backend did not disconnect within %.0f s; leaving it behind", CLOSE_TIMEOUT_S)
-        finally:
-            self.worker.shutdown(timeout_s=1.0)
-            self.events.close()
-            if self.snapshot_stream is not None:
-                self.snapshot_stream.close()
+        disconnect_and_close(self.worker, self.events, self.snapshot_stream)

@@ -260,15 +260,21 @@ class _Run:
             logger.warning("%s: the run ended during training; training restarts on the next run", self.runner.recipe.name)
             self.events.write("training_stopped", reason="run ended")
             self.context.trainer.stop()
-        try:
-            self.worker.call(lambda b: b.disconnect(), timeout_s=CLOSE_TIMEOUT_S)
-        except TimeoutError:
-            logger.error("the backend did not disconnect within %.0f s; leaving it behind", CLOSE_TIMEOUT_S)
-        finally:
-            self.worker.shutdown(timeout_s=1.0)
-            self.events.close()
-            if self.snapshot_stream is not None:
-                self.snapshot_stream.close()
+        disconnect_and_close(self.worker, self.events, self.snapshot_stream)
+
+
+def disconnect_and_close(worker: BackendWorker, events: EventLog, snapshot_stream: IO[str] | None) -> None:
+    """The end of every run: the backend disconnects (or is left behind after CLOSE_TIMEOUT_S), its
+    worker ends, and the logs are closed whatever happened."""
+    try:
+        worker.call(lambda b: b.disconnect(), timeout_s=CLOSE_TIMEOUT_S)
+    except TimeoutError:
+        logger.error("the backend did not disconnect within %.0f s; leaving it behind", CLOSE_TIMEOUT_S)
+    finally:
+        worker.shutdown(timeout_s=1.0)
+        events.close()
+        if snapshot_stream is not None:
+            snapshot_stream.close()
 
 
 @dataclass(frozen=True)
