@@ -13,11 +13,12 @@ from cell.model_report import evaluate_checkpoint
 from core.recipe import Recipe
 from core.training import CHECKPOINT, train_config_for
 
-# name -> changes to the recipe's training configuration
+# name -> changes to the recipe's training configuration (each names its input size: a recipe's own
+# `training.input_px` must not decide what an option measures)
 OPTIONS: dict[str, dict[str, Any]] = {
-    "resnet18 128px 5ep": {"architecture": "resnet18", "max_epochs": 5},
+    "resnet18 128px 5ep": {"architecture": "resnet18", "input_px": None, "max_epochs": 5},
     "resnet18 64px 8ep": {"architecture": "resnet18", "input_px": 64, "max_epochs": 8},
-    "smallcnn 128px 14ep": {"architecture": "smallcnn", "max_epochs": 14},
+    "smallcnn 128px 14ep": {"architecture": "smallcnn", "input_px": None, "max_epochs": 14},
     "smallcnn 64px 14ep": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 14},
     "smallcnn 64px 6ep": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 6},
     "smallcnn 64px 14ep bs64": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 14, "batch_size": 64},
