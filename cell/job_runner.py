@@ -169,7 +169,6 @@ class _JobRun:
         }
         self.pacer = TrainingPacer()
         self.wall_start = time.monotonic()
-        self.board_index = self.first_board
 
     def connect(self) -> None:
         try:
@@ -203,7 +202,6 @@ class _JobRun:
     # -- one board ---------------------------------------------------------------------------
     def board(self, index: int, already: dict[str, dict[str, Any]]) -> str | None:
         """Populate one board; `already`: components a resumed board carries. Returns the policy that ended it early."""
-        self.board_index = index
         on_board = [name for name, entry in already.items() if entry["outcome"] in ("inserted", "already_on_board")]
         if isinstance(self.worker.backend, ChangesBoards):
             self.worker.call(lambda b: b.load_board(on_board))  # type: ignore[attr-defined]
@@ -223,7 +221,7 @@ class _JobRun:
             snapshot = self._record_tick(index)
             for name in [n for n in pending if self._cycle_done(n)]:
                 pending.remove(name)
-                entries[name] = self._finish_component(index, name, offsets[name], snapshot)
+                self._finish_component(index, name, offsets[name], snapshot)  # adds its entry to `entries`
             if self.root.status != Status.RUNNING:
                 break
             self.worker.wait_for_activity(IDLE_TICK_S)
@@ -258,7 +256,7 @@ class _JobRun:
         return self.recorder.record(self.bt.count, index, self.worker.backend.now(), time.monotonic() - self.wall_start,
                                     {"truth": truths} if truths else None)
 
-    def _finish_component(self, index: int, name: str, offset: np.ndarray, snapshot: dict[str, Any]) -> dict[str, Any]:
+    def _finish_component(self, index: int, name: str, offset: np.ndarray, snapshot: dict[str, Any]) -> None:
         slot = self.slots[name]
         status = self.tree.cycles[name].status
         cycle_time = self.worker.call(lambda b: b.now()) - float(slot.get(keys.CYCLE_STARTED_S))
@@ -279,7 +277,6 @@ class _JobRun:
         if self.runner.on_component is not None:
             self.runner.on_component(index, name, record)
         self._after_fault(index, name)
-        return entry
 
     def _after_fault(self, index: int, name: str) -> None:
         fault = recover_after_fault(self.worker)

@@ -14,6 +14,7 @@ import numpy as np
 import py_trees
 from py_trees.common import Status
 
+from behaviors.context import ServoContext
 from behaviors.snapshots import SNAPSHOT_FILE, SnapshotRecorder, render_snapshot
 from behaviors.tree import build_cycle_tree
 from cell.backends import check_feasible, create_backend
@@ -129,7 +130,6 @@ class _Run:
             except BaseException:
                 self.events.close()
                 raise
-        self.context = self.slot.context
         self.slot.truth = backend.truth_recorder(plan) if isinstance(backend, ProvidesTruth) else None
         self.worker = BackendWorker(backend)
         self.worker.start()
@@ -152,6 +152,10 @@ class _Run:
         }
         self.pacer = TrainingPacer()
         self.wall_start = time.monotonic()
+
+    @property
+    def context(self) -> ServoContext | None:
+        return self.slot.context
 
     def connect(self) -> None:
         cell_path, backend_type = self.runner.cell_path, self.runner.cell.backend_type

@@ -6,7 +6,6 @@ from the recipes' bodies and the calibration alone, before a board job moves any
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -15,16 +14,12 @@ import numpy as np
 from core.cell_config import CellConfig
 from core.feasibility import Problem
 from core.geometry import MM, Pose, Vector
-from core.plan import plan_for
+from core.plan import board_from_component, plan_for
 from core.recipe import Recipe
 
 
 def _body_frame(recipe: Recipe, cell: CellConfig) -> Pose:
-    target = recipe.target
-    board_from_part = Pose.from_xyz_yaw(
-        (target.board_position_mm[0] * MM, target.board_position_mm[1] * MM, 0.0), math.radians(target.board_rotation_deg)
-    )
-    return cell.board.cell_from_board() @ board_from_part
+    return cell.board.cell_from_board() @ board_from_component(recipe)
 
 
 def _segment_hits_box(start: Vector, end: Vector, low: Vector, high: Vector) -> bool:

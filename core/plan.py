@@ -41,13 +41,18 @@ class CyclePlan:
         return self.hover.with_position(self.hover.position + shift)
 
 
+def board_from_component(recipe: Recipe) -> Pose:
+    """The component's origin on the board surface, in the board frame (nominal: as the recipe says)."""
+    target = recipe.target
+    return Pose.from_xyz_yaw(
+        (target.board_position_mm[0] * MM, target.board_position_mm[1] * MM, 0.0), math.radians(target.board_rotation_deg)
+    )
+
+
 def plan_for(recipe: Recipe, cell: CellConfig) -> CyclePlan:
     cell_from_board = cell.board.cell_from_board()
     target = recipe.target
-    board_from_component = Pose.from_xyz_yaw(
-        (target.board_position_mm[0] * MM, target.board_position_mm[1] * MM, 0.0), math.radians(target.board_rotation_deg)
-    )
-    component = cell_from_board @ board_from_component
+    component = cell_from_board @ board_from_component(recipe)
     direction = cell_from_board.rotation @ np.asarray(target.insertion_direction)
     contact = component.with_position(component.position - direction * recipe.pin_length_mm * MM)
     hover = contact.with_position(contact.position - direction * target.hover_clearance_mm * MM)

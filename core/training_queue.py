@@ -61,17 +61,17 @@ class TrainingQueue:
         """`component`'s training ended, however it ended: its slot is free."""
         self._running.discard(component)
 
+    def _line(self) -> list[str]:
+        """The waiting components, next to start first: costliest spiral search, then first to ask."""
+        return sorted(self._waiting, key=lambda name: (-self.spiral_cost_s(name), self._waiting[name]))
+
     def next_in_line(self) -> str | None:
-        if not self._waiting:
-            return None
-        return min(self._waiting, key=lambda name: (-self.spiral_cost_s(name), self._waiting[name]))
+        line = self._line()
+        return line[0] if line else None
 
     def position(self, component: str) -> int | None:
         """1 for the next to start, None when not waiting."""
-        if component not in self._waiting:
-            return None
-        order = sorted(self._waiting, key=lambda name: (-self.spiral_cost_s(name), self._waiting[name]))
-        return order.index(component) + 1
+        return self._line().index(component) + 1 if component in self._waiting else None
 
     @property
     def running(self) -> frozenset[str]:

@@ -14,7 +14,7 @@ from core.backend import BackendRequest, Frame, InsertionAttempt, PixelWindow
 from core.cell_config import CellConfig, Intrinsics
 from core.errors import BackendError, CellError, ConfigError
 from core.geometry import MM, Pose, Vector, rotation_from_axis_angle
-from core.plan import CyclePlan
+from core.plan import CyclePlan, board_from_component
 from core.recipe import Recipe, check_board_layout
 from sim.config import Shift, SimBackendConfig, parse_shift
 from sim.contact import centering_correction, hole_centres, pins_fit
@@ -315,10 +315,7 @@ class SimBackend:
     def _remember_center(self, recipe: Recipe) -> None:
         assert self._board is not None and self._held is not None
         target = recipe.target
-        board_from_component = Pose.from_xyz_yaw(
-            (target.board_position_mm[0] * MM, target.board_position_mm[1] * MM, 0.0), math.radians(target.board_rotation_deg)
-        )
-        nominal_tcp = self._cell.board.cell_from_board() @ board_from_component
+        nominal_tcp = self._cell.board.cell_from_board() @ board_from_component(recipe)
         direction = self._cell.board.cell_from_board().rotation @ np.asarray(target.insertion_direction)
         holes = hole_centres(recipe, self._board.cell_from_board, self._board.hole_errors[recipe.name])
         correction = centering_correction(recipe, nominal_tcp @ self._held.tcp_from_part, holes, direction, self._held.tip_offsets)
@@ -347,13 +344,9 @@ class SimBackend:
 
 def _seated(recipe: Recipe, board: BoardTruth) -> Pose:
     """Where a part that sits in its holes is (for the picture of a populated board)."""
-    target = recipe.target
+    nominal = board_from_component(recipe)
     mean_error = board.hole_errors[recipe.name].mean(axis=0)
-    board_from_part = Pose.from_xyz_yaw(
-        (target.board_position_mm[0] * MM + mean_error[0], target.board_position_mm[1] * MM + mean_error[1], 0.0),
-        math.radians(target.board_rotation_deg),
-    )
-    return board.cell_from_board @ board_from_part
+    return board.cell_from_board @ nominal.with_position(nominal.position + np.array([mean_error[0], mean_error[1], 0.0]))
 
 
 def create_sim_backend(request: BackendRequest) -> SimBackend:

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from core.geometry import MM, Pose, Vector, project_inplane
+from core.plan import board_from_component
 from core.recipe import Recipe
 
 
@@ -21,12 +20,7 @@ def pin_axes(recipe: Recipe, tip_offsets: Vector | None = None) -> Vector:
 
 def hole_centres(recipe: Recipe, cell_from_board: Pose, hole_errors: Vector) -> Vector:
     """Hole centres on the board surface in the cell frame, including per-hole errors (metres)."""
-    target = recipe.target
-    board_from_component = Pose.from_xyz_yaw(
-        (target.board_position_mm[0] * MM, target.board_position_mm[1] * MM, 0.0),
-        math.radians(target.board_rotation_deg),
-    )
-    local = board_from_component.apply(pin_axes(recipe))
+    local = board_from_component(recipe).apply(pin_axes(recipe))
     local[:, :2] += hole_errors
     return cell_from_board.apply(local)
 
