@@ -92,7 +92,10 @@ def test_a_moved_camera_is_detected_relearnt_on_new_data_and_servoing_comes_back
     # a model retrained on the first insertions after the move may still not fit (the monitor then
     # says so again, and the run may end while it re-learns): each drift and each recovery is one change
     assert switches[:3] == [True, False, True] and all(a != b for a, b in zip(switches, switches[1:], strict=False))
-    assert switches.count(False) == names.count("drift_detected") and switches.count(True) == 1 + names.count("servo_enabled")
+    # servoing comes back on with a final model (servo_enabled) or a provisional one (servo_provisional);
+    # a provisional model may also be followed by a better one while servoing stays on
+    switched_on = names.count("servo_enabled") + names.count("servo_provisional")
+    assert switches.count(False) == names.count("drift_detected") and switches.count(True) <= 1 + switched_on
 
     status = CliRunner().invoke(app, ["status", str(workspace)])
     assert status.exit_code == 0, status.output
