@@ -83,6 +83,19 @@ class RefineCenter(BackendAction):
         return Status.SUCCESS
 
 
+def nearest_neighbour_order(start: Vector, positions: list[Vector]) -> list[Vector]:
+    """The same positions, each next one the nearest not yet visited: every move costs an
+    acceleration and a deceleration, and short moves cost less (the labels do not depend on order)."""
+    remaining = list(positions)
+    ordered: list[Vector] = []
+    here = start
+    while remaining:
+        nearest = int(np.argmin([np.linalg.norm(p - here) for p in remaining]))
+        here = remaining.pop(nearest)
+        ordered.append(here)
+    return ordered
+
+
 class CollectData(BackendAction):
     """Visit sampled TCP positions around the label origin, capture and label every camera, re-insert,
     then commit the insertion to the dataset in one atomic step. One sample per job; a failed or
@@ -112,7 +125,7 @@ class CollectData(BackendAction):
             lift = rng.uniform(0.05, max(collection.max_axial_offset_mm, 0.1)) * MM
             inplane = (math.cos(angle) * a + math.sin(angle) * b) * magnitude
             positions.append(contact_origin + inplane - self._plan.direction * lift)
-        return positions
+        return nearest_neighbour_order(origin, positions)
 
     def _metadata(self, origin: Vector) -> dict[str, Any]:
         assert self._context is not None

@@ -7,7 +7,7 @@ import logging
 from py_trees.common import Status
 
 from behaviors.context import LearningLeaf
-from core.servo_state import judge_training
+from core.servo_state import judge_training, next_training_at, validation_insertions_for
 from core.training import TrainingOutcome, train_config_for
 
 logger = logging.getLogger(__name__)
@@ -42,18 +42,21 @@ class TrainingGate(LearningLeaf):
         context, name = self.context, self.context.recipe.name
         state, queue = context.state, context.training_queue
         count, crashed_at = context.collected, state.last_training_failed_at
-        ready = count >= state.required_insertions and count > state.trained_on_insertions and (crashed_at is None or count > crashed_at)
+        train_at = next_training_at(state, context.recipe)
+        ready = count >= train_at and count > state.trained_on_insertions and (crashed_at is None or count > crashed_at)
         if not ready:
             queue.withdraw(name)
             servoing = f"servoing provisionally (validation RMSE {state.val_rmse_mm:.4f} mm), " if context.servoing else ""
-            self.feedback_message = f"{servoing}collecting: {count}/{state.required_insertions} insertions"
+            early = f" (a first model at {train_at})" if train_at < state.required_insertions else ""
+            self.feedback_message = f"{servoing}collecting: {count}/{state.required_insertions} insertions{early}"
             return
         if not queue.admit(name):
             busy = ", ".join(sorted(queue.running)) or "-"
             self.feedback_message = f"{count} insertions: waiting to train (place {queue.position(name)} in the queue; training now: {busy})"
             return
         try:
-            model_dir = context.trainer.start(train_config_for(context.recipe, state.validation_from), count)
+            config = train_config_for(context.recipe, state.validation_from, validation_insertions_for(context.recipe, count))
+            model_dir = context.trainer.start(config, count)
         except BaseException:
             queue.finished(name)
             raise

@@ -149,6 +149,10 @@ def run(
             f"{agg['center_hits']} at the first point; run directory {result.run_dir}",
             highlight=False,
         )
+        from cell.configuration_cost import cost_lines
+
+        for line in cost_lines(summary.get("configuration") or {}):
+            out.print(line, highlight=False)
 
 
 def _run_board_job(job_path: Path, cell: Path, workspace: Path, options: Any) -> None:
@@ -298,7 +302,7 @@ def train(
         from cell.model_report import evaluate_checkpoint
         from core.dataset import Dataset, DatasetError
         from core.errors import ModelError
-        from core.servo_state import ServoState, judge_training
+        from core.servo_state import ServoState, judge_training, validation_insertions_for
         from core.training import CHECKPOINT, TrainingOutcome, train_config_for
         from core.workspace import Workspace
         from models.inference import load_for_recipe
@@ -309,7 +313,7 @@ def train(
             dataset = Dataset(component_dir / "dataset")
             insertions = len(dataset.insertion_ids())
             state = ServoState.load(component_dir, loaded.collection.insertions)
-            config = train_config_for(loaded, state.validation_from)
+            config = train_config_for(loaded, state.validation_from, validation_insertions_for(loaded, insertions))
             if max_minutes is not None:
                 config = config.model_copy(update={"max_minutes": max_minutes})
             model_dir = component_dir / "models" / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"

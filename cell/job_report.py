@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from cell.configuration_cost import cost_lines
+
 
 def board_line(record: dict[str, Any]) -> str:
     parts = []
@@ -41,6 +43,7 @@ def job_report(summary: dict[str, Any]) -> str:
             f"{_fmt(sum(servoed) / len(servoed) if servoed else None):>9} {hits:>5}/{len(inserted):<6} "
             f"{'-' if first_servo is None else first_servo:>17}"
         )
+    lines.extend(cost_lines(summary.get("configuration") or {}))
     if summary.get("run_dir"):
         lines.append(f"run directory {summary['run_dir']}")
     return "\n".join(lines)

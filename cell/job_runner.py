@@ -21,6 +21,7 @@ from behaviors.snapshots import SNAPSHOT_FILE, SnapshotRecorder, render_snapshot
 from cell.backends import check_job_feasible, create_backend
 from cell.board_records import JobProgress, board_aggregate, board_record, component_entry, latest_job_run
 from cell.component_slot import ComponentSlot
+from cell.configuration_cost import configuration_costs
 from cell.learning import open_servo_context
 from cell.records import aggregate
 from cell.runner import (
@@ -42,7 +43,7 @@ from core.plan import plan_for
 from core.recipe import Recipe
 from core.training_queue import TrainingQueue, auto_training_slots
 from core.truth import CountsParts, ProvidesTruth
-from core.workspace import EventLog, Workspace, component_writer, write_json_atomic
+from core.workspace import EventLog, Workspace, component_writer, read_event_log, write_json_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -300,6 +301,7 @@ class _JobRun:
         summary["complete"] = self.first_board + len(self.result.boards) >= self.total_boards
         summary["wall_time_s"] = round(time.monotonic() - self.wall_start, 3)
         summary["board_aggregate"] = board_aggregate(self.result.boards)
+        summary["configuration"] = configuration_costs(read_event_log(self.result.run_dir / "events.jsonl"))
         summary["servo"] = {
             name: {"enabled": slot.context.servoing, "model": slot.context.state.model, "val_rmse_mm": slot.context.state.val_rmse_mm,
                    "dataset_insertions": len(slot.context.dataset.insertion_ids())}

@@ -19,6 +19,7 @@ from behaviors.snapshots import SNAPSHOT_FILE, SnapshotRecorder, render_snapshot
 from behaviors.tree import build_cycle_tree
 from cell.backends import check_feasible, create_backend
 from cell.component_slot import ComponentSlot
+from cell.configuration_cost import configuration_costs
 from cell.learning import open_servo_context
 from cell.records import aggregate
 from core.backend import FaultReporting, RecoversFaults, ReplayableWorld
@@ -30,7 +31,7 @@ from core.geometry import MM
 from core.plan import plan_for
 from core.recipe import Recipe
 from core.truth import ProvidesTruth
-from core.workspace import EventLog, Workspace, component_writer, write_json_atomic
+from core.workspace import EventLog, Workspace, component_writer, read_event_log, write_json_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -243,6 +244,7 @@ class _Run:
         summary["complete"] = True
         summary["aggregate"] = aggregate(self.result.records)
         summary["wall_time_s"] = round(time.monotonic() - self.wall_start, 3)
+        summary["configuration"] = configuration_costs(read_event_log(self.result.run_dir / "events.jsonl"))
         if context is not None:
             summary["servo"] = {"enabled": context.servoing, "model": context.state.model,
                                 "val_rmse_mm": context.state.val_rmse_mm, "dataset_insertions": len(context.dataset.insertion_ids())}

@@ -25,6 +25,14 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "smallcnn 64px 14ep 1 thread": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 14, "threads": 1},
     "smallcnn 64px 14ep, 30 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 14, "samples": 30},
     "smallcnn 64px 14ep, 6 insertions": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 14, "insertions": 6},
+    "smallcnn 64px 30ep": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30},
+    "smallcnn 64px 30ep, 50 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "samples": 50},
+    "smallcnn 64px 30ep, 60 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "samples": 60},
+    "smallcnn 64px 30ep, 8 insertions": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "insertions": 8},
+    "smallcnn 64px 30ep, 8 insertions, 60 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "insertions": 8, "samples": 60},
+    "smallcnn 64px 60ep, 50 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 60, "samples": 50},
+    "smallcnn 64px 30ep bs16, 50 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "batch_size": 16, "samples": 50},
+    "smallcnn 64px 60ep, 8 insertions, 50 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 60, "insertions": 8, "samples": 50},
 }
 
 

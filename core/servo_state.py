@@ -68,6 +68,25 @@ def provisional_limit_mm(recipe: Recipe) -> float:
     return max(derived, recipe.training.rmse_threshold_mm)
 
 
+def early_training_insertions(recipe: Recipe) -> int | None:
+    """Where a component the cell has not trained yet trains a first, provisional-only model (None: no such point)."""
+    early = recipe.training.provisional_insertions
+    return early if early is not None and early < recipe.collection.insertions else None
+
+
+def next_training_at(state: ServoState, recipe: Recipe) -> int:
+    """The dataset size at which the gate trains next: the early point for a component never trained
+    (and not relearning after drift), else the insertions the state requires."""
+    early = early_training_insertions(recipe)
+    untrained = state.trained_on_insertions == 0 and not state.enabled and state.validation_from is None
+    return early if early is not None and untrained and early < state.required_insertions else state.required_insertions
+
+
+def validation_insertions_for(recipe: Recipe, insertions: int) -> int:
+    """Held-out insertions of a training on `insertions`: one for an early training, else the recipe's."""
+    return 1 if insertions < recipe.collection.insertions else recipe.training.validation_insertions
+
+
 def _apply_training_result(
     state: ServoState, component_dir: Path, insertions: int, val_rmse_mm: float, recipe: Recipe, checkpoint: Path,
 ) -> str:
@@ -79,11 +98,12 @@ def _apply_training_result(
     entry = {"insertions": insertions, "val_rmse_mm": val_rmse_mm, "threshold_mm": threshold,
              "provisional_limit_mm": limit, "model": str(checkpoint)}
     in_use = state.val_rmse_mm if state.enabled else None
-    if val_rmse_mm <= threshold and (in_use is None or state.stage != FINAL or val_rmse_mm <= in_use):
+    final_allowed = insertions >= recipe.collection.insertions  # an early model is validated on one insertion only
+    if final_allowed and val_rmse_mm <= threshold and (in_use is None or state.stage != FINAL or val_rmse_mm <= in_use):
         _use(state, component_dir, checkpoint, val_rmse_mm, FINAL)
         state.history.append({"event": "servo_enabled", **entry})
         return "enabled"
-    state.required_insertions = insertions + more_insertions
+    state.required_insertions = max(insertions + more_insertions, recipe.collection.insertions)
     if val_rmse_mm <= limit and (in_use is None or val_rmse_mm < in_use):
         _use(state, component_dir, checkpoint, val_rmse_mm, PROVISIONAL)
         state.history.append({"event": "servo_provisional", "required": state.required_insertions, **entry})

@@ -39,7 +39,7 @@ class TrainConfig(BaseModel):
     augment: bool = True
 
 
-def train_config_for(recipe: Recipe, validation_from: int | None = None) -> TrainConfig:
+def train_config_for(recipe: Recipe, validation_from: int | None = None, validation_insertions: int | None = None) -> TrainConfig:
     training = recipe.training
     return TrainConfig(
         component=recipe.name,
@@ -54,7 +54,7 @@ def train_config_for(recipe: Recipe, validation_from: int | None = None) -> Trai
         max_epochs=training.max_epochs,
         patience=training.patience,
         max_minutes=training.max_minutes,
-        validation_insertions=training.validation_insertions,
+        validation_insertions=training.validation_insertions if validation_insertions is None else validation_insertions,
         validation_from=validation_from,
         seed=training.seed,
     )

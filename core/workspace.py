@@ -165,3 +165,14 @@ class EventLog:
 
     def close(self) -> None:
         self._stream.close()
+
+
+def read_event_log(path: Path) -> list[dict[str, Any]]:
+    """An event log's events; a torn last line (a crash mid-write) is left out."""
+    events = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            events.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return events

@@ -22,12 +22,14 @@ class ScriptedSupervisor:
     def __init__(self) -> None:
         self.running = False
         self.started: list[int] = []
+        self.configs: list[TrainConfig] = []
         self.started_on_insertions = 0
         self.outcome: TrainingOutcome | None = None
 
     def start(self, config: TrainConfig, insertions: int) -> Path:
         self.running, self.started_on_insertions = True, insertions
         self.started.append(insertions)
+        self.configs.append(config)
         return Path("/nonexistent")
 
     def poll(self) -> TrainingOutcome | None:

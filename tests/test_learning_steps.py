@@ -15,7 +15,7 @@ from py_trees.common import Access, Status
 from typer.testing import CliRunner
 
 from behaviors import keys
-from behaviors.collect import CollectData, RefineCenter
+from behaviors.collect import CollectData, RefineCenter, nearest_neighbour_order
 from behaviors.monitor import MonitorServo
 from behaviors.spiral_search import SpiralSearch
 from cell.cli import app
@@ -228,3 +228,17 @@ def test_the_part_goes_back_into_its_hole_after_a_failed_learning_step(
     assert tick(leaf, worker) == Status.SUCCESS and leaf.feedback_message == "part back in its hole"
     worker.call(lambda b: b.gripper_open())
     assert sim.rejected_parts == 0 and sim.dropped_parts == 0, "released into its hole, not dropped"
+
+
+def test_samples_are_visited_nearest_first_the_same_positions_on_a_shorter_path() -> None:
+    rng = np.random.default_rng(3)
+    start = np.zeros(3)
+    drawn = [np.array([*rng.uniform(-1e-3, 1e-3, 2), rng.uniform(0, 1e-3)]) for _ in range(100)]
+    ordered = nearest_neighbour_order(start, drawn)
+
+    def path_length(points: list[np.ndarray]) -> float:
+        return float(sum(np.linalg.norm(b - a) for a, b in zip([start, *points[:-1]], points, strict=True)))
+
+    assert sorted(map(tuple, ordered)) == sorted(map(tuple, drawn))
+    assert path_length(ordered) < path_length(drawn) / 2
+    assert np.allclose(ordered[0], min(drawn, key=lambda p: float(np.linalg.norm(p - start))))

@@ -99,3 +99,46 @@ def test_a_regressing_retrain_does_not_replace_the_better_model(tmp_path: Path) 
     assert context.servoing and context.predictor.path == in_use and context.state.val_rmse_mm == good
     assert context.state.history[-1]["event"] == "model_kept" and context.required == 10 + 2 * more
     assert models.loaded == [in_use], "the worse model was never loaded"
+
+
+def test_a_first_model_after_the_early_insertions_servos_provisionally_only(tmp_path: Path) -> None:
+    gate, context, supervisor, _ = gate_for(tmp_path)
+    early, full = context.recipe.training.provisional_insertions, context.recipe.collection.insertions
+    assert early is not None and early < full
+    add_insertions(context, early - 1)
+    gate.tick_once()
+    gate.tick_once()
+    assert supervisor.started == [] and f"a first model at {early}" in gate.feedback_message
+    threshold = context.recipe.training.rmse_threshold_mm
+    train_to(gate, context, supervisor, early, threshold / 2, tmp_path)
+    assert supervisor.configs[-1].validation_insertions == 1, "one of the early insertions is held out"
+    assert context.servoing and context.state.stage == PROVISIONAL and not context.final, "early: never final, however good"
+    assert context.needs_data and context.required == full
+    train_to(gate, context, supervisor, full, threshold / 2, tmp_path)
+    assert supervisor.configs[-1].validation_insertions == context.recipe.training.validation_insertions
+    assert context.final and supervisor.started == [early, full]
+
+
+def test_an_early_model_outside_the_limit_waits_for_the_full_collection(tmp_path: Path) -> None:
+    gate, context, supervisor, models = gate_for(tmp_path)
+    early, full = context.recipe.training.provisional_insertions, context.recipe.collection.insertions
+    assert early is not None
+    train_to(gate, context, supervisor, early, provisional_limit_mm(context.recipe) * 2, tmp_path)
+    assert not context.servoing and models.loaded == [] and context.required == full
+    add_insertions(context, full - 1)
+    gate.tick_once()
+    gate.tick_once()
+    assert supervisor.started == [early], "no retraining before the full collection"
+    add_insertions(context, full)
+    gate.tick_once()
+    gate.tick_once()
+    assert supervisor.started == [early, full]
+
+
+def test_no_early_training_when_switched_off(tmp_path: Path) -> None:
+    gate, context, supervisor, _ = gate_for(tmp_path)
+    context.recipe = context.recipe.model_copy(update={"training": context.recipe.training.model_copy(update={"provisional_insertions": None})})
+    add_insertions(context, context.recipe.collection.insertions - 1)
+    gate.tick_once()
+    gate.tick_once()
+    assert supervisor.started == []
