@@ -131,7 +131,7 @@ class Training(StrictModel):
     input_px: Annotated[int | None, Field(ge=32, description="the network's input size, the crops scaled to it (none: the crop size)")] = 64
     learning_rate: PositiveMm = 1e-3
     batch_size: Annotated[int, Field(ge=1)] = 32
-    max_epochs: Annotated[int, Field(ge=1)] = 14
+    max_epochs: Annotated[int, Field(ge=1)] = 30
     patience: Annotated[int, Field(ge=1)] = 5
     validation_insertions: Annotated[int, Field(ge=1)] = 2
     max_minutes: PositiveMm = 5.0

@@ -29,7 +29,7 @@ class TrainConfig(BaseModel):
     init_from: str | None = None  # a checkpoint of the same network to start from (warm start), else from scratch
     learning_rate: float = 1e-3
     batch_size: int = 32
-    max_epochs: int = 14
+    max_epochs: int = 30
     patience: int = 5
     max_minutes: float = 11.0
     validation_insertions: int = 2
