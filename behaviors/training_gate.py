@@ -7,8 +7,8 @@ import logging
 from py_trees.common import Status
 
 from behaviors.context import LearningLeaf
-from core.servo_state import judge_training, next_training_at, validation_insertions_for
-from core.training import TrainingOutcome, train_config_for
+from core.servo_state import judge_training, next_training_at, training_config
+from core.training import TrainingOutcome
 
 logger = logging.getLogger(__name__)
 
@@ -55,13 +55,14 @@ class TrainingGate(LearningLeaf):
             self.feedback_message = f"{count} insertions: waiting to train (place {queue.position(name)} in the queue; training now: {busy})"
             return
         try:
-            config = train_config_for(context.recipe, state.validation_from, validation_insertions_for(context.recipe, count))
+            config = training_config(state, context.recipe, context.component_dir, count)
             model_dir = context.trainer.start(config, count)
         except BaseException:
             queue.finished(name)
             raise
-        context.event("training_started", insertions=count, model_dir=str(model_dir))
-        self.feedback_message = f"training on {count} insertions"
+        context.event("training_started", insertions=count, model_dir=str(model_dir), init_from=config.init_from)
+        continuing = "" if config.init_from is None else f", continuing the model trained on {state.model_insertions}"
+        self.feedback_message = f"training on {count} insertions{continuing}"
 
     def _judge(self, outcome: TrainingOutcome) -> None:
         context, name = self.context, self.context.recipe.name

@@ -302,8 +302,8 @@ def train(
         from cell.model_report import evaluate_checkpoint
         from core.dataset import Dataset, DatasetError
         from core.errors import ModelError
-        from core.servo_state import ServoState, judge_training, validation_insertions_for
-        from core.training import CHECKPOINT, TrainingOutcome, train_config_for
+        from core.servo_state import ServoState, judge_training, training_config
+        from core.training import CHECKPOINT, TrainingOutcome
         from core.workspace import Workspace
         from models.inference import load_for_recipe
         from models.train import train as run_training
@@ -313,7 +313,7 @@ def train(
             dataset = Dataset(component_dir / "dataset")
             insertions = len(dataset.insertion_ids())
             state = ServoState.load(component_dir, loaded.collection.insertions)
-            config = train_config_for(loaded, state.validation_from, validation_insertions_for(loaded, insertions))
+            config = training_config(state, loaded, component_dir, insertions)
             if max_minutes is not None:
                 config = config.model_copy(update={"max_minutes": max_minutes})
             model_dir = component_dir / "models" / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"

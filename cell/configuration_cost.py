@@ -67,12 +67,16 @@ def _summarise(entry: dict[str, Any]) -> dict[str, Any]:
 
 
 def cost_lines(costs: dict[str, dict[str, Any]]) -> list[str]:
-    """The configuration table as a person reads it at the end of a run."""
+    """The configuration table as a person reads it at the end of a run (cycles counted from 1)."""
     if not costs:
         return []
-    lines = [f"{'configuring':<10} {'cycles':>7} {'cell clock':>11} {'of which collecting':>20} {'training (wall)':>16} {'total':>9}  status"]
+    lines = [f"{'configuring':<11} {'cycles':>6} {'cell clock':>10} {'collecting':>10} {'training':>9} {'total':>7}  "
+             f"{'provisional from':>16} {'final from':>10}"]
     for name, cost in costs.items():
-        status = "final" if cost["final"] else ("provisional" if cost["provisional_after_cycles"] is not None else "not servoing")
-        lines.append(f"{name:<10} {cost['cycles']:>7} {cost['cycles_cell_s'] / 60:>9.1f} m {cost['collection_cell_s'] / 60:>18.1f} m "
-                     f"{cost['training_wall_s'] / 60:>14.1f} m {cost['total_s'] / 60:>7.1f} m  {status}")
+        provisional, final = cost["provisional_after_cycles"], cost["final_after_cycles"]
+        lines.append(
+            f"{name:<11} {cost['cycles']:>6} {cost['cycles_cell_s'] / 60:>8.1f} m {cost['collection_cell_s'] / 60:>8.1f} m "
+            f"{cost['training_wall_s'] / 60:>7.1f} m {cost['total_s'] / 60:>5.1f} m  "
+            f"{'-' if provisional is None else f'cycle {provisional + 1}':>16} {'-' if final is None else f'cycle {final + 1}':>10}"
+        )
     return lines

@@ -30,6 +30,10 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "smallcnn 64px 30ep, 60 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "samples": 60},
     "smallcnn 64px 30ep, 8 insertions": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "insertions": 8},
     "smallcnn 64px 30ep, 8 insertions, 60 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "insertions": 8, "samples": 60},
+    "smallcnn 48px 30ep": {"architecture": "smallcnn", "input_px": 48, "max_epochs": 30},
+    "smallcnn 64px 20ep lr 2e-3": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 20, "learning_rate": 2e-3},
+    "smallcnn 64px 15ep from its own 3-insertion model": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 15, "continue_from_first": 3},
+    "smallcnn 48px 15ep from its own 3-insertion model": {"architecture": "smallcnn", "input_px": 48, "max_epochs": 15, "continue_from_first": 3},
     "smallcnn 64px 60ep, 50 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 60, "samples": 50},
     "smallcnn 64px 30ep bs16, 50 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "batch_size": 16, "samples": 50},
     "smallcnn 64px 60ep, 8 insertions, 50 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 60, "insertions": 8, "samples": 50},
@@ -70,9 +74,15 @@ def benchmark_training(
         changes = dict(OPTIONS[name])
         threads = int(changes.pop("threads", 2))
         insertions, samples = changes.pop("insertions", None), changes.pop("samples", None)
+        first = changes.pop("continue_from_first", None)
         dataset_dir = _subset(component_dir, insertions, samples) if insertions or samples else component_dir / "dataset"
         config = train_config_for(recipe).model_copy(update={**changes, "threads": threads, "max_minutes": 30.0, "patience": 100})
         out_dir = component_dir / "benchmarks" / "training" / name.replace(" ", "-")
+        if first is not None:  # as the gate does: a first model on the first insertions, one held out; then continue from it
+            early_dir = out_dir.with_name(out_dir.name + "-first")
+            train(_subset(component_dir, first, None), early_dir, train_config_for(recipe).model_copy(
+                update={"architecture": config.architecture, "input_px": config.input_px, "threads": threads, "validation_insertions": 1}))
+            config = config.model_copy(update={"init_from": str(early_dir / CHECKPOINT)})
         started = time.monotonic()
         metadata = train(dataset_dir, out_dir, config)
         wall_s = time.monotonic() - started

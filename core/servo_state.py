@@ -11,7 +11,7 @@ from typing import Any, Literal
 from core.errors import ModelError
 from core.predictor import ModelLoader, Predictor
 from core.recipe import Recipe
-from core.training import CHECKPOINT, TrainingOutcome
+from core.training import CHECKPOINT, TrainConfig, TrainingOutcome, train_config_for
 from core.workspace import write_json_atomic
 
 logger = logging.getLogger(__name__)
@@ -29,6 +29,7 @@ class ServoState:
     stage: str | None = None  # PROVISIONAL or FINAL while enabled
     model: str | None = None  # path relative to the component directory
     val_rmse_mm: float | None = None
+    model_insertions: int | None = None  # what the model in use trained on (None: written before this was kept)
     required_insertions: int = 0
     trained_on_insertions: int = 0
     last_training_failed_at: int | None = None  # dataset size when training last crashed
@@ -82,9 +83,20 @@ def next_training_at(state: ServoState, recipe: Recipe) -> int:
     return early if early is not None and untrained and early < state.required_insertions else state.required_insertions
 
 
-def validation_insertions_for(recipe: Recipe, insertions: int) -> int:
-    """Held-out insertions of a training on `insertions`: one for an early training, else the recipe's."""
-    return 1 if insertions < recipe.collection.insertions else recipe.training.validation_insertions
+def training_config(state: ServoState, recipe: Recipe, component_dir: Path, insertions: int) -> TrainConfig:
+    """The gate's next training on `insertions`: one held out for an early training, else the
+    recipe's; a training on the full collection continues the early model in use (it learnt the
+    component already) for `training.continue_epochs`, else starts from scratch."""
+    early = insertions < recipe.collection.insertions
+    config = train_config_for(recipe, state.validation_from, 1 if early else recipe.training.validation_insertions)
+    continuing = (
+        not early and recipe.training.continue_epochs is not None and state.enabled and state.model is not None
+        and state.model_insertions is not None and state.model_insertions < recipe.collection.insertions
+    )
+    if continuing:
+        assert state.model is not None
+        config = config.model_copy(update={"init_from": str(component_dir / state.model), "max_epochs": recipe.training.continue_epochs})
+    return config
 
 
 def _apply_training_result(
@@ -97,15 +109,15 @@ def _apply_training_result(
     state.trained_on_insertions = insertions
     entry = {"insertions": insertions, "val_rmse_mm": val_rmse_mm, "threshold_mm": threshold,
              "provisional_limit_mm": limit, "model": str(checkpoint)}
-    in_use = state.val_rmse_mm if state.enabled else None
+    in_use = comparable_in_use_rmse(state, recipe)
     final_allowed = insertions >= recipe.collection.insertions  # an early model is validated on one insertion only
     if final_allowed and val_rmse_mm <= threshold and (in_use is None or state.stage != FINAL or val_rmse_mm <= in_use):
-        _use(state, component_dir, checkpoint, val_rmse_mm, FINAL)
+        _use(state, component_dir, checkpoint, val_rmse_mm, FINAL, insertions)
         state.history.append({"event": "servo_enabled", **entry})
         return "enabled"
     state.required_insertions = max(insertions + more_insertions, recipe.collection.insertions)
     if val_rmse_mm <= limit and (in_use is None or val_rmse_mm < in_use):
-        _use(state, component_dir, checkpoint, val_rmse_mm, PROVISIONAL)
+        _use(state, component_dir, checkpoint, val_rmse_mm, PROVISIONAL, insertions)
         state.history.append({"event": "servo_provisional", "required": state.required_insertions, **entry})
         return "provisional"
     if in_use is not None:
@@ -115,9 +127,19 @@ def _apply_training_result(
     return "more_data"
 
 
-def _use(state: ServoState, component_dir: Path, checkpoint: Path, val_rmse_mm: float, stage: str) -> None:
+def comparable_in_use_rmse(state: ServoState, recipe: Recipe) -> float | None:
+    """The held-out error of the model in use, where a new model's can be held against it: not for
+    an early model, whose figure comes from a single held-out insertion (a model on the full
+    collection replaces it whenever it is inside the limit)."""
+    if not state.enabled:
+        return None
+    early = state.model_insertions is not None and state.model_insertions < recipe.collection.insertions
+    return None if early else state.val_rmse_mm
+
+
+def _use(state: ServoState, component_dir: Path, checkpoint: Path, val_rmse_mm: float, stage: str, insertions: int) -> None:
     state.enabled, state.stage = True, stage
-    state.val_rmse_mm = val_rmse_mm
+    state.val_rmse_mm, state.model_insertions = val_rmse_mm, insertions
     state.model = str(checkpoint.relative_to(component_dir))
     state.validation_from = None
     state.monitor, state.monitor_verdict = [], None
@@ -162,7 +184,7 @@ def judge_training(
     figures = {"insertions": insertions, "val_rmse_mm": rmse, "threshold_mm": threshold, "provisional_limit_mm": limit,
                "model_dir": str(outcome.model_dir)}
     predictor = None
-    in_use = state.val_rmse_mm if state.enabled else None
+    in_use = comparable_in_use_rmse(state, recipe)
     if rmse <= max(threshold, limit) and (in_use is None or rmse <= in_use):
         try:
             predictor = load_model(checkpoint, recipe)

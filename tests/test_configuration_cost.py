@@ -46,4 +46,5 @@ def test_a_training_still_running_at_the_end_is_not_counted_and_its_component_no
 def test_without_a_final_model_every_cycle_counts() -> None:
     cost = configuration_costs(events()[:7])["led"]
     assert not cost["final"] and cost["cycles"] == 5 and cost["trainings"] == 1
-    assert "provisional" in cost_lines({"led": cost})[1]
+    line = cost_lines({"led": cost})[1]
+    assert line.split()[-3:] == ["cycle", "5", "-"], "provisional from its fifth cycle, no final"

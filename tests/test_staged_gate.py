@@ -114,8 +114,13 @@ def test_a_first_model_after_the_early_insertions_servos_provisionally_only(tmp_
     assert supervisor.configs[-1].validation_insertions == 1, "one of the early insertions is held out"
     assert context.servoing and context.state.stage == PROVISIONAL and not context.final, "early: never final, however good"
     assert context.needs_data and context.required == full
+    assert supervisor.configs[-1].init_from is None and supervisor.configs[-1].max_epochs == context.recipe.training.max_epochs
+    early_model = tmp_path / context.state.model
     train_to(gate, context, supervisor, full, threshold / 2, tmp_path)
-    assert supervisor.configs[-1].validation_insertions == context.recipe.training.validation_insertions
+    final_config = supervisor.configs[-1]
+    assert final_config.validation_insertions == context.recipe.training.validation_insertions
+    assert final_config.init_from == str(early_model), "the full training continues the early model in use"
+    assert final_config.max_epochs == context.recipe.training.continue_epochs
     assert context.final and supervisor.started == [early, full]
 
 
@@ -133,6 +138,7 @@ def test_an_early_model_outside_the_limit_waits_for_the_full_collection(tmp_path
     gate.tick_once()
     gate.tick_once()
     assert supervisor.started == [early, full]
+    assert supervisor.configs[-1].init_from is None, "an early model that was never used is not continued"
 
 
 def test_no_early_training_when_switched_off(tmp_path: Path) -> None:
@@ -142,3 +148,16 @@ def test_no_early_training_when_switched_off(tmp_path: Path) -> None:
     gate.tick_once()
     gate.tick_once()
     assert supervisor.started == []
+
+
+def test_a_model_on_the_full_collection_replaces_an_early_one_whatever_its_single_insertion_said(tmp_path: Path) -> None:
+    gate, context, supervisor, _ = gate_for(tmp_path)
+    early, full = context.recipe.training.provisional_insertions, context.recipe.collection.insertions
+    limit, threshold = provisional_limit_mm(context.recipe), context.recipe.training.rmse_threshold_mm
+    assert early is not None
+    train_to(gate, context, supervisor, early, threshold / 4, tmp_path)
+    assert context.state.model_insertions == early
+    train_to(gate, context, supervisor, full, (limit + threshold) / 2, tmp_path)
+    assert context.servoing and context.state.stage == PROVISIONAL
+    assert context.predictor.path == tmp_path / f"models/n{full}/model.pt" and context.state.model_insertions == full
+    assert context.state.history[-1]["event"] == "servo_provisional"

@@ -10,4 +10,4 @@ spiral: {tolerance_mm: 0.1, search_radius_mm: 1.5, probe_depth_mm: 1.0, force_th
 grasp: {max_retries: 2}
 servo: {n_iters: 3, crop_size_px: 128, crop_span_mm: 5.0, max_correction_mm: 2.0}
 collection: {insertions: 10, samples_per_insertion: 100, max_inplane_offset_mm: 1.0, max_axial_offset_mm: 1.0}
-training: {architecture: smallcnn, input_px: 64, weights: none, rmse_threshold_mm: 0.05}
+training: {architecture: smallcnn, input_px: 48, weights: none, rmse_threshold_mm: 0.05}
