@@ -20,7 +20,7 @@ from core.crops import CropGeometry, cut_crop
 from core.dataset import CropParameters, Dataset
 from core.predictor import ModelLoader, Predictor
 from core.recipe import Recipe
-from core.servo_state import FINAL, GateDecision, ServoState, disable_for_drift
+from core.servo_state import FINAL, GateDecision, ServoState, disable_for_drift, withdraw_provisional
 from core.training import Trainer
 from core.training_queue import TrainingQueue
 from core.workspace import EventLog
@@ -93,6 +93,12 @@ class ServoContext:
     def disable_for_drift(self, verdict: dict[str, Any]) -> None:
         """Servoing off, more data and a model validated on it (the state is saved)."""
         disable_for_drift(self.state, len(self.dataset.insertion_ids()), self.recipe.monitor.recollect_insertions, verdict)
+        self.predictor = None
+        self.state.save(self.component_dir)
+
+    def withdraw_provisional(self, verdict: dict[str, Any]) -> None:
+        """Servoing off until the next training (the state is saved)."""
+        withdraw_provisional(self.state, verdict)
         self.predictor = None
         self.state.save(self.component_dir)
 

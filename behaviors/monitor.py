@@ -10,6 +10,7 @@ from behaviors.context import LearningLeaf
 from core.drift import Observation, judge
 from core.geometry import MM, inplane_distance
 from core.plan import CyclePlan
+from core.servo_state import provisional_limit_mm
 
 
 class MonitorServo(LearningLeaf):
@@ -38,14 +39,22 @@ class MonitorServo(LearningLeaf):
         number = state.monitor[-1]["cycle"] + 1 if state.monitor else 0
         observation = Observation(number, round(offset, 5), int(self.blackboard.get(keys.ATTEMPTS)) == 1)
         state.monitor = [*state.monitor, observation.__dict__][-recipe.monitor.window :]
-        verdict = judge([Observation(**o) for o in state.monitor], recipe.monitor, state.val_rmse_mm or 0.0,
-                        recipe.insertion_tolerance_mm)
+        provisional = not context.final
+        # A provisional model is not expected to hit the first point, only to start the spiral
+        # within the provisional limit of the hole.
+        settings = recipe.monitor.model_copy(update={"min_first_point_ratio": 0.0, "max_mean_offset_mm": provisional_limit_mm(recipe)}) \
+            if provisional else recipe.monitor
+        verdict = judge([Observation(**o) for o in state.monitor], settings, state.val_rmse_mm or 0.0, recipe.insertion_tolerance_mm)
         figures = verdict.as_dict()
         state.monitor_verdict = figures
         self.blackboard.set(keys.MONITOR_VERDICT, figures)
         self.feedback_message = verdict.reason
         try:
-            if verdict.drift:
+            if verdict.drift and provisional:
+                context.withdraw_provisional(figures)
+                context.event("provisional_withdrawn", insertions=context.collected, **figures)
+                self.feedback_message = f"provisional model does not pay ({verdict.reason}): servoing off until the next training"
+            elif verdict.drift:
                 context.disable_for_drift(figures)
                 context.event("drift_detected", insertions=context.collected, required=state.required_insertions, **figures)
                 self.feedback_message = f"{verdict.reason}: servoing off, collecting {recipe.monitor.recollect_insertions} more"

@@ -8,17 +8,18 @@ from typing import Any
 JUDGED = ("servo_enabled", "servo_provisional", "model_kept", "more_data_requested", "training_failed", "model_rejected")
 
 
-def configuration_costs(events: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+def configuration_costs(events: list[dict[str, Any]], component: str | None = None) -> dict[str, dict[str, Any]]:
     """Per component that trained in this run. `cycles_cell_s`: every cycle's cell-clock time from
     the first until the cycle that collected the last insertion the final model trained on (the
     whole run's cycles if it never went final); `collection_cell_s`: the part of those spent
     collecting (refining the label centre, sampling, re-inserting); `training_wall_s`: each
     training from its start to the gate's verdict; `total_s` = cycles + training, the figure the
-    README compares (an upper bound: the cell inserts while it trains)."""
+    README compares (an upper bound: the cell inserts while it trains). A one-component run's cycle
+    events name no component: they are `component`'s."""
     costs: dict[str, dict[str, Any]] = {}
     started: dict[str, float] = {}
     for event in events:
-        name, kind = event.get("component"), event.get("event")
+        name, kind = event.get("component", component), event.get("event")
         if name is None:
             continue
         entry = costs.setdefault(name, {"cycles": [], "trainings": [], "provisional_at": None, "final_at": None})

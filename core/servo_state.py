@@ -156,6 +156,14 @@ def disable_for_drift(state: ServoState, insertions: int, recollect: int, verdic
                           "model": state.model, **verdict})
 
 
+def withdraw_provisional(state: ServoState, verdict: dict[str, Any]) -> None:
+    """A provisional model whose servoed starts miss by more than the provisional limit does not pay:
+    servoing off until the next training (not drift: no relearning, the collection goes on)."""
+    state.history.append({"event": "provisional_withdrawn", "model": state.model, **verdict})
+    state.enabled, state.stage = False, None
+    state.monitor, state.monitor_verdict = [], verdict
+
+
 @dataclass(frozen=True)
 class GateDecision:
     """What became of a finished training: servoing on (with the loaded model), more data needed,

@@ -21,6 +21,7 @@ from behaviors.spiral_search import SpiralSearch
 from cell.cli import app
 from core.backend_worker import BackendWorker
 from core.geometry import MM, Pose
+from core.servo_state import FINAL, PROVISIONAL, provisional_limit_mm
 from sim.backend import SimBackend
 from tests.conftest import SIM_CELL
 from tests.learning_helpers import FixedModel, make_context
@@ -138,10 +139,10 @@ def test_a_preempted_collection_leaves_nothing_in_the_dataset(
     assert context.dataset.insertion_ids() == [] and cycle.get(keys.COLLECTED) is None
 
 
-def monitored(tmp_path: Path, cycle: py_trees.blackboard.Client) -> tuple[MonitorServo, Any, Any]:
+def monitored(tmp_path: Path, cycle: py_trees.blackboard.Client, stage: str = FINAL) -> tuple[MonitorServo, Any, Any]:
     _, recipe, plan = sim_backend("led")
     context = make_context(tmp_path, recipe, plan, model=FixedModel(0.0))
-    context.state.val_rmse_mm = 0.01
+    context.state.val_rmse_mm, context.state.stage = 0.01, stage
     leaf = MonitorServo("MonitorServo", plan)
     leaf.setup(servo=context)
     return leaf, context, plan
@@ -178,6 +179,27 @@ def test_monitor_watches_servoed_insertions_and_switches_servoing_off_on_drift(
     saved = json.loads((tmp_path / "servo.json").read_text())
     assert saved["enabled"] is False and saved["history"][-1]["event"] == "drift_detected"
     assert cycle.get(keys.MONITOR_VERDICT)["drift"] is True
+
+
+def test_a_provisional_model_is_judged_by_where_it_starts_the_spiral_and_withdrawn_when_it_does_not_pay(
+    tmp_path: Path, cycle: py_trees.blackboard.Client
+) -> None:
+    leaf, context, plan = monitored(tmp_path, cycle, stage=PROVISIONAL)
+    limit = provisional_limit_mm(context.recipe)
+    required = context.state.required_insertions
+    for _ in range(8):
+        servoed_insertion(cycle, plan, limit / 2, attempts=12)  # never the first point, but well inside the limit
+        leaf.tick_once()
+        assert leaf.status == Status.SUCCESS and context.servoing, leaf.feedback_message
+    for _ in range(context.recipe.monitor.window):
+        servoed_insertion(cycle, plan, limit * 2, attempts=200)
+        leaf.tick_once()
+        if not context.servoing:
+            break
+    assert not context.servoing and context.predictor is None and "until the next training" in leaf.feedback_message
+    assert context.state.validation_from is None and context.state.required_insertions == required, "not drift: no relearning"
+    saved = json.loads((tmp_path / "servo.json").read_text())
+    assert saved["enabled"] is False and saved["history"][-1]["event"] == "provisional_withdrawn"
 
 
 def test_monitor_that_cannot_save_fails_with_the_reason(tmp_path: Path, cycle: py_trees.blackboard.Client) -> None:
