@@ -244,7 +244,7 @@ class _Run:
         summary["complete"] = True
         summary["aggregate"] = aggregate(self.result.records)
         summary["wall_time_s"] = round(time.monotonic() - self.wall_start, 3)
-        summary["configuration"] = configuration_costs(read_event_log(self.result.run_dir / "events.jsonl"), self.recipe.name)
+        summary["configuration"] = configuration_costs(read_event_log(self.result.run_dir / "events.jsonl"), self.slot.recipe.name)
         if context is not None:
             summary["servo"] = {"enabled": context.servoing, "model": context.state.model,
                                 "val_rmse_mm": context.state.val_rmse_mm, "dataset_insertions": len(context.dataset.insertion_ids())}
