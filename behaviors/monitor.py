@@ -33,6 +33,10 @@ class MonitorServo(LearningLeaf):
         if not iterations or not context.servoing:
             self.feedback_message = "no servoing this cycle"
             return Status.SUCCESS
+        servoed_by = iterations[-1].get("model")
+        if servoed_by != context.state.model:  # the gate switched models during this cycle
+            self.feedback_message = f"servoed by {servoed_by}, no longer in use: not judged"
+            return Status.SUCCESS
         start, inserted = self.blackboard.get(keys.SEARCH_START), self.blackboard.get(keys.INSERTED_AT)
         offset = inplane_distance(np.asarray(inserted) - start.position, self._plan.direction) / MM
         state, recipe = context.state, context.recipe

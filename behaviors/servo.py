@@ -41,7 +41,7 @@ class VisualServo(BackendAction):
     def _predict_job(self) -> Job:
         context = self._context
         assert context is not None
-        predictor = context.predictor
+        predictor, model = context.predictor, context.state.model
 
         def predict(backend: CellBackend) -> _Prediction:
             if predictor is None:
@@ -68,7 +68,7 @@ class VisualServo(BackendAction):
                 for name, frame in frames.items()
             }
             return _Prediction(tcp, correction, {name: q_j / MM for name, q_j in zip(names, q, strict=True)},
-                               settle_s, capture_s, cut_s + inference_s, cameras)
+                               settle_s, capture_s, cut_s + inference_s, cameras, model)
 
         return predict
 
@@ -91,6 +91,7 @@ class VisualServo(BackendAction):
                 "capture_s": round(prediction.capture_s, 5),
                 "cameras": prediction.cameras,  # each camera's exposure start and frame in memory, from the capture's start
                 "inference_s": round(prediction.compute_s, 5),  # crops, forward pass and least squares
+                "model": prediction.model,
             }
             start = tcp if start is None else start
             total = float(np.linalg.norm(tcp.position + correction - start.position))
@@ -128,6 +129,7 @@ class _Prediction:
     capture_s: float
     compute_s: float
     cameras: dict[str, dict[str, float | None]]
+    model: str | None  # the model in use when this prediction was made (relative to the component)
 
 
 def _timed_move(target: Pose) -> Callable[[CellBackend], float]:

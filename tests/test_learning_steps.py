@@ -202,6 +202,21 @@ def test_a_provisional_model_is_judged_by_where_it_starts_the_spiral_and_withdra
     assert saved["enabled"] is False and saved["history"][-1]["event"] == "provisional_withdrawn"
 
 
+def test_an_insertion_servoed_by_the_model_before_a_switch_is_not_held_against_the_new_one(
+    tmp_path: Path, cycle: py_trees.blackboard.Client
+) -> None:
+    leaf, context, plan = monitored(tmp_path, cycle)
+    context.state.model = "models/new/model.pt"
+    servoed_insertion(cycle, plan, 1.0, attempts=300)
+    cycle.set(keys.SERVO_ITERATIONS, [{"iteration": 1, "model": "models/old/model.pt"}])
+    leaf.tick_once()
+    assert leaf.status == Status.SUCCESS and context.servoing and context.state.monitor == []
+    assert "no longer in use" in leaf.feedback_message
+    cycle.set(keys.SERVO_ITERATIONS, [{"iteration": 1, "model": "models/new/model.pt"}])
+    leaf.tick_once()
+    assert len(context.state.monitor) == 1
+
+
 def test_monitor_that_cannot_save_fails_with_the_reason(tmp_path: Path, cycle: py_trees.blackboard.Client) -> None:
     leaf, context, plan = monitored(tmp_path, cycle)
     (tmp_path / "blocked").write_text("a file where the component's directory should be")
