@@ -55,6 +55,8 @@ def component_status(component_dir: Path) -> ComponentStatus:
         servoing = "on (provisional: collecting, retraining)" if state.get("stage") == "provisional" else "on"
     elif state.get("validation_from") is not None:
         servoing = "off: re-learning after drift"
+    elif (state.get("history") or [{}])[-1].get("event") == "provisional_withdrawn":
+        servoing = "off: provisional model withdrawn, until the next training"
     elif state.get("model"):
         servoing = "off"
     else:

@@ -161,3 +161,15 @@ def test_a_model_on_the_full_collection_replaces_an_early_one_whatever_its_singl
     assert context.servoing and context.state.stage == PROVISIONAL
     assert context.predictor.path == tmp_path / f"models/n{full}/model.pt" and context.state.model_insertions == full
     assert context.state.history[-1]["event"] == "servo_provisional"
+
+
+def test_cell_status_names_the_stage_and_a_withdrawn_provisional_model(tmp_path: Path) -> None:
+    from cell.status import component_status
+
+    gate, context, supervisor, _ = gate_for(tmp_path)
+    limit, threshold = provisional_limit_mm(context.recipe), context.recipe.training.rmse_threshold_mm
+    train_to(gate, context, supervisor, context.recipe.collection.insertions, (limit + threshold) / 2, tmp_path)
+    assert component_status(tmp_path).servoing == "on (provisional: collecting, retraining)"
+    context.withdraw_provisional({"drift": True, "reason": "mean offset above the provisional limit"})
+    assert not context.servoing
+    assert component_status(tmp_path).servoing == "off: provisional model withdrawn, until the next training"
