@@ -11,8 +11,8 @@ JUDGED = ("servo_enabled", "servo_provisional", "model_kept", "more_data_request
 def configuration_costs(events: list[dict[str, Any]], component: str | None = None) -> dict[str, dict[str, Any]]:
     """Per component that trained in this run. `cycles_cell_s`: every cycle's cell-clock time from
     the first until the cycle that collected the last insertion the final model trained on (the
-    whole run's cycles if it never went final); `collection_cell_s`: the part of those spent
-    collecting (refining the label centre, sampling, re-inserting); `training_wall_s`: each
+    whole run's cycles if it never went final); `collection_cell_s`: what the collecting ones spent
+    besides the insertion itself (grasp and transport, centre refinement, sampling, re-insertion); `training_wall_s`: each
     training from its start to the gate's verdict; `total_s` = cycles + training, the figure the
     README compares (an upper bound: the cell inserts while it trains). A one-component run's cycle
     events name no component: they are `component`'s."""
@@ -68,16 +68,17 @@ def _summarise(entry: dict[str, Any]) -> dict[str, Any]:
 
 
 def cost_lines(costs: dict[str, dict[str, Any]]) -> list[str]:
-    """The configuration table as a person reads it at the end of a run (cycles counted from 1)."""
+    """The configuration table as a person reads it at the end of a run (cycles counted from 1; a
+    model switched on after cycle N first serves a cycle started after it)."""
     if not costs:
         return []
     lines = [f"{'configuring':<11} {'cycles':>6} {'cell clock':>10} {'collecting':>10} {'training':>9} {'total':>7}  "
-             f"{'provisional from':>16} {'final from':>10}"]
+             f"{'provisional after':>17} {'final after':>11}"]
     for name, cost in costs.items():
         provisional, final = cost["provisional_after_cycles"], cost["final_after_cycles"]
         lines.append(
             f"{name:<11} {cost['cycles']:>6} {cost['cycles_cell_s'] / 60:>8.1f} m {cost['collection_cell_s'] / 60:>8.1f} m "
             f"{cost['training_wall_s'] / 60:>7.1f} m {cost['total_s'] / 60:>5.1f} m  "
-            f"{'-' if provisional is None else f'cycle {provisional + 1}':>16} {'-' if final is None else f'cycle {final + 1}':>10}"
+            f"{'-' if provisional is None else f'cycle {provisional}':>17} {'-' if final is None else f'cycle {final}':>11}"
         )
     return lines

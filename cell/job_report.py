@@ -31,17 +31,22 @@ def job_report(summary: dict[str, Any]) -> str:
         lines.append(f"board cycle time (cell clock): first {boards['compared_boards']} boards {_fmt(boards['first_boards_mean_time_s'])}, "
                      f"last {boards['compared_boards']} boards {_fmt(boards['last_boards_mean_time_s'])}, "
                      f"mean {_fmt(boards['mean_board_time_s'])}")
-    lines.append(f"{'component':<10} {'inserted':>9} {'spiral-only':>12} {'servoed':>9} {'first point':>12} {'servo from board':>17}")
+    lines.append(f"{'component':<10} {'inserted':>9} {'spiral-only':>12} {'servoed':>9} {'first point':>12} {'servo from board':>17} "
+                 f"{'final from board':>17}")
+    costs = summary.get("configuration") or {}
     for name, records in summary.get("records", {}).items():
         inserted = [r for r in records if r["success"]]
         spiral = [r["time_s"] for r in inserted if not r["servo_used"]]
-        servoed = [r["time_s"] for r in inserted if r["servo_used"]]
+        servoed = [r for r in inserted if r["servo_used"]]
         first_servo = next((r["board"] for r in records if r["servo_used"]), None)
-        hits = sum(1 for r in inserted if r["center_hit"])
+        final_after = (costs.get(name) or {}).get("final_after_cycles")
+        final_board = None if final_after is None else next((r["board"] for r in records[final_after:] if r["servo_used"]), None)
+        hits = sum(1 for r in servoed if r["center_hit"])
+        servoed_mean = sum(r["time_s"] for r in servoed) / len(servoed) if servoed else None
         lines.append(
             f"{name:<10} {len(inserted):>4}/{len(records):<4} {_fmt(sum(spiral) / len(spiral) if spiral else None):>12} "
-            f"{_fmt(sum(servoed) / len(servoed) if servoed else None):>9} {hits:>5}/{len(inserted):<6} "
-            f"{'-' if first_servo is None else first_servo:>17}"
+            f"{_fmt(servoed_mean):>9} {hits:>5}/{len(servoed):<6} "
+            f"{'-' if first_servo is None else first_servo:>17} {'-' if final_board is None else final_board:>17}"
         )
     lines.extend(cost_lines(summary.get("configuration") or {}))
     if summary.get("run_dir"):

@@ -47,4 +47,4 @@ def test_without_a_final_model_every_cycle_counts() -> None:
     cost = configuration_costs(events()[:7])["led"]
     assert not cost["final"] and cost["cycles"] == 5 and cost["trainings"] == 1
     line = cost_lines({"led": cost})[1]
-    assert line.split()[-3:] == ["cycle", "5", "-"], "provisional from its fifth cycle, no final"
+    assert line.split()[-3:] == ["cycle", "4", "-"], "provisional after its fourth cycle, no final"
