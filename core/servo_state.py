@@ -95,7 +95,7 @@ def training_config(state: ServoState, recipe: Recipe, component_dir: Path, inse
     )
     if continuing:
         assert state.model is not None
-        config = config.model_copy(update={"init_from": str(component_dir / state.model), "max_epochs": recipe.training.continue_epochs})
+        config = config.model_copy(update={"init_from": str(component_dir / state.model), "max_epochs": min(recipe.training.continue_epochs, recipe.training.max_epochs)})
     return config
 
 
