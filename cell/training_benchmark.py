@@ -34,6 +34,9 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "smallcnn 64px 20ep lr 2e-3": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 20, "learning_rate": 2e-3},
     "smallcnn 64px 15ep from its own 3-insertion model": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 15, "continue_from_first": 3},
     "smallcnn 48px 15ep from its own 3-insertion model": {"architecture": "smallcnn", "input_px": 48, "max_epochs": 15, "continue_from_first": 3},
+    "smallcnn 48px 15ep from its own 3-insertion model, 80 samples/insertion": {"architecture": "smallcnn", "input_px": 48, "max_epochs": 15, "continue_from_first": 3, "samples": 80},
+    "smallcnn 48px 15ep from its own 3-insertion model, 90 samples/insertion": {"architecture": "smallcnn", "input_px": 48, "max_epochs": 15, "continue_from_first": 3, "samples": 90},
+    "smallcnn 48px 30ep from its own 3-insertion model": {"architecture": "smallcnn", "input_px": 48, "max_epochs": 30, "continue_from_first": 3},
     "smallcnn 64px 60ep, 50 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 60, "samples": 50},
     "smallcnn 64px 30ep bs16, 50 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "batch_size": 16, "samples": 50},
     "smallcnn 64px 60ep, 8 insertions, 50 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 60, "insertions": 8, "samples": 50},
@@ -80,7 +83,7 @@ def benchmark_training(
         out_dir = component_dir / "benchmarks" / "training" / name.replace(" ", "-")
         if first is not None:  # as the gate does: a first model on the first insertions, one held out; then continue from it
             early_dir = out_dir.with_name(out_dir.name + "-first")
-            train(_subset(component_dir, first, None), early_dir, train_config_for(recipe).model_copy(
+            train(_subset(component_dir, first, samples), early_dir, train_config_for(recipe).model_copy(
                 update={"architecture": config.architecture, "input_px": config.input_px, "threads": threads, "validation_insertions": 1}))
             config = config.model_copy(update={"init_from": str(early_dir / CHECKPOINT)})
         started = time.monotonic()

@@ -3,6 +3,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
-.venv/bin/cell run configs/boards/five-components.yaml --boards "${BOARDS:-12}" \
+.venv/bin/cell run configs/boards/five-components.yaml --boards "${BOARDS:-7}" \
   --initial-error-mm 1.0 --seed "${SEED:-0}" "$@"
 .venv/bin/cell status
