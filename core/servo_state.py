@@ -89,14 +89,12 @@ def training_config(state: ServoState, recipe: Recipe, component_dir: Path, inse
     component already) for `training.continue_epochs`, else starts from scratch."""
     early = insertions < recipe.collection.insertions
     config = train_config_for(recipe, state.validation_from, 1 if early else recipe.training.validation_insertions)
-    continuing = (
-        not early and recipe.training.continue_epochs is not None and state.enabled and state.model is not None
-        and state.model_insertions is not None and state.model_insertions < recipe.collection.insertions
-    )
-    if continuing:
-        assert state.model is not None
-        config = config.model_copy(update={"init_from": str(component_dir / state.model), "max_epochs": min(recipe.training.continue_epochs, recipe.training.max_epochs)})
-    return config
+    epochs, model, model_insertions = recipe.training.continue_epochs, state.model, state.model_insertions
+    if early or epochs is None or not state.enabled or model is None or model_insertions is None:
+        return config
+    if model_insertions >= recipe.collection.insertions:
+        return config
+    return config.model_copy(update={"init_from": str(component_dir / model), "max_epochs": min(epochs, recipe.training.max_epochs)})
 
 
 def _apply_training_result(
