@@ -83,7 +83,9 @@ def test_a_moved_camera_is_detected_relearnt_on_new_data_and_servoing_comes_back
     )
     history = [h["event"] for h in json.loads((workspace / "led" / "servo.json").read_text())["history"]]
     first_drift = history.index("drift_detected")
-    assert history[0] == "servo_enabled" and "servo_enabled" in history[first_drift:], "on, off on drift, on again"
+    switched_on_events = ("servo_enabled", "servo_provisional")  # the early model first, then the final one
+    assert history[0] in switched_on_events and "servo_enabled" in history[:first_drift], "on (final before the run)"
+    assert any(event in switched_on_events for event in history[first_drift:]), "off on drift, on again"
 
     lines = [json.loads(line) for line in (run_dir / "snapshots.jsonl").read_text().splitlines()]
     assert any("servoing off, collecting 1 more" in text for line in lines for text in line.get("feedback", {}).values())

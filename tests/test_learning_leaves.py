@@ -37,6 +37,7 @@ def writer(*names: str) -> py_trees.blackboard.Client:
 
 def test_gate_trains_when_data_is_in_and_asks_for_more_when_not_good_enough(tmp_path: Path) -> None:
     _, recipe, plan = sim_backend("led")
+    recipe = recipe.model_copy(update={"training": recipe.training.model_copy(update={"provisional_insertions": None})})  # no early model here
     context = make_context(tmp_path, recipe, plan)
     supervisor: ScriptedSupervisor = context.trainer  # type: ignore[assignment]
     gate = TrainingGate("TrainingGate")
