@@ -16,19 +16,26 @@ from behaviors.context import ServoContext, context_from
 from core.backend import CellBackend
 from core.geometry import MM, Pose
 from core.plan import CyclePlan
-from core.servo_geometry import denormalize, solve_inplane_error
+from core.servo_geometry import denormalize, solve_inplane_error, stop_below_mm
 
 
 class VisualServo(BackendAction):
-    """`n_iters` corrections from the current TCP; a correction that is, or would take the TCP,
+    """Up to `n_iters` corrections from the current TCP; a correction that is, or would take the TCP,
     beyond the recipe's bound from where servoing started is refused (FAILURE), which hands over to
-    spiral search from where the TCP is."""
+    spiral search from where the TCP is. With `stop_sigmas`, servoing stops (SUCCESS, no move) at
+    the first prediction small enough that, with `stop_sigmas` of the model's held-out error, the
+    TCP is already inside the clearance radius."""
 
-    def __init__(self, name: str, plan: CyclePlan, n_iters: int, max_correction_mm: float) -> None:
+    def __init__(
+        self, name: str, plan: CyclePlan, n_iters: int, max_correction_mm: float,
+        clearance_radius_mm: float | None = None, stop_sigmas: float | None = None,
+    ) -> None:
         super().__init__(name)
         self._plan = plan
         self._n_iters = n_iters
         self._max_correction_m = max_correction_mm * MM
+        self._clearance_radius_mm = clearance_radius_mm
+        self._stop_sigmas = stop_sigmas
         self._context: ServoContext | None = None
         self.blackboard.register_key(keys.SEARCH_START, access=Access.WRITE)
         self.blackboard.register_key(keys.SERVO_ITERATIONS, access=Access.WRITE)
@@ -72,6 +79,13 @@ class VisualServo(BackendAction):
 
         return predict
 
+    def _stop_below_mm(self) -> float | None:
+        assert self._context is not None
+        val_rmse_mm = self._context.state.val_rmse_mm
+        if self._stop_sigmas is None or self._clearance_radius_mm is None or val_rmse_mm is None:
+            return None
+        return stop_below_mm(self._clearance_radius_mm, val_rmse_mm, self._stop_sigmas)
+
     def steps(self) -> Steps:
         self.blackboard.set(keys.SERVO_REFUSED, False)
         records: list[dict[str, Any]] = []
@@ -94,6 +108,15 @@ class VisualServo(BackendAction):
                 "model": prediction.model,
             }
             start = tcp if start is None else start
+            stop_mm = self._stop_below_mm()
+            if stop_mm is not None and magnitude / MM <= stop_mm:
+                record["stopped_below_mm"] = round(stop_mm, 5)
+                records.append(record)
+                self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
+                self.blackboard.set(keys.SEARCH_START, tcp)
+                self.feedback_message = (f"stopped at iteration {iteration}: correction {magnitude / MM:.4f} mm "
+                                         f"<= {stop_mm:.4f} mm, inside the clearance")
+                return Status.SUCCESS
             total = float(np.linalg.norm(tcp.position + correction - start.position))
             if magnitude > self._max_correction_m or total > self._max_correction_m:
                 record["refused"] = True

@@ -40,7 +40,8 @@ def grasp_from_feeder(recipe: Recipe, plan: CyclePlan) -> Behaviour:
 def servo_branch(recipe: Recipe, plan: CyclePlan, learning: bool) -> Behaviour:
     children: list[Behaviour] = [ServoEnabled("ServoEnabled")]
     if learning:
-        children.append(VisualServo("VisualServo", plan, recipe.servo.n_iters, recipe.servo.max_correction_mm))
+        children.append(VisualServo("VisualServo", plan, recipe.servo.n_iters, recipe.servo.max_correction_mm,
+                                    recipe.insertion_tolerance_mm / 2, recipe.servo.stop_sigmas))
     gated = Sequence("VisualServo?", memory=True, children=children)
     return Selector("Servo", memory=False, children=[gated, py_trees.behaviours.Success("SpiralOnly")])
 

@@ -39,3 +39,9 @@ def solve_inplane_error(directions: Sequence[Vector], scalars: Sequence[float]) 
         raise ValueError("the error directions are parallel: two cameras must view from different sides")
     solution, *_ = np.linalg.lstsq(u, q, rcond=None)
     return solution
+
+
+def stop_below_mm(clearance_radius_mm: float, val_rmse_mm: float, sigmas: float) -> float:
+    """A predicted correction at or below this is not worth a move: with the model's error it still
+    leaves the TCP inside the clearance radius, where the spiral's first attempt inserts."""
+    return max(0.0, clearance_radius_mm - sigmas * val_rmse_mm)

@@ -16,6 +16,7 @@ from behaviors.servo import VisualServo
 from behaviors.training_gate import TrainingGate
 from core.backend_worker import BackendWorker
 from core.geometry import MM
+from core.servo_geometry import stop_below_mm
 from core.training import TrainingOutcome
 from tests.learning_helpers import FixedModel, ScriptedSupervisor, add_insertions, make_context
 from tests.sim_helpers import sim_backend
@@ -84,7 +85,8 @@ def test_gate_keeps_the_cell_on_spiral_search_after_a_training_crash(tmp_path: P
     assert context.state.history[-1]["event"] == "training_failed"
 
 
-def run_servo(tmp_path: Path, y: float) -> tuple[Status, VisualServo, Any, Any]:
+def run_servo(tmp_path: Path, y: float, val_rmse_mm: float | None = None) -> tuple[Status, VisualServo, Any, Any]:
+    """With `val_rmse_mm`, the model's held-out error and the recipe's stop rule; else always n_iters."""
     sim, recipe, plan = sim_backend("led")
     worker = BackendWorker(sim)
     worker.start()
@@ -92,7 +94,9 @@ def run_servo(tmp_path: Path, y: float) -> tuple[Status, VisualServo, Any, Any]:
         worker.call(lambda b: b.connect())
         worker.call(lambda b: (b.move_linear(plan.feeder_pick), b.gripper_close(), b.move_linear(plan.hover)))
         context = make_context(tmp_path, recipe, plan, model=FixedModel(y))
-        leaf = VisualServo("VisualServo", plan, n_iters=3, max_correction_mm=recipe.servo.max_correction_mm)
+        context.state.val_rmse_mm = val_rmse_mm
+        stop = {} if val_rmse_mm is None else {"clearance_radius_mm": recipe.insertion_tolerance_mm / 2, "stop_sigmas": recipe.servo.stop_sigmas}
+        leaf = VisualServo("VisualServo", plan, n_iters=3, max_correction_mm=recipe.servo.max_correction_mm, **stop)
         leaf.setup(worker=worker, servo=context)
         for _ in range(100):
             leaf.tick_once()
@@ -123,3 +127,27 @@ def test_servo_moves_by_the_predicted_correction(tmp_path: Path) -> None:
     scatter = 6 * sim._settings.arm.reached_std_m / MM  # each move ends within the arm's repeatability
     assert np.allclose((sim.true_tcp_pose().position - plan.hover.position) / MM, moved, atol=scatter)
     assert all(abs(q - 0.1) < 1e-6 for i in iterations for q in i["q_mm"].values())
+
+
+def test_servo_stops_without_moving_once_the_correction_is_inside_what_the_first_spiral_point_covers(tmp_path: Path) -> None:
+    _, recipe, _ = sim_backend("led")
+    val_rmse_mm = 0.01
+    stop_mm = stop_below_mm(recipe.insertion_tolerance_mm / 2, val_rmse_mm, recipe.servo.stop_sigmas)
+    assert stop_mm > 0.03
+    status, leaf, plan, sim = run_servo(tmp_path, y=0.003, val_rmse_mm=val_rmse_mm)  # 0.015 mm per camera
+    assert status == Status.SUCCESS and leaf.feedback_message.startswith("stopped at iteration 1")
+    iterations = py_trees.blackboard.Blackboard.get(keys.SERVO_ITERATIONS)
+    assert len(iterations) == 1 and iterations[0]["stopped_below_mm"] == round(stop_mm, 5) and "move_s" not in iterations[0]
+    assert np.allclose(sim.true_tcp_pose().position, plan.hover.position, atol=6 * sim._settings.arm.reached_std_m), "no move"
+    assert py_trees.blackboard.Blackboard.get(keys.SEARCH_START).position == pytest.approx(sim.tcp_pose().position, abs=1e-5)
+
+
+def test_servo_goes_on_while_the_correction_is_larger_than_the_stop(tmp_path: Path) -> None:
+    status, leaf, _, _ = run_servo(tmp_path, y=0.02, val_rmse_mm=0.01)  # 0.1 mm per camera: outside the stop
+    assert status == Status.SUCCESS and len(py_trees.blackboard.Blackboard.get(keys.SERVO_ITERATIONS)) == 3
+
+
+def test_the_stop_shrinks_with_the_models_error_and_vanishes_for_a_poor_model() -> None:
+    assert stop_below_mm(0.1, 0.01, 3.0) == pytest.approx(0.07)
+    assert stop_below_mm(0.1, 0.02, 3.0) < stop_below_mm(0.1, 0.01, 3.0)
+    assert stop_below_mm(0.1, 0.05, 3.0) == 0.0
