@@ -60,6 +60,11 @@ def test_servoing_switches_on_by_itself_and_survives_a_restart(tiny_recipe: Path
     assert state["enabled"] and (workspace / "led" / state["model"]).is_file()
     truth = json.loads((workspace / "led" / "dataset" / "insertions" / "000000" / "truth.json").read_text())
     assert truth["label_origin_error_mm"] < 0.03, "centre refinement puts the labels on the true centre"
+    cost = summary["configuration"]["led"]
+    collecting = [r for r in records if r["collected_insertion"] is not None]
+    assert cost["final"] and cost["cycles"] == len(collecting) == 3 and cost["trainings"] == 1
+    assert cost["cycles_cell_s"] == pytest.approx(sum(r["cycle_time_s"] for r in collecting), abs=0.2)
+    assert 0 < cost["training_wall_s"] < 120
 
     again = run(tiny_recipe, workspace, insertions=2, seed=1)
     assert all(r["servo_used"] for r in again["records"]), "a restart uses the trained model at once"
