@@ -48,7 +48,7 @@ def job_report(summary: dict[str, Any]) -> str:
             f"{_fmt(servoed_mean):>9} {hits:>5}/{len(servoed):<6} "
             f"{'-' if first_servo is None else first_servo:>17} {'-' if final_board is None else final_board:>17}"
         )
-    lines.extend(cost_lines(summary.get("configuration") or {}))
+    lines.extend(cost_lines(costs))
     if summary.get("run_dir"):
         lines.append(f"run directory {summary['run_dir']}")
     return "\n".join(lines)

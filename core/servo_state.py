@@ -69,10 +69,15 @@ def provisional_limit_mm(recipe: Recipe) -> float:
     return max(derived, recipe.training.rmse_threshold_mm)
 
 
+def is_early(recipe: Recipe, insertions: int) -> bool:
+    """A training on fewer insertions than the recipe collects: one held out, provisional at most."""
+    return insertions < recipe.collection.insertions
+
+
 def early_training_insertions(recipe: Recipe) -> int | None:
     """Where a component the cell has not trained yet trains a first, provisional-only model (None: no such point)."""
     early = recipe.training.provisional_insertions
-    return early if early is not None and early < recipe.collection.insertions else None
+    return early if early is not None and is_early(recipe, early) else None
 
 
 def next_training_at(state: ServoState, recipe: Recipe) -> int:
@@ -87,12 +92,10 @@ def training_config(state: ServoState, recipe: Recipe, component_dir: Path, inse
     """The gate's next training on `insertions`: one held out for an early training, else the
     recipe's; a training on the full collection continues the early model in use (it learnt the
     component already) for `training.continue_epochs`, else starts from scratch."""
-    early = insertions < recipe.collection.insertions
+    early = is_early(recipe, insertions)
     config = train_config_for(recipe, state.validation_from, 1 if early else recipe.training.validation_insertions)
     epochs, model, model_insertions = recipe.training.continue_epochs, state.model, state.model_insertions
-    if early or epochs is None or not state.enabled or model is None or model_insertions is None:
-        return config
-    if model_insertions >= recipe.collection.insertions:
+    if early or epochs is None or not state.enabled or model is None or model_insertions is None or not is_early(recipe, model_insertions):
         return config
     return config.model_copy(update={"init_from": str(component_dir / model), "max_epochs": min(epochs, recipe.training.max_epochs)})
 
@@ -108,7 +111,7 @@ def _apply_training_result(
     entry = {"insertions": insertions, "val_rmse_mm": val_rmse_mm, "threshold_mm": threshold,
              "provisional_limit_mm": limit, "model": str(checkpoint)}
     in_use = comparable_in_use_rmse(state, recipe)
-    final_allowed = insertions >= recipe.collection.insertions  # an early model is validated on one insertion only
+    final_allowed = not is_early(recipe, insertions)  # an early model is validated on one insertion only
     if final_allowed and val_rmse_mm <= threshold and (in_use is None or state.stage != FINAL or val_rmse_mm <= in_use):
         _use(state, component_dir, checkpoint, val_rmse_mm, FINAL, insertions)
         state.history.append({"event": "servo_enabled", **entry})
@@ -131,7 +134,7 @@ def comparable_in_use_rmse(state: ServoState, recipe: Recipe) -> float | None:
     collection replaces it whenever it is inside the limit)."""
     if not state.enabled:
         return None
-    early = state.model_insertions is not None and state.model_insertions < recipe.collection.insertions
+    early = state.model_insertions is not None and is_early(recipe, state.model_insertions)
     return None if early else state.val_rmse_mm
 
 
