@@ -80,7 +80,8 @@ class CellBackend(Protocol):
     def gripper_open(self) -> None: ...
 
     def capture(self, windows: dict[str, PixelWindow]) -> dict[str, Frame]:
-        """Expose every named camera at once and read out the given sensor windows."""
+        """Expose every named camera and read out the given sensor windows: all at once, or one after
+        the other where the cell config's `camera_capture` says so."""
         ...
 
     def stop(self) -> None:

@@ -114,6 +114,10 @@ class CellConfig(StrictModel):
     workspace: CellVolume
     safe_height_mm: Positive = Field(30.0, description="transit height of the pin tips above the board")
     reject_position_mm: Vec3
+    camera_capture: Literal["together", "one_after_another"] = Field(
+        default="together", description="together: every camera's capture started at once, as its trigger allows; "
+        "one_after_another: each camera triggered when the last frame is in memory (the paper's Algorithm 1)"
+    )
     training_slots: int | Literal["auto"] = Field(
         "auto", description="trainings at once on the controller: auto is one on a small CPU machine, more with cores or a GPU"
     )

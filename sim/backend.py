@@ -234,17 +234,16 @@ class SimBackend:
         self._scene.set_lighting(ambient, key, tint)
         calibration = {cam.name: cam for cam in self._cell.cameras}
         frames = {}
-        exposure_start = started
-        for name, window in windows.items():
-            timing = tm.camera_timing(name)
-            captured = timing.capture_s(window.width, window.height)
-            exposed = exposure_start + timing.trigger_latency_s
+        sizes = {name: (w.width, w.height) for name, w in windows.items()}
+        together = self._cell.camera_capture == "together"
+        for name, exposed_after in tm.exposure_starts_s(sizes, together).items():
+            window, timing = windows[name], tm.camera_timing(name)
+            exposed = started + exposed_after
             image = self._render_exposure(name, calibration[name].intrinsics, window, exposed, exposed + timing.exposure_s)
             image = add_sensor_noise(image, self._settings.sensor, self._render_rng)
-            frames[name] = Frame(name, image, window, exposure_start + timing.trigger_latency_s, exposure_start + captured)
-            if tm.trigger == "sequential":
-                exposure_start += captured
-        self._time_s = started + tm.capture_s({name: (w.width, w.height) for name, w in windows.items()})
+            received = exposed - timing.trigger_latency_s + timing.capture_s(window.width, window.height)
+            frames[name] = Frame(name, image, window, exposed, received)
+        self._time_s = started + tm.capture_s(sizes, together)
         return frames
 
     def _render_exposure(self, camera: str, intrinsics: Intrinsics, window: PixelWindow, start_s: float, end_s: float) -> NDArray[np.uint8]:

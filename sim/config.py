@@ -45,7 +45,10 @@ class TimeModel(StrictModel):
     probe_acceleration_mm_s2: Positive = 1500.0
     contact_detect_s: NonNegative = 0.02  # the e-series force/torque sensor at 500 Hz, a few filtered samples
     gripper_s: NonNegative = 0.3  # Robotiq 2F-85 at 150 mm/s over about 40 mm of stroke, plus its object detection
-    trigger: Literal["sequential", "parallel"] = "sequential"  # parallel: hardware-triggered together
+    trigger: Literal["software", "hardware"] = Field(
+        default="software", description="software: one trigger command per camera, sent one after another (each camera then exposes "
+        "and reads out on its own link); hardware: one trigger line, every exposure starts at once"
+    )
     camera: CameraTiming = CameraTiming()
     cameras: dict[str, CameraTiming] = Field(default_factory=dict, description="per camera, instead of `camera`")
     charge_compute_time: bool = True  # the controller's own work (ticks, crops, inference) at its measured wall time
@@ -53,12 +56,28 @@ class TimeModel(StrictModel):
     def camera_timing(self, name: str) -> CameraTiming:
         return self.cameras.get(name, self.camera)
 
-    def capture_s(self, windows: dict[str, tuple[int, int]]) -> float:
-        """One capture of every named camera's window (width, height): one after the other, or together."""
-        times = [self.camera_timing(name).capture_s(width, height) for name, (width, height) in windows.items()]
-        if not times:
-            return 0.0
-        return sum(times) if self.trigger == "sequential" else max(times)
+    def exposure_starts_s(self, windows: dict[str, tuple[int, int]], together: bool) -> dict[str, float]:
+        """When each named camera's exposure starts, from the capture's start: one after the other (each
+        triggered when the last frame is in memory), or together as the trigger allows."""
+        starts: dict[str, float] = {}
+        issued = 0.0
+        for name, (width, height) in windows.items():
+            timing = self.camera_timing(name)
+            starts[name] = issued + timing.trigger_latency_s
+            if not together:
+                issued += timing.capture_s(width, height)
+            elif self.trigger == "software":
+                issued += timing.trigger_latency_s
+        return starts
+
+    def capture_s(self, windows: dict[str, tuple[int, int]], together: bool = True) -> float:
+        """One capture of every named camera's window (width, height), until the last frame is in memory."""
+        starts = self.exposure_starts_s(windows, together)
+        return max(
+            (starts[name] - self.camera_timing(name).trigger_latency_s + self.camera_timing(name).capture_s(width, height)
+             for name, (width, height) in windows.items()),
+            default=0.0,
+        )
 
 
 class ArmNoise(StrictModel):

@@ -8,7 +8,8 @@ was in memory. From those, with the motion limits and the cameras' windows of th
 - rest before an exposure: the wait before the first exposure, less the trigger latency, over the
   iterations that follow a servo move (the first follows the approach, whose end the records do not
   time: the force sensor's zeroing after it already counts towards the rest);
-- trigger: `parallel` when the exposures start together, `sequential` when each waits for the last;
+- capture: `one_after_another` when each exposure waits for the last frame, else together; then the
+  trigger: `hardware` when the exposures start at once, `software` when a trigger latency apart;
 - exposure per camera: exposure start to frame in memory, less the window's readout and transfer.
 """
 
@@ -30,6 +31,7 @@ from sim.motion import trapezoid_time
 @dataclass
 class TimeFit:
     iterations: int
+    camera_capture: str
     trigger: str
     command_latency_s: float
     capture_settle_s: float
@@ -43,6 +45,7 @@ class TimeFit:
         }
         return {
             "profile": f"fitted to {source}",
+            "camera_capture": self.camera_capture,
             "backend": {"time_model": {
                 "trigger": self.trigger,
                 "command_latency_s": round(self.command_latency_s, 6),
@@ -85,9 +88,12 @@ def fit_time_model(records: Sequence[dict[str, Any]], cell: CellConfig, base: Ti
         starts = sorted(float(s["exposed_s"]) for s in cameras.values())
         starts_apart.append(starts[-1] - starts[0])
     shortest = min(float(np.mean(v)) for v in exposures.values())
-    trigger = "parallel" if float(np.median(starts_apart)) < 0.25 * shortest else "sequential"
+    apart = float(np.median(starts_apart))
+    together = apart < 0.25 * shortest
+    # a recording taken one camera after the other cannot tell what the trigger allows: keep the base's
+    trigger = base.trigger if not together else ("hardware" if apart <= max(0.5 * min(first_trigger), 1e-5) else "software")
     return TimeFit(
-        iterations=len(iterations), trigger=trigger,
+        iterations=len(iterations), camera_capture="together" if together else "one_after_another", trigger=trigger,
         command_latency_s=max(0.0, float(overheads.mean())), capture_settle_s=max(0.0, float(rests.mean())),
         exposure_s={name: max(0.0, float(np.mean(values))) for name, values in exposures.items()},
         residuals={"move_s": float(overheads.std()), "rest_s": float(rests.std()),

@@ -45,38 +45,52 @@ def test_readout_scales_with_the_window_and_transfer_with_its_bytes() -> None:
     assert full == pytest.approx(0.001 + 0.01 + 320 * 14e-6 + 320 * 320 / 100e6)
 
 
-def test_sequential_capture_adds_the_cameras_and_parallel_capture_waits_for_the_slowest() -> None:
-    fast, slow = CameraTiming(exposure_s=0.002), CameraTiming(exposure_s=0.05)
+def test_one_after_another_adds_the_cameras_and_together_waits_for_the_slowest_trigger() -> None:
+    fast, slow = CameraTiming(exposure_s=0.002, trigger_latency_s=0.001), CameraTiming(exposure_s=0.05, trigger_latency_s=0.001)
     windows = {"left": (320, 320), "right": (256, 256)}
-    sequential = TimeModel(trigger="sequential", camera=fast, cameras={"right": slow})
-    parallel = TimeModel(trigger="parallel", camera=fast, cameras={"right": slow})
-    assert sequential.capture_s(windows) == pytest.approx(fast.capture_s(320, 320) + slow.capture_s(256, 256))
-    assert parallel.capture_s(windows) == pytest.approx(max(fast.capture_s(320, 320), slow.capture_s(256, 256)))
+    left, right = fast.capture_s(320, 320), slow.capture_s(256, 256)
+    software = TimeModel(trigger="software", camera=fast, cameras={"right": slow})
+    hardware = TimeModel(trigger="hardware", camera=fast, cameras={"right": slow})
+    for model in (software, hardware):
+        assert model.capture_s(windows, together=False) == pytest.approx(left + right)
+        assert model.exposure_starts_s(windows, together=False) == pytest.approx({"left": 0.001, "right": left + 0.001})
+    assert hardware.exposure_starts_s(windows, together=True) == pytest.approx({"left": 0.001, "right": 0.001})
+    assert hardware.capture_s(windows) == pytest.approx(right)
+    # one command per camera: the right camera's trigger goes out one latency after the left one's
+    assert software.exposure_starts_s(windows, together=True) == pytest.approx({"left": 0.001, "right": 0.002})
+    assert software.capture_s(windows) == pytest.approx(0.001 + right)
 
 
-@pytest.mark.parametrize("trigger", ["sequential", "parallel"])
-def test_a_capture_waits_for_the_arm_to_rest_then_charges_its_trigger_mode(
-    write_cell: Callable[..., Path], trigger: str
+@pytest.mark.parametrize(("trigger", "capture"), [("software", "together"), ("hardware", "together"), ("software", "one_after_another")])
+def test_a_capture_waits_for_the_arm_to_rest_then_charges_its_trigger_and_capture_order(
+    write_cell: Callable[..., Path], trigger: str, capture: str
 ) -> None:
-    changes = {"backend": {"time_model": {"trigger": trigger, "capture_settle_s": 0.05, "charge_compute_time": False}}}
+    changes = {"camera_capture": capture,
+               "backend": {"time_model": {"trigger": trigger, "capture_settle_s": 0.05, "charge_compute_time": False}}}
     sim, _, plan = sim_backend("led", write_cell(changes))
     sim.connect()
     windows = {"cam_left": PixelWindow(0, 0, 320, 320), "cam_right": PixelWindow(100, 50, 320, 200)}
     tm = sim._settings.time_model
+    latency = tm.camera.trigger_latency_s
     sim.move_linear(plan.hover)
     moved_at = sim.now()
     frames = sim.capture(windows)
     left, right = (tm.camera_timing(name).capture_s(w.width, w.height) for name, w in windows.items())
-    assert frames["cam_left"].timestamp_s == pytest.approx(moved_at + 0.05 + tm.camera.trigger_latency_s)
-    if trigger == "sequential":
+    assert frames["cam_left"].timestamp_s == pytest.approx(moved_at + 0.05 + latency)
+    assert frames["cam_left"].received_s == pytest.approx(moved_at + 0.05 + left)
+    if capture == "one_after_another":
         assert frames["cam_right"].timestamp_s == pytest.approx(frames["cam_left"].timestamp_s + left)
         assert sim.now() == pytest.approx(moved_at + 0.05 + left + right)
-    else:
+    elif trigger == "hardware":
         assert frames["cam_right"].timestamp_s == pytest.approx(frames["cam_left"].timestamp_s)
         assert sim.now() == pytest.approx(moved_at + 0.05 + max(left, right))
+    else:
+        assert frames["cam_right"].timestamp_s == pytest.approx(frames["cam_left"].timestamp_s + latency)
+        assert sim.now() == pytest.approx(moved_at + 0.05 + max(left, latency + right))
+    assert sim.now() == pytest.approx(max(f.received_s for f in frames.values() if f.received_s is not None))
     at_rest = sim.now()
     sim.capture(windows)
-    assert sim.now() - at_rest == pytest.approx(tm.capture_s({n: (w.width, w.height) for n, w in windows.items()})), (
+    assert sim.now() - at_rest == pytest.approx(tm.capture_s({n: (w.width, w.height) for n, w in windows.items()}, capture == "together")), (
         "no second wait: the arm has not moved since"
     )
 
@@ -180,9 +194,9 @@ def test_a_bent_lead_changes_which_offsets_insert_and_shows_in_the_crops(write_c
     assert float(np.percentile(difference, 99.5)) > 40.0
 
 
-@pytest.mark.parametrize("cell_name", ["sim.yaml", "sim-modern.yaml"])
+@pytest.mark.parametrize(("cell_name", "capture"), [("sim.yaml", "together"), ("sim-modern.yaml", "together"), ("sim.yaml", "one_after_another")])
 def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
-    trained_led: tuple[Path, Path], tmp_path: Path, cell_name: str, write_cell: Callable[..., Path]
+    trained_led: tuple[Path, Path], tmp_path: Path, cell_name: str, capture: str, write_cell: Callable[..., Path]
 ) -> None:
     import shutil
 
@@ -196,6 +210,8 @@ def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
     workspace = tmp_path / "ws"
     shutil.copytree(trained, workspace)
     cell = SIM_CELL.parent / cell_name
+    if capture != "together":
+        cell = write_cell({"extends": str(cell), "camera_capture": capture}, "recorded.yaml")
     cell_command("run", str(recipe), "--cell", str(cell), "--insertions", "3", "--initial-error-mm", "0.5",
                  "--workspace", str(workspace), "--no-snapshots")
     run_dir = sorted((workspace / "led" / "runs").iterdir())[-1]
@@ -205,6 +221,7 @@ def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
     truth = backend_settings(load_cell_config(cell), cell).time_model  # type: ignore[attr-defined]
     profile = yaml.safe_load(fitted.read_text())["backend"]["time_model"]
     assert profile["trigger"] == truth.trigger
+    assert yaml.safe_load(fitted.read_text())["camera_capture"] == capture
     # the profile of a short move depends on the square root of its length: the arm's few micrometres of
     # reported-pose error leave about a millisecond of scatter in what a move should have cost
     assert profile["command_latency_s"] == pytest.approx(truth.command_latency_s, abs=1.5e-3)
@@ -216,6 +233,7 @@ def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
     profiles = [str(SIM_CELL.parent / "profiles" / ("paper.yaml" if cell_name == "sim.yaml" else "modern.yaml")), str(fitted)]
     twin_path = write_cell({"extends": profiles}, "twin.yaml")
     twin = backend_settings(load_cell_config(twin_path), twin_path).time_model  # type: ignore[attr-defined]
+    assert load_cell_config(twin_path).camera_capture == capture
     assert twin.trigger == truth.trigger and twin.camera_timing("cam_left").exposure_s == pytest.approx(truth.camera.exposure_s, abs=2e-4)
 
 

@@ -282,11 +282,12 @@ def test_fit_time_model_reads_a_servoed_run_on_the_ur_backend(
     assert iterations and all(i["move_s"] > 0 and set(i["cameras"]) == {"cam_left", "cam_right"} for i in iterations)
     for i in iterations:
         left, right = i["cameras"]["cam_left"], i["cameras"]["cam_right"]
-        assert left["exposed_s"] < left["received_s"] <= right["exposed_s"] < right["received_s"], "one camera after the other"
+        assert max(left["exposed_s"], right["exposed_s"]) < min(left["received_s"], right["received_s"]), "both grabs started at once"
     fitted = tmp_path / "fitted.yaml"
     output = cell_command("fit-time-model", str(run_dir), "--cell", str(SIM_CELL), "--out", str(fitted))["output"]
     profile = yaml.safe_load(fitted.read_text())["backend"]["time_model"]
-    assert profile["trigger"] == "sequential" and "unexplained" in output
+    assert yaml.safe_load(fitted.read_text())["camera_capture"] == "together"
+    assert profile["trigger"] in ("software", "hardware") and "unexplained" in output
     assert profile["command_latency_s"] >= 0 and all(c["exposure_s"] >= 0 for c in profile["cameras"].values())
     twin = write_cell({"extends": [str(SIM_CELL.parent / "profiles" / "paper.yaml"), str(fitted)]}, "twin.yaml")
-    assert backend_settings(load_cell_config(twin), twin).time_model.trigger == "sequential"  # type: ignore[attr-defined]
+    assert backend_settings(load_cell_config(twin), twin).time_model.trigger == profile["trigger"]  # type: ignore[attr-defined]

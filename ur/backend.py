@@ -235,7 +235,7 @@ class URBackend:
     # -- cameras ---------------------------------------------------------------------------
     def capture(self, windows: dict[str, PixelWindow]) -> dict[str, Frame]:
         self._arm.check()
-        return capture_all(self._cameras, windows, self.now)
+        return capture_all(self._cameras, windows, self.now, together=self._cell.camera_capture == "together")
 
 
 def create_ur_backend(request: BackendRequest) -> URBackend:

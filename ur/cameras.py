@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import glob
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -93,10 +94,17 @@ class OpenCVCamera:
         return Frame(self.name, np.ascontiguousarray(rgb), window, timestamp_s, received_s)
 
 
-def capture_all(cameras: dict[str, OpenCVCamera], windows: dict[str, PixelWindow], clock: Any) -> dict[str, Frame]:
-    """One fresh frame from each named camera, one after the other, taken with the arm at rest (each
-    stamped when its grab started and when the frame was in memory, on the cell's clock)."""
+def capture_all(
+    cameras: dict[str, OpenCVCamera], windows: dict[str, PixelWindow], clock: Any, together: bool = True
+) -> dict[str, Frame]:
+    """One fresh frame from each named camera, taken with the arm at rest: all grabs started at once
+    (one thread per camera), or one after the other. Each frame is stamped when its grab started and
+    when it was in memory, on the cell's clock."""
     unknown = set(windows) - set(cameras)
     if unknown:
         raise BackendError(f"no camera source configured for {sorted(unknown)} (backend.cameras)")
-    return {name: cameras[name].grab(window, clock) for name, window in windows.items()}
+    if not together or len(windows) < 2:
+        return {name: cameras[name].grab(window, clock) for name, window in windows.items()}
+    with ThreadPoolExecutor(max_workers=len(windows), thread_name_prefix="camera") as pool:
+        grabs = {name: pool.submit(cameras[name].grab, window, clock) for name, window in windows.items()}
+        return {name: grab.result() for name, grab in grabs.items()}

@@ -4,7 +4,7 @@
 profile: modern
 backend:
   time_model:
-    trigger: parallel
+    trigger: hardware
     command_latency_s: 0.006        # RTDE round trip, 2-3 cycles of 2 ms (measured on a UR10e)
     settle_s: 0.005
     capture_settle_s: 0.0
