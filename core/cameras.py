@@ -19,10 +19,14 @@ def project(camera: CameraConfig, point_cell: Vector) -> tuple[Vector, float]:
     return np.array([k.fx * p[0] / p[2] + k.cx, k.fy * p[1] / p[2] + k.cy]), float(p[2])
 
 
-def window_around(camera: CameraConfig, point_cell: Vector) -> PixelWindow:
-    """The camera's readout window centred on a point (clamped to the sensor)."""
+WINDOW_MARGIN_PX = 4.0  # a point this close to the window's edge is cut by it
+
+
+def window_around(camera: CameraConfig, point_cell: Vector, size_px: int | None = None) -> PixelWindow:
+    """A square readout window centred on a point (clamped to the sensor), `camera.window_px` wide
+    unless told otherwise."""
     (u, v), _ = project(camera, point_cell)
-    size = camera.window_px
+    size = camera.window_px if size_px is None else size_px
     k = camera.intrinsics
     x0 = int(np.clip(round(u - size / 2), 0, max(0, k.width - size)))
     y0 = int(np.clip(round(v - size / 2), 0, max(0, k.height - size)))

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from core.backend import Frame, PixelWindow
-from core.cameras import window_around
+from core.cameras import WINDOW_MARGIN_PX, project, window_around
 from core.cell_config import CameraConfig, CellConfig
 from core.geometry import MM, Vector
 from core.plan import CyclePlan
@@ -61,6 +61,22 @@ def crop_geometry(camera: CameraConfig, hole: Vector, direction: Vector, size_px
     )
 
 
+def crop_corners(camera: CameraConfig, hole: Vector, geometry: CropGeometry) -> list[Vector]:
+    """The crop's four corners, in the cell frame, in the plane through the hole that it images."""
+    half = geometry.span_m / 2
+    cell_from_virtual = camera.extrinsics.cell_from_camera().rotation @ geometry.camera_from_virtual
+    x_axis, y_axis = cell_from_virtual[:, 0], cell_from_virtual[:, 1]
+    return [np.asarray(hole, dtype=float) + sx * half * x_axis + sy * half * y_axis for sx in (-1, 1) for sy in (-1, 1)]
+
+
+def crop_window(camera: CameraConfig, hole: Vector, geometry: CropGeometry) -> PixelWindow:
+    """The readout window around the hole: `camera.window_px` wide, or wider where the crop needs it."""
+    (u0, v0), _ = project(camera, hole)
+    reach = max(float(np.max(np.abs(project(camera, corner)[0] - (u0, v0)))) for corner in crop_corners(camera, hole, geometry))
+    needed = int(np.ceil(2 * (reach + WINDOW_MARGIN_PX))) + 2
+    return window_around(camera, hole, max(camera.window_px, min(needed, camera.intrinsics.width, camera.intrinsics.height)))
+
+
 def cut_crop(frame: Frame, camera: CameraConfig, geometry: CropGeometry) -> NDArray[np.uint8]:
     """The canonical crop (size_px x size_px RGB) from a frame's sensor window."""
     intrinsics = camera.intrinsics
@@ -93,8 +109,9 @@ class ServoViews:
 def servo_views(cell: CellConfig, recipe: Recipe, plan: CyclePlan) -> ServoViews:
     cameras = {camera.name: camera for camera in cell.cameras}
     size, span = recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM
+    crops = {name: crop_geometry(camera, plan.hole, plan.direction, size, span) for name, camera in cameras.items()}
     return ServoViews(
         cameras=cameras,
-        crops={name: crop_geometry(camera, plan.hole, plan.direction, size, span) for name, camera in cameras.items()},
-        windows={name: window_around(camera, plan.hole) for name, camera in cameras.items()},
+        crops=crops,
+        windows={name: crop_window(camera, plan.hole, crops[name]) for name, camera in cameras.items()},
     )

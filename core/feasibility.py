@@ -10,14 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from core.cameras import project, window_around
+from core.cameras import WINDOW_MARGIN_PX, project
 from core.cell_config import CameraConfig, CellConfig
 from core.errors import CellError
 from core.geometry import MM, Vector
 from core.plan import CyclePlan, plan_for
 from core.recipe import Recipe, pad_centres_on_board
 
-CAMERA_MARGIN_PX = 4.0  # a hole this close to the window's edge is cut by it
 ProblemSink = Callable[..., None]  # (field, message, path=the recipe's)
 
 
@@ -121,26 +120,23 @@ def _check_reach(recipe: Recipe, plan: CyclePlan, cell: CellConfig, cell_path: P
 
 
 def _check_camera(recipe: Recipe, plan: CyclePlan, camera: CameraConfig, cell_path: Path, problem: ProblemSink) -> None:
-    from core.crops import crop_geometry
+    from core.crops import crop_corners, crop_geometry, crop_window
 
     k = camera.intrinsics
     try:
-        window = window_around(camera, plan.hole)
         geometry = crop_geometry(camera, plan.hole, plan.direction, recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM)
+        window = crop_window(camera, plan.hole, geometry)
     except ValueError as exc:
         problem("target.board_position_mm", f"camera {camera.name} ({cell_path}): {exc}")
         return
-    half = recipe.servo.crop_span_mm * MM / 2
-    cell_from_virtual = camera.extrinsics.cell_from_camera().rotation @ geometry.camera_from_virtual
-    x_axis, y_axis = cell_from_virtual[:, 0], cell_from_virtual[:, 1]
-    corners = [plan.hole + sx * half * x_axis + sy * half * y_axis for sx in (-1, 1) for sy in (-1, 1)]
+    corners = crop_corners(camera, plan.hole, geometry)
     for label, point in [("the hole", plan.hole), *(("the crop's corner", c) for c in corners)]:
         (u, v), _ = _projection(camera, point)
         if not (0 <= u < k.width and 0 <= v < k.height):
             problem("target.board_position_mm", f"{label} at {_mm(point)} is outside camera {camera.name}'s sensor (pixel {u:.0f}, {v:.0f})")
             return
-        inside = (window.x0 + CAMERA_MARGIN_PX <= u <= window.x0 + window.width - CAMERA_MARGIN_PX
-                  and window.y0 + CAMERA_MARGIN_PX <= v <= window.y0 + window.height - CAMERA_MARGIN_PX)
+        inside = (window.x0 + WINDOW_MARGIN_PX <= u <= window.x0 + window.width - WINDOW_MARGIN_PX
+                  and window.y0 + WINDOW_MARGIN_PX <= v <= window.y0 + window.height - WINDOW_MARGIN_PX)
         if not inside:
             field = "servo.crop_span_mm" if label != "the hole" else "target.board_position_mm"
             problem(field, f"{label} falls outside camera {camera.name}'s {window.width} px readout window "

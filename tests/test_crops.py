@@ -47,3 +47,22 @@ def test_crop_geometry(camera_index: int) -> None:
     # along the insertion direction (down into the board): down the crop
     below = dot_position(cut_crop(dot_frame(camera, HOLE + DOWN * 1.0 * MM), camera, geometry))
     assert below[1] > centre[1] + 5 and abs(below[0] - centre[0]) < 1.5
+
+
+@pytest.mark.parametrize("span_mm", [6.0, 14.0])
+def test_the_readout_window_holds_the_whole_crop(span_mm: float) -> None:
+    """A crop wider than the camera's window_px gets a wider window, never a cut one."""
+    from core.cameras import WINDOW_MARGIN_PX
+    from core.crops import crop_corners, crop_window
+
+    for camera in load_cell_config(SIM_CELL).cameras:
+        geometry = crop_geometry(camera, HOLE, DOWN, 128, span_mm * MM)
+        window = crop_window(camera, HOLE, geometry)
+        corners = np.array([project(camera, corner)[0] for corner in crop_corners(camera, HOLE, geometry)])
+        assert corners[:, 0].min() >= window.x0 + WINDOW_MARGIN_PX and corners[:, 0].max() <= window.x0 + window.width - WINDOW_MARGIN_PX
+        assert corners[:, 1].min() >= window.y0 + WINDOW_MARGIN_PX and corners[:, 1].max() <= window.y0 + window.height - WINDOW_MARGIN_PX
+        # the crop's corners lie span/sqrt(2) from the hole, about 32 px per mm from here
+        if span_mm * 32 < camera.window_px - 2 * WINDOW_MARGIN_PX:
+            assert window.width == camera.window_px, "a crop that fits keeps the configured window"
+        else:
+            assert window.width > camera.window_px
