@@ -1,9 +1,11 @@
 """`cell evaluate`: the paper's protocol (section IV) in one resumable run.
 
 Per component: make sure a servoing model is in use (configuring it through the cell if not),
-then run the same seeded trials twice, spiral search alone ("no_vs") and servoing then spiral
-search ("vs"). Trial i meets the same world (board, lighting, grasp) and the same sampled
-approach error in both modes: both come from (seed, i, component) alone. Every finished trial is appended to
+then run the same seeded trials three times: spiral search alone ("no_vs"), servoing then spiral
+search ("vs"), and the paper's Algorithm 1 on the same cell and model ("paper_vs": `servo.n_iters`
+iterations always, the cameras captured one after the other). Trial i meets the same world (board,
+lighting, grasp) and the same sampled approach error in every mode: both come from (seed, i,
+component) alone. Every finished trial is appended to
 OUT/trials/<component>/<mode>.jsonl at once, so a rerun with the same OUT continues where it
 stopped."""
 
@@ -29,7 +31,8 @@ from models.inference import load_for_recipe
 
 logger = logging.getLogger(__name__)
 
-MODES = ("no_vs", "vs")
+MODES = ("no_vs", "vs", "paper_vs")
+SERVOED_MODES = ("vs", "paper_vs")
 OPTIONS_FILE = "options.json"
 
 
@@ -184,12 +187,15 @@ class Evaluation:
             self._stage(name, f"{mode}: {len(records)} trials already done")
             return records
         self._stage(name, f"{mode}: trials {len(records) + 1}-{self.options.trials}")
+        recipe, cell = component.recipe, self.cell
+        if mode == "paper_vs":
+            recipe, cell = paper_algorithm(recipe, cell)
         options = RunOptions(
             insertions=missing,
             seed=self.options.seed,
             initial_error_mm=self.options.error_radius_mm,
             record_snapshots=self.options.record_snapshots,
-            learning=mode == "vs",
+            learning=mode in SERVOED_MODES,
             collect=False,
             replay_seeded_cycles=True,
             first_cycle=len(records),
@@ -204,13 +210,20 @@ class Evaluation:
                 if self.progress is not None:
                     self.progress.trial(name, mode, record)
 
-            CycleRunner(component.recipe, component.path, self.cell, self.cell_path, self.workspace, options, on_cycle).run()
+            CycleRunner(recipe, component.path, cell, self.cell_path, self.workspace, options, on_cycle).run()
         return records
 
     def _stage(self, component: str, text: str) -> None:
         logger.debug("%s: %s", component, text)
         if self.progress is not None:
             self.progress.stage(component, text)
+
+
+def paper_algorithm(recipe: Recipe, cell: CellConfig) -> tuple[Recipe, CellConfig]:
+    """The paper's Algorithm 1 on this cell: every servo iteration taken, each camera captured after
+    the last (the same model, crops, limits and spiral)."""
+    servo = recipe.servo.model_copy(update={"stop_sigmas": None})
+    return recipe.model_copy(update={"servo": servo}), cell.model_copy(update={"camera_capture": "one_after_another"})
 
 
 def _rewrite(path: Path, records: list[dict[str, Any]]) -> None:

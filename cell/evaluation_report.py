@@ -9,7 +9,8 @@ from typing import Any
 
 from cell.evaluation_summary import PAPER, PAPER_COMPONENTS
 
-MODE_LABELS = {"vs": "vs", "no_vs": "no vs"}
+MODE_LABELS = {"vs": "vs", "no_vs": "no vs", "paper_vs": "paper's Algorithm 1"}
+SPLIT_PARTS = ("capture", "inference", "motion", "spiral_search", "other")
 
 
 def machine_description() -> str:
@@ -46,7 +47,7 @@ def markdown(report: dict[str, Any], machine: str) -> str:
         f"{protocol['trials_per_mode']} trials per component and mode, approach errors uniform in a disc of "
         f"{protocol['error_radius_mm']} mm on top of the cell's own errors, seed {protocol['seed']}, cell "
         f"`{protocol['cell']}` (hardware profile: {profile}); each trial meets the same world and the same "
-        f"sampled error in both modes. Machine: {machine}.",
+        f"sampled error in every mode. Machine: {machine}.",
         "",
         "Mean insertion time in seconds (cell clock, TCP above the hole to inserted; Avg is the mean of the "
         "component means, as in the paper):",
@@ -54,40 +55,47 @@ def markdown(report: dict[str, Any], machine: str) -> str:
         header,
         rule,
     ]
-    for mode in ("vs", "no_vs"):
+    modes = [mode for mode in ("vs", "paper_vs", "no_vs") if mode in overall]
+    for mode in modes:
         means = [_fmt(report["components"][n][mode]["mean_time_s"]) for n in names]
         lines.append(f"| {profile} {MODE_LABELS[mode]} | " + " | ".join(means) + f" | {_fmt(overall[mode]['mean_of_component_means_s'])} |")
     if all(n in PAPER_COMPONENTS for n in names):
         for mode in ("vs", "no_vs"):
             theirs = [_fmt(PAPER["mean_time_s"][mode][n]) for n in names]
             lines.append(f"| paper {MODE_LABELS[mode]} | " + " | ".join(theirs) + f" | {_fmt(PAPER['mean_time_s'][mode]['avg'])} |")
-    lines += ["", f"| | {ours}, vs | {ours}, no vs | paper, vs | paper, no vs |", "|---|---:|---:|---:|---:|"]
+    ours_modes = [mode for mode in ("vs", "paper_vs", "no_vs") if mode in overall]
+    lines += ["", "| | " + " | ".join(f"{ours}, {MODE_LABELS[m]}" for m in ours_modes) + " | paper, vs | paper, no vs |",
+              "|---|" + "---:|" * (len(ours_modes) + 2)]
     total = PAPER["insertions_per_mode"]
-    vs, no_vs = overall["vs"], overall["no_vs"]
+
+    def row(label: str, ours_cells: list[str], theirs: tuple[str, str] = ("", "")) -> str:
+        return f"| {label} | " + " | ".join(ours_cells) + f" | {theirs[0]} | {theirs[1]} |"
+
+    stats = [overall[m] for m in ours_modes]
     lines += [
-        f"| inserted | {vs['successes']}/{vs['insertions']} | {no_vs['successes']}/{no_vs['insertions']} | "
-        f"{PAPER['successes']['vs']}/{total} | {PAPER['successes']['no_vs']}/{total} |",
-        f"| at the first spiral point | {vs['center_hits']}/{vs['insertions']} | {no_vs['center_hits']}/{no_vs['insertions']} | "
-        f"{PAPER['center_hits']['vs']}/{total} | {PAPER['center_hits']['no_vs']}/{total} |",
-        f"| mean time (s) | {_fmt(vs['mean_time_s'], 2)} | {_fmt(no_vs['mean_time_s'], 2)} | "
-        f"{PAPER['mean_time_s']['vs']['avg']} | {PAPER['mean_time_s']['no_vs']['avg']} |",
-        f"| median / max time (s) | {_fmt(vs['median_time_s'], 2)} / {_fmt(vs['max_time_s'], 2)} | "
-        f"{_fmt(no_vs['median_time_s'], 2)} / {_fmt(no_vs['max_time_s'], 2)} | | |",
-        f"| mean retrospective error (mm) | {_fmt(vs['mean_retrospective_error_mm'], 3)} | "
-        f"{_fmt(no_vs['mean_retrospective_error_mm'], 3)} | | |",
-        f"| mean residual after servoing, sim truth (mm) | {_fmt(vs['mean_residual_after_servo_mm'], 3)} | | "
-        f"{PAPER['mean_residual_after_servo_mm']} (retrospective) | |",
-        f"| ratio of mean times, no vs / vs, each on its own cell | {_fmt(overall['ratio_no_vs_to_vs'], 1)} | | "
-        f"{PAPER['mean_time_s']['no_vs']['avg'] / PAPER['mean_time_s']['vs']['avg']:.1f} | |",
-        f"| pairs on identical errors and grasps | {'yes' if overall['pairs_identical'] else 'NO'} | | | |",
+        row("inserted", [f"{m['successes']}/{m['insertions']}" for m in stats],
+            (f"{PAPER['successes']['vs']}/{total}", f"{PAPER['successes']['no_vs']}/{total}")),
+        row("at the first spiral point", [f"{m['center_hits']}/{m['insertions']}" for m in stats],
+            (f"{PAPER['center_hits']['vs']}/{total}", f"{PAPER['center_hits']['no_vs']}/{total}")),
+        row("mean time (s)", [_fmt(m["mean_time_s"], 2) for m in stats],
+            (str(PAPER["mean_time_s"]["vs"]["avg"]), str(PAPER["mean_time_s"]["no_vs"]["avg"]))),
+        row("median / max time (s)", [f"{_fmt(m['median_time_s'], 2)} / {_fmt(m['max_time_s'], 2)}" for m in stats]),
+        row("mean retrospective error (mm)", [_fmt(m["mean_retrospective_error_mm"], 3) for m in stats]),
+        row("mean residual after servoing, sim truth (mm)",
+            [_fmt(overall[m]["mean_residual_after_servo_mm"], 3) if m != "no_vs" else "" for m in ours_modes],
+            (f"{PAPER['mean_residual_after_servo_mm']} (retrospective)", "")),
+        row("ratio of mean times, no vs / vs, each on its own cell",
+            [_fmt(overall["ratio_no_vs_to_vs"], 1) if m == "vs" else "" for m in ours_modes],
+            (f"{PAPER['mean_time_s']['no_vs']['avg'] / PAPER['mean_time_s']['vs']['avg']:.1f}", "")),
+        row("pairs on identical errors and grasps", ["yes" if overall["pairs_identical"] else "NO"] + [""] * (len(ours_modes) - 1)),
     ]
-    split = vs["mean_time_split_s"]
-    if split:
+    splits = [(m, overall[m]["mean_time_split_s"]) for m in ours_modes if m != "no_vs" and overall[m]["mean_time_split_s"]]
+    if splits:
         paper_split = PAPER["time_split_vs_s"]
         lines += ["", "Where the time with servoing goes (mean seconds per insertion):", "",
-                  "| | capture | inference | robot motion | spiral search | other |", "|---|---:|---:|---:|---:|---:|",
-                  f"| {ours} | " + " | ".join(_fmt(split[p], 3) for p in ("capture", "inference", "motion", "spiral_search", "other")) + " |",
-                  "| paper | " + " | ".join(str(paper_split[p]) for p in ("capture", "inference", "motion", "spiral_search")) + " | |"]
+                  "| | capture | inference | robot motion | spiral search | other |", "|---|---:|---:|---:|---:|---:|"]
+        lines += [f"| {ours}, {MODE_LABELS[m]} | " + " | ".join(_fmt(split[p], 3) for p in SPLIT_PARTS) + " |" for m, split in splits]
+        lines.append("| paper | " + " | ".join(str(paper_split[p]) for p in ("capture", "inference", "motion", "spiral_search")) + " | |")
     lines += ["", "Configuration per component (collection on the cell clock, training on the wall clock):", "",
               "| | collected insertions | collection (s) | trainings | training (s) | validation RMSE (mm) | configured in this run |",
               "|---|---:|---:|---:|---:|---:|---|"]
@@ -108,10 +116,10 @@ def plot(report: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     markers = ["o", "s", "^", "D", "v", "P", "X", "*"]
-    colours = {"vs": "tab:blue", "no_vs": "tab:orange"}
+    colours = {"vs": "tab:blue", "paper_vs": "tab:green", "no_vs": "tab:orange"}
     figure, axes = plt.subplots(figsize=(6.4, 4.2), dpi=150)
     for index, (name, component) in enumerate(report["components"].items()):
-        for mode in ("vs", "no_vs"):
+        for mode in (m for m in ("vs", "paper_vs", "no_vs") if m in component["records"]):
             points = [
                 (r["retrospective_error_mm"], r["time_s"]) for r in component["records"][mode]
                 if r["success"] and r["retrospective_error_mm"] is not None

@@ -30,6 +30,11 @@ PAPER: dict[str, Any] = {
     "configuration_minutes": {"collection": 10, "training": 15},
 }
 TIME_PARTS = ("capture", "inference", "motion", "spiral_search", "other")
+MODE_DESCRIPTIONS = {
+    "no_vs": "spiral search alone",
+    "vs": "servo iterations, then spiral search",
+    "paper_vs": "the paper's Algorithm 1 on the same cell and model: every servo iteration, cameras one after the other, then spiral search",
+}
 
 
 def _mean(values: list[float]) -> float | None:
@@ -50,19 +55,19 @@ def mode_statistics(records: list[dict[str, Any]]) -> dict[str, Any]:
     return stats
 
 
-def _pair_mismatches(no_vs: list[dict[str, Any]], vs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Trials whose two modes did not start from the same sampled error and the same grasp."""
+def _pair_mismatches(trials: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Trials whose modes did not start from the same sampled error and the same grasp as spiral
+    search alone."""
     mismatches = []
-    for a, b in zip(no_vs, vs, strict=False):
-        same = (
-            a["approach_offset_mm"] == b["approach_offset_mm"]
-            and a["true_initial_error_mm"] == b["true_initial_error_mm"]
-            and a["grasp_attempts"] == b["grasp_attempts"]
-        )
-        if not same:
-            mismatches.append({"index": a["index"], "no_vs": _pair_key(a), "vs": _pair_key(b)})
-    if len(no_vs) != len(vs):
-        mismatches.append({"index": None, "no_vs_trials": len(no_vs), "vs_trials": len(vs)})
+    reference = trials["no_vs"]
+    for mode, records in trials.items():
+        if mode == "no_vs":
+            continue
+        for a, b in zip(reference, records, strict=False):
+            if _pair_key(a) != _pair_key(b):
+                mismatches.append({"index": a["index"], "no_vs": _pair_key(a), mode: _pair_key(b)})
+        if len(reference) != len(records):
+            mismatches.append({"index": None, "no_vs_trials": len(reference), f"{mode}_trials": len(records)})
     return mismatches
 
 
@@ -74,15 +79,16 @@ def summarize(
     results: dict[str, Any], options: Any, cell_path: Path, order: list[str], profile: str | None = None
 ) -> dict[str, Any]:
     components: dict[str, Any] = {}
-    every: dict[str, list[dict[str, Any]]] = {"no_vs": [], "vs": []}
+    modes = [mode for mode in MODE_DESCRIPTIONS if all(mode in results[name]["trials"] for name in order)]
+    every: dict[str, list[dict[str, Any]]] = {mode: [] for mode in modes}
     mismatches: list[dict[str, Any]] = []
     for name in order:
-        trials = results[name]["trials"]
+        trials = {mode: results[name]["trials"][mode] for mode in modes}
         for mode in every:
             every[mode].extend(trials[mode])
-        component_mismatches = _pair_mismatches(trials["no_vs"], trials["vs"])
+        component_mismatches = _pair_mismatches(trials)
         mismatches.extend({"component": name, **m} for m in component_mismatches)
-        per_mode = {mode: mode_statistics(trials[mode]) for mode in ("no_vs", "vs")}
+        per_mode = {mode: mode_statistics(trials[mode]) for mode in modes}
         components[name] = {
             "configuration": results[name]["configuration"],
             "pairs_identical": not component_mismatches,
@@ -104,7 +110,7 @@ def summarize(
             "seed": options.seed,
             "cell": str(cell_path),
             "profile": profile,
-            "modes": {"no_vs": "spiral search alone", "vs": "servo iterations, then spiral search"},
+            "modes": {mode: MODE_DESCRIPTIONS[mode] for mode in modes},
             "time": "cell clock, from the TCP above the hole at the sampled error to the successful insertion",
         },
         "components": components,

@@ -36,15 +36,25 @@ def test_evaluate_configures_pairs_reports_and_resumes(write_recipe: Callable[..
     led = report["components"]["led"]
     assert led["configuration"]["configured_now"] and led["configuration"]["collected_insertions"] == 3
     assert led["configuration"]["collection_cell_s"] > 0 and len(led["configuration"]["trainings"]) == 1
-    for mode in ("no_vs", "vs"):
+    for mode in ("no_vs", "vs", "paper_vs"):
         assert MODE_KEYS <= set(led[mode]) and MODE_KEYS <= set(report["overall"][mode])
         assert [r["index"] for r in led["records"][mode]] == [0, 1]
-    assert led["vs"]["servo_used"] == 2 and led["no_vs"]["servo_used"] == 0
+    assert led["vs"]["servo_used"] == 2 and led["paper_vs"]["servo_used"] == 2 and led["no_vs"]["servo_used"] == 0
     assert led["pairs_identical"] and report["overall"]["pairs_identical"] and not report["pair_mismatches"]
     for plain, servoed in zip(led["records"]["no_vs"], led["records"]["vs"], strict=True):
         assert plain["approach_offset_mm"] == servoed["approach_offset_mm"]
         assert plain["true_initial_error_mm"] == servoed["true_initial_error_mm"]
-        assert len(servoed["servo_iterations"]) == 3 and servoed["residual_after_servo_mm"] is not None
+        assert servoed["servo_iterations"] and servoed["residual_after_servo_mm"] is not None
+        for iteration in servoed["servo_iterations"]:
+            left, right = iteration["cameras"]["cam_left"], iteration["cameras"]["cam_right"]
+            assert max(left["exposed_s"], right["exposed_s"]) < min(left["received_s"], right["received_s"]), "captured together"
+    for plain, paper in zip(led["records"]["no_vs"], led["records"]["paper_vs"], strict=True):
+        assert plain["approach_offset_mm"] == paper["approach_offset_mm"] and plain["true_initial_error_mm"] == paper["true_initial_error_mm"]
+        assert len(paper["servo_iterations"]) == 3, "the paper's Algorithm 1 takes every iteration"
+        for iteration in paper["servo_iterations"]:
+            left, right = iteration["cameras"]["cam_left"], iteration["cameras"]["cam_right"]
+            assert left["received_s"] <= right["exposed_s"], "the paper's cameras one after the other"
+    assert led["paper_vs"]["mean_time_split_s"]["capture"] > led["vs"]["mean_time_split_s"]["capture"]
     split = led["vs"]["mean_time_split_s"]
     assert split["capture"] > 0 and split["inference"] > 0 and split["motion"] > 0 and split["spiral_search"] > 0
     assert sum(split.values()) == __import__("pytest").approx(led["vs"]["mean_time_s"], abs=1e-3)
@@ -54,20 +64,22 @@ def test_evaluate_configures_pairs_reports_and_resumes(write_recipe: Callable[..
     assert report["protocol"]["profile"] == "paper-2023", "every number names the hardware profile it was measured under"
     assert "| | LED | Avg |" in table and "\n| paper-2023 vs |" in table and "\n| paper-2023 no vs |" in table
     assert "| paper vs |" in table and "ours (paper-2023), vs" in table and "(hardware profile: paper-2023)" in table
+    assert "\n| paper-2023 paper's Algorithm 1 |" in table and "| ours (paper-2023), paper's Algorithm 1 | " in table
     assert (out / "error_vs_time.png").read_bytes()[:8] == PNG_MAGIC
 
     # An interrupted evaluation continues: drop the last trial of each mode and run again.
     trials = out / "trials" / "led"
     dropped = {}
-    for mode in ("no_vs", "vs"):
+    for mode in ("no_vs", "vs", "paper_vs"):
         lines = (trials / f"{mode}.jsonl").read_text().splitlines()
         dropped[mode] = json.loads(lines[-1])
         (trials / f"{mode}.jsonl").write_text(lines[0] + "\n" + lines[1][: len(lines[1]) // 2])  # a torn write
     runs_before = len(list((workspace / "led" / "runs").iterdir()))
     code, output = evaluate(recipe, workspace, out)
     assert code == 0, output
-    assert "trial 1:" not in output and "no_vs trial 2:" in output and "vs trial 2:" in output
-    assert len(list((workspace / "led" / "runs").iterdir())) == runs_before + 2, "no configuration, one run per mode"
+    assert "trial 1:" not in output
+    assert all(f"led {mode} trial 2:" in output for mode in ("no_vs", "vs", "paper_vs"))
+    assert len(list((workspace / "led" / "runs").iterdir())) == runs_before + 3, "no configuration, one run per mode"
     again = json.loads((out / "evaluation.json").read_text())["components"]["led"]
     assert not again["configuration"]["configured_now"]
     redone = again["records"]["no_vs"][1]
