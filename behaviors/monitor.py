@@ -7,7 +7,7 @@ from py_trees.common import Access, Status
 
 from behaviors import keys
 from behaviors.context import LearningLeaf
-from core.drift import Observation, judge
+from core.drift import Observation, judge, judge_provisional
 from core.geometry import MM, inplane_distance
 from core.plan import CyclePlan
 from core.servo_state import provisional_limit_mm
@@ -22,7 +22,7 @@ class MonitorServo(LearningLeaf):
         super().__init__(name)
         self._plan = plan
         self.blackboard = self.attach_blackboard_client(name=name)
-        for key in (keys.SEARCH_START, keys.INSERTED_AT, keys.ATTEMPTS, keys.SERVO_ITERATIONS):
+        for key in (keys.APPROACH_START, keys.SEARCH_START, keys.INSERTED_AT, keys.ATTEMPTS, keys.SERVO_ITERATIONS):
             self.blackboard.register_key(key, access=Access.READ)
         self.blackboard.register_key(keys.MONITOR_VERDICT, access=Access.WRITE)
         self.blackboard.register_key(keys.FAILURE_REASON, access=Access.WRITE)
@@ -39,16 +39,18 @@ class MonitorServo(LearningLeaf):
             return Status.SUCCESS
         start, inserted = self.blackboard.get(keys.SEARCH_START), self.blackboard.get(keys.INSERTED_AT)
         offset = inplane_distance(np.asarray(inserted) - start.position, self._plan.direction) / MM
+        approach = self.blackboard.get(keys.APPROACH_START)
+        without = None if approach is None else round(inplane_distance(np.asarray(inserted) - approach.position, self._plan.direction) / MM, 5)
         state, recipe = context.state, context.recipe
         number = state.monitor[-1]["cycle"] + 1 if state.monitor else 0
-        observation = Observation(number, round(offset, 5), int(self.blackboard.get(keys.ATTEMPTS)) == 1)
+        observation = Observation(number, round(offset, 5), int(self.blackboard.get(keys.ATTEMPTS)) == 1, without)
         state.monitor = [*state.monitor, observation.__dict__][-recipe.monitor.window :]
         provisional = not context.final
-        # A provisional model is not expected to hit the first point, only to start the spiral
-        # within the provisional limit of the hole.
-        settings = recipe.monitor.model_copy(update={"min_first_point_ratio": 0.0, "max_mean_offset_mm": provisional_limit_mm(recipe)}) \
-            if provisional else recipe.monitor
-        verdict = judge([Observation(**o) for o in state.monitor], settings, state.val_rmse_mm or 0.0, recipe.insertion_tolerance_mm)
+        observations = [Observation(**o) for o in state.monitor]
+        if provisional:
+            verdict = judge_provisional(observations, recipe.monitor, provisional_limit_mm(recipe))
+        else:
+            verdict = judge(observations, recipe.monitor, state.val_rmse_mm or 0.0, recipe.insertion_tolerance_mm)
         figures = verdict.as_dict()
         state.monitor_verdict = figures
         self.blackboard.set(keys.MONITOR_VERDICT, figures)

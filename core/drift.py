@@ -6,7 +6,11 @@ model whose per-axis validation error is s, the servoed position's in-plane erro
 Rayleigh-distributed, so the first point inserts (error within the clearance radius c) with
 probability 1 - exp(-c^2 / (2 s^2)). Drift is declared over the last `window` servoed insertions
 when the observed first-point rate falls below `min_first_point_ratio` times that prediction, or the
-mean offset exceeds `max_mean_offset_mm`."""
+mean offset exceeds `max_mean_offset_mm`.
+
+A provisional model is not expected to hit the first point, only to pay: to start the spiral nearer
+the hole than the approach alone would have (`approach_offset_mm`, from the same insertions), and
+within the provisional limit."""
 
 from __future__ import annotations
 
@@ -22,6 +26,7 @@ class Observation:
     cycle: int
     offset_mm: float
     first_point: bool
+    approach_offset_mm: float | None = None  # where the spiral would have started without servoing
 
 
 @dataclass(frozen=True)
@@ -65,3 +70,29 @@ def judge(
     if mean_offset > max_offset:
         return Verdict(True, len(recent), rate, expected, min_rate, mean_offset, max_offset, f"drift: {figures}")
     return Verdict(False, len(recent), rate, expected, min_rate, mean_offset, max_offset, f"fits: {figures}")
+
+
+def judge_provisional(observations: list[Observation], settings: Monitor, limit_mm: float) -> Verdict:
+    """Withdraw a provisional model once it is seen not to pay: over at least `min_observations`
+    of the last `window` servoed insertions, its mean offset is above `limit_mm`, or no smaller than
+    the same insertions' mean offset without servoing."""
+    recent = observations[-settings.window :]
+    if not recent:
+        return Verdict(False, 0, None, 0.0, 0.0, None, limit_mm, "no servoed insertions yet")
+    rate = sum(1 for o in recent if o.first_point) / len(recent)
+    mean_offset = sum(o.offset_mm for o in recent) / len(recent)
+    paired = [o for o in recent if o.approach_offset_mm is not None]
+    without = sum(o.approach_offset_mm or 0.0 for o in paired) / len(paired) if paired else None
+    figures = f"mean offset {mean_offset:.3f} mm (limit {limit_mm:.3f} mm" + (
+        f", without servoing {without:.3f} mm over the same {len(paired)})" if without is not None else ")") + f" over {len(recent)}"
+
+    def verdict(drift: bool, word: str) -> Verdict:
+        return Verdict(drift, len(recent), rate, 0.0, 0.0, mean_offset, limit_mm, f"{word}: {figures}")
+
+    if len(recent) < settings.min_observations:
+        return verdict(False, "watching")
+    if mean_offset > limit_mm:
+        return verdict(True, "too far")
+    if without is not None and len(paired) >= settings.min_observations and mean_offset >= without:
+        return verdict(True, "no nearer than without servoing")
+    return verdict(False, "pays")

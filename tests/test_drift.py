@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from core.drift import Observation, expected_first_point_rate, judge
+from core.drift import Observation, expected_first_point_rate, judge, judge_provisional
 from core.recipe import Monitor
 
 SETTINGS = Monitor(window=10, min_observations=5, min_first_point_ratio=0.6, recollect_insertions=5)
@@ -57,3 +57,15 @@ def test_a_weak_model_is_expected_to_miss_more() -> None:
 def test_the_recipe_rejects_a_window_smaller_than_its_minimum() -> None:
     with pytest.raises(ValueError, match="min_observations"):
         Monitor(window=3, min_observations=5)
+
+
+def test_a_provisional_model_pays_only_when_it_starts_the_spiral_nearer_than_the_approach_alone() -> None:
+    def servoed(offset_mm: float, without_mm: float | None, n: int = 5) -> list[Observation]:
+        return [Observation(i, offset_mm, False, without_mm) for i in range(n)]
+
+    assert not judge_provisional(servoed(0.2, 0.1, n=4), SETTINGS, 0.4).drift, "too few to judge"
+    assert not judge_provisional(servoed(0.1, 0.5), SETTINGS, 0.4).drift
+    verdict = judge_provisional(servoed(0.2, 0.15), SETTINGS, 0.4)
+    assert verdict.drift and verdict.reason.startswith("no nearer than without servoing")
+    assert judge_provisional(servoed(0.5, 1.0), SETTINGS, 0.4).reason.startswith("too far")
+    assert not judge_provisional(servoed(0.2, None), SETTINGS, 0.4).drift, "no approach recorded: only the limit counts"

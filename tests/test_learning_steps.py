@@ -148,10 +148,16 @@ def monitored(tmp_path: Path, cycle: py_trees.blackboard.Client, stage: str = FI
     return leaf, context, plan
 
 
-def servoed_insertion(cycle: py_trees.blackboard.Client, plan: Any, offset_mm: float, attempts: int) -> None:
+def servoed_insertion(
+    cycle: py_trees.blackboard.Client, plan: Any, offset_mm: float, attempts: int, approach_offset_mm: float | None = None
+) -> None:
+    """A servoed insertion `offset_mm` from where the spiral started and, when given, `approach_offset_mm`
+    from where the arm first came (before servoing)."""
+    inserted = plan.hover.position + plan.basis[0] * offset_mm * MM
     cycle.set(keys.SERVO_ITERATIONS, [{"iteration": 1}])
     cycle.set(keys.SEARCH_START, plan.hover)
-    cycle.set(keys.INSERTED_AT, plan.hover.position + plan.basis[0] * offset_mm * MM)
+    cycle.set(keys.APPROACH_START, None if approach_offset_mm is None else plan.hover.with_position(inserted - plan.basis[1] * approach_offset_mm * MM))
+    cycle.set(keys.INSERTED_AT, inserted)
     cycle.set(keys.ATTEMPTS, attempts)
 
 
@@ -200,6 +206,29 @@ def test_a_provisional_model_is_judged_by_where_it_starts_the_spiral_and_withdra
     assert context.state.validation_from is None and context.state.required_insertions == required, "not drift: no relearning"
     saved = json.loads((tmp_path / "servo.json").read_text())
     assert saved["enabled"] is False and saved["history"][-1]["event"] == "provisional_withdrawn"
+
+
+def test_a_provisional_model_that_starts_the_spiral_no_nearer_than_the_approach_alone_is_withdrawn(
+    tmp_path: Path, cycle: py_trees.blackboard.Client
+) -> None:
+    """Inside the provisional limit is not enough: the model must bring the spiral's start nearer the
+    hole than where the arm came without it, over the same insertions."""
+    leaf, context, plan = monitored(tmp_path, cycle, stage=PROVISIONAL)
+    limit = provisional_limit_mm(context.recipe)
+    for _ in range(context.recipe.monitor.window):
+        servoed_insertion(cycle, plan, limit / 4, attempts=8, approach_offset_mm=limit / 2)  # halves the distance: pays
+        leaf.tick_once()
+        assert context.servoing, leaf.feedback_message
+    assert leaf.feedback_message.startswith("pays:")
+    farther = 0
+    while context.servoing and farther < context.recipe.monitor.window:
+        servoed_insertion(cycle, plan, limit / 2, attempts=20, approach_offset_mm=limit / 8)  # well inside the limit, yet farther
+        leaf.tick_once()
+        farther += 1
+    assert not context.servoing and "no nearer than without servoing" in leaf.feedback_message
+    assert farther < context.recipe.monitor.window, "withdrawn before the window filled with the new insertions"
+    saved = json.loads((tmp_path / "servo.json").read_text())
+    assert saved["history"][-1]["event"] == "provisional_withdrawn" and saved["monitor_verdict"]["drift"] is True
 
 
 def test_an_insertion_servoed_by_the_model_before_a_switch_is_not_held_against_the_new_one(
