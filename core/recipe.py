@@ -139,7 +139,7 @@ class Training(StrictModel):
     seed: Annotated[int, Field(ge=0)] = 0
     rmse_threshold_mm: PositiveMm = 0.05
     provisional_rmse_mm: Annotated[float | None, Field(gt=0, description="servo provisionally below this held-out error (default: four spiral pitches, at most half the search radius)")] = None
-    continue_epochs: Annotated[int | None, Field(ge=1, description="a training on the full collection starts from the early model in use and runs this many epochs, at most max_epochs (none: from scratch, max_epochs)")] = 15
+    continue_epochs: Annotated[int | None, Field(ge=1, description="a training on the full collection starts from the early model in use and runs this many epochs, at most max_epochs (none: from scratch, max_epochs)")] = None
     provisional_insertions: Annotated[int | None, Field(ge=2, description="train a first model after this many insertions, one held out, that can only servo provisionally (none, or not below collection.insertions: the first training waits for collection.insertions)")] = 3
 
 

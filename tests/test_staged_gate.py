@@ -38,8 +38,10 @@ class Models:
         return model
 
 
-def gate_for(tmp_path: Path) -> tuple[TrainingGate, Any, ScriptedSupervisor, Models]:
+def gate_for(tmp_path: Path, **training: Any) -> tuple[TrainingGate, Any, ScriptedSupervisor, Models]:
     _, recipe, plan = sim_backend("led")
+    if training:
+        recipe = recipe.model_copy(update={"training": recipe.training.model_copy(update=training)})
     models = Models()
     context = make_context(tmp_path, recipe, plan, load_model=models)
     gate = TrainingGate("TrainingGate")
@@ -101,8 +103,9 @@ def test_a_regressing_retrain_does_not_replace_the_better_model(tmp_path: Path) 
     assert models.loaded == [in_use], "the worse model was never loaded"
 
 
-def test_a_first_model_after_the_early_insertions_servos_provisionally_only(tmp_path: Path) -> None:
-    gate, context, supervisor, _ = gate_for(tmp_path)
+@pytest.mark.parametrize("continue_epochs", [None, 15])
+def test_a_first_model_after_the_early_insertions_servos_provisionally_only(tmp_path: Path, continue_epochs: int | None) -> None:
+    gate, context, supervisor, _ = gate_for(tmp_path, continue_epochs=continue_epochs)
     early, full = context.recipe.training.provisional_insertions, context.recipe.collection.insertions
     assert early is not None and early < full
     add_insertions(context, early - 1)
@@ -119,8 +122,11 @@ def test_a_first_model_after_the_early_insertions_servos_provisionally_only(tmp_
     train_to(gate, context, supervisor, full, threshold / 2, tmp_path)
     final_config = supervisor.configs[-1]
     assert final_config.validation_insertions == context.recipe.training.validation_insertions
-    assert final_config.init_from == str(early_model), "the full training continues the early model in use"
-    assert final_config.max_epochs == context.recipe.training.continue_epochs
+    if continue_epochs is None:
+        assert final_config.init_from is None and final_config.max_epochs == context.recipe.training.max_epochs, "from scratch"
+    else:
+        assert final_config.init_from == str(early_model), "the full training continues the early model in use"
+        assert final_config.max_epochs == continue_epochs
     assert context.final and supervisor.started == [early, full]
 
 
