@@ -79,7 +79,7 @@ def benchmark_training(
         insertions, samples = changes.pop("insertions", None), changes.pop("samples", None)
         first = changes.pop("continue_from_first", None)
         dataset_dir = _subset(component_dir, insertions, samples) if insertions or samples else component_dir / "dataset"
-        config = train_config_for(recipe).model_copy(update={**changes, "threads": threads, "max_minutes": 30.0, "patience": 100})
+        config = train_config_for(recipe).model_copy(update={**changes, "threads": threads, "max_minutes": 30.0})
         out_dir = component_dir / "benchmarks" / "training" / name.replace(" ", "-")
         if first is not None:  # as the gate does: a first model on the first insertions, one held out; then continue from it
             early_dir = out_dir.with_name(out_dir.name + "-first")
@@ -136,7 +136,7 @@ def benchmark_warm_start(
 
     component_dir = workspace_root / recipe.name
     changes = {k: v for k, v in OPTIONS[option].items() if k not in ("insertions", "samples", "threads")}
-    base = train_config_for(recipe).model_copy(update={**changes, "max_minutes": 30.0, "patience": 100, "validation_insertions": 2})
+    base = train_config_for(recipe).model_copy(update={**changes, "max_minutes": 30.0, "validation_insertions": 2})
     root = component_dir / "benchmarks" / "warm-start"
     started = time.monotonic()
     shared = _merged(workspace_root, others, recipe, root / "_shared-data")

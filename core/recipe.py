@@ -133,7 +133,7 @@ class Training(StrictModel):
     learning_rate: PositiveMm = 1e-3
     batch_size: Annotated[int, Field(ge=1)] = 32
     max_epochs: Annotated[int, Field(ge=1)] = 30
-    patience: Annotated[int, Field(ge=1)] = 5
+    patience: Annotated[int | None, Field(ge=1, description="stop after this many epochs without a better held-out error, counted in the second half of the schedule (none: run the schedule out; with the cosine decay the best epochs come last)")] = None
     validation_insertions: Annotated[int, Field(ge=1)] = 2
     max_minutes: PositiveMm = 5.0
     seed: Annotated[int, Field(ge=0)] = 0

@@ -30,7 +30,7 @@ class TrainConfig(BaseModel):
     learning_rate: float = 1e-3
     batch_size: int = 32
     max_epochs: int = 30
-    patience: int = 5
+    patience: int | None = None
     max_minutes: float = 11.0
     validation_insertions: int = 2
     validation_from: int | None = None

@@ -154,7 +154,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
             # While the learning rate is still high the validation error jumps about: only epochs in
             # the second half of the planned schedule count against the patience.
             stale += 1
-        if stale >= config.patience:
+        if config.patience is not None and stale >= config.patience:
             stop_reason = "early_stopping"
             break
         if time.monotonic() - started > config.max_minutes * 60:
