@@ -133,7 +133,8 @@ def _check_camera(recipe: Recipe, plan: CyclePlan, camera: CameraConfig, cell_pa
     for label, point in [("the hole", plan.hole), *(("the crop's corner", c) for c in corners)]:
         (u, v), _ = _projection(camera, point)
         if not (0 <= u < k.width and 0 <= v < k.height):
-            problem("target.board_position_mm", f"{label} at {_mm(point)} is outside camera {camera.name}'s sensor (pixel {u:.0f}, {v:.0f})")
+            field = "servo.crop_span_mm" if label != "the hole" else "target.board_position_mm"
+            problem(field, f"{label} at {_mm(point)} is outside camera {camera.name}'s sensor (pixel {u:.0f}, {v:.0f})")
             return
         inside = (window.x0 + WINDOW_MARGIN_PX <= u <= window.x0 + window.width - WINDOW_MARGIN_PX
                   and window.y0 + WINDOW_MARGIN_PX <= v <= window.y0 + window.height - WINDOW_MARGIN_PX)

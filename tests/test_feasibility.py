@@ -52,13 +52,19 @@ def test_an_impossible_recipe_is_refused_by_check_and_run_with_one_line(
     assert not list((tmp_path / "ws").glob("*/runs")), "refused before a run directory, let alone a motion"
 
 
-def test_a_crop_wider_than_a_window_is_one_line_per_camera(write_recipe: Callable[..., Path]) -> None:
-    bad = write_recipe("led", {"servo": {"crop_span_mm": 14.0}}, name="wide.yaml")
+def test_a_crop_wider_than_the_window_widens_it_and_one_wider_than_the_sensor_is_one_line_per_camera(
+    write_recipe: Callable[..., Path]
+) -> None:
+    wide = write_recipe("led", {"servo": {"crop_span_mm": 14.0}}, name="wide.yaml")  # 448 px at the hole: more than window_px
+    code, output = invoke(["check", str(wide), "--cell", str(SIM_CELL)])
+    assert code == 0, output
+    bad = write_recipe("led", {"servo": {"crop_span_mm": 80.0}}, name="huge.yaml")  # 2560 px: more than the sensor's 2048 rows
     code, output = invoke(["check", str(bad), "--cell", str(SIM_CELL)])
     errors = [line for line in output.splitlines() if line.startswith("error:")]
-    assert code == 2 and len(errors) == 2
+    assert code == 2 and len(errors) == 2, output
     for line, camera in zip(errors, ("cam_left", "cam_right"), strict=True):
-        assert line.startswith(f"error: {bad}: servo.crop_span_mm: the crop's corner falls outside camera {camera}'s 320 px")
+        assert line.startswith(f"error: {bad}: servo.crop_span_mm: the crop's corner at ")
+        assert f"is outside camera {camera}'s sensor" in line
 
 
 def test_a_reject_bin_outside_the_workspace_names_the_cell(write_cell: Callable[..., Path]) -> None:
