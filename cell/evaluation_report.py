@@ -63,15 +63,14 @@ def markdown(report: dict[str, Any], machine: str) -> str:
         for mode in ("vs", "no_vs"):
             theirs = [_fmt(PAPER["mean_time_s"][mode][n]) for n in names]
             lines.append(f"| paper {MODE_LABELS[mode]} | " + " | ".join(theirs) + f" | {_fmt(PAPER['mean_time_s'][mode]['avg'])} |")
-    ours_modes = [mode for mode in ("vs", "paper_vs", "no_vs") if mode in overall]
-    lines += ["", "| | " + " | ".join(f"{ours}, {MODE_LABELS[m]}" for m in ours_modes) + " | paper, vs | paper, no vs |",
-              "|---|" + "---:|" * (len(ours_modes) + 2)]
+    lines += ["", "| | " + " | ".join(f"{ours}, {MODE_LABELS[m]}" for m in modes) + " | paper, vs | paper, no vs |",
+              "|---|" + "---:|" * (len(modes) + 2)]
     total = PAPER["insertions_per_mode"]
 
     def row(label: str, ours_cells: list[str], theirs: tuple[str, str] = ("", "")) -> str:
         return f"| {label} | " + " | ".join(ours_cells) + f" | {theirs[0]} | {theirs[1]} |"
 
-    stats = [overall[m] for m in ours_modes]
+    stats = [overall[m] for m in modes]
     lines += [
         row("inserted", [f"{m['successes']}/{m['insertions']}" for m in stats],
             (f"{PAPER['successes']['vs']}/{total}", f"{PAPER['successes']['no_vs']}/{total}")),
@@ -82,14 +81,14 @@ def markdown(report: dict[str, Any], machine: str) -> str:
         row("median / max time (s)", [f"{_fmt(m['median_time_s'], 2)} / {_fmt(m['max_time_s'], 2)}" for m in stats]),
         row("mean retrospective error (mm)", [_fmt(m["mean_retrospective_error_mm"], 3) for m in stats]),
         row("mean residual after servoing, sim truth (mm)",
-            [_fmt(overall[m]["mean_residual_after_servo_mm"], 3) if m != "no_vs" else "" for m in ours_modes],
+            [_fmt(overall[m]["mean_residual_after_servo_mm"], 3) if m != "no_vs" else "" for m in modes],
             (f"{PAPER['mean_residual_after_servo_mm']} (retrospective)", "")),
         row("ratio of mean times, no vs / vs, each on its own cell",
-            [_fmt(overall["ratio_no_vs_to_vs"], 1) if m == "vs" else "" for m in ours_modes],
+            [_fmt(overall["ratio_no_vs_to_vs"], 1) if m == "vs" else "" for m in modes],
             (f"{PAPER['mean_time_s']['no_vs']['avg'] / PAPER['mean_time_s']['vs']['avg']:.1f}", "")),
-        row("pairs on identical errors and grasps", ["yes" if overall["pairs_identical"] else "NO"] + [""] * (len(ours_modes) - 1)),
+        row("pairs on identical errors and grasps", ["yes" if overall["pairs_identical"] else "NO"] + [""] * (len(modes) - 1)),
     ]
-    splits = [(m, overall[m]["mean_time_split_s"]) for m in ours_modes if m != "no_vs" and overall[m]["mean_time_split_s"]]
+    splits = [(m, overall[m]["mean_time_split_s"]) for m in modes if m != "no_vs" and overall[m]["mean_time_split_s"]]
     if splits:
         paper_split = PAPER["time_split_vs_s"]
         lines += ["", "Where the time with servoing goes (mean seconds per insertion):", "",

@@ -236,14 +236,13 @@ class SimBackend:
         frames = {}
         sizes = {name: (w.width, w.height) for name, w in windows.items()}
         together = self._cell.camera_capture == "together"
-        for name, exposed_after in tm.exposure_starts_s(sizes, together).items():
-            window, timing = windows[name], tm.camera_timing(name)
-            exposed = started + exposed_after
-            image = self._render_exposure(name, calibration[name].intrinsics, window, exposed, exposed + timing.exposure_s)
+        times = tm.frame_times_s(sizes, together)
+        for name, (exposed_after, received_after) in times.items():
+            window, exposed = windows[name], started + exposed_after
+            image = self._render_exposure(name, calibration[name].intrinsics, window, exposed, exposed + tm.camera_timing(name).exposure_s)
             image = add_sensor_noise(image, self._settings.sensor, self._render_rng)
-            received = exposed - timing.trigger_latency_s + timing.capture_s(window.width, window.height)
-            frames[name] = Frame(name, image, window, exposed, received)
-        self._time_s = started + tm.capture_s(sizes, together)
+            frames[name] = Frame(name, image, window, exposed, started + received_after)
+        self._time_s = started + max((received for _, received in times.values()), default=0.0)
         return frames
 
     def _render_exposure(self, camera: str, intrinsics: Intrinsics, window: PixelWindow, start_s: float, end_s: float) -> NDArray[np.uint8]:

@@ -70,14 +70,17 @@ class TimeModel(StrictModel):
                 issued += timing.trigger_latency_s
         return starts
 
+    def frame_times_s(self, windows: dict[str, tuple[int, int]], together: bool) -> dict[str, tuple[float, float]]:
+        """Per named camera, from the capture's start: when its exposure starts and when its frame is in memory."""
+        times = {}
+        for name, exposed in self.exposure_starts_s(windows, together).items():
+            timing = self.camera_timing(name)
+            times[name] = (exposed, exposed - timing.trigger_latency_s + timing.capture_s(*windows[name]))
+        return times
+
     def capture_s(self, windows: dict[str, tuple[int, int]], together: bool = True) -> float:
         """One capture of every named camera's window (width, height), until the last frame is in memory."""
-        starts = self.exposure_starts_s(windows, together)
-        return max(
-            (starts[name] - self.camera_timing(name).trigger_latency_s + self.camera_timing(name).capture_s(width, height)
-             for name, (width, height) in windows.items()),
-            default=0.0,
-        )
+        return max((received for _, received in self.frame_times_s(windows, together).values()), default=0.0)
 
 
 class ArmNoise(StrictModel):
