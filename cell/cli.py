@@ -513,11 +513,13 @@ def benchmark_training_command(
 
         def report(row: dict[str, Any]) -> None:
             truth = "-" if row["rmse_vs_truth_mm"] is None else f"{row['rmse_vs_truth_mm']:.4f}"
+            near = row["rmse_vs_truth_within_0.3mm_mm"]
+            near_text = "-" if near is None else f"{near:.4f}"
             out.print(f"| {row['option']} | {row['epochs']} | {row['train_s']:.0f} | {row['s_per_epoch']:.1f} | "
-                      f"{row['val_rmse_vs_labels_mm']:.4f} | {truth} |", highlight=False)
+                      f"{row['val_rmse_vs_labels_mm']:.4f} | {truth} | {near_text} |", highlight=False)
 
-        out.print("| option | epochs | training (s) | s/epoch | held-out RMSE vs labels (mm) | vs sim truth (mm) |\n|---|---:|---:|---:|---:|---:|",
-                  highlight=False)
+        out.print("| option | epochs | training (s) | s/epoch | held-out RMSE vs labels (mm) | vs sim truth (mm) | "
+                  "vs sim truth within 0.3 mm (mm) |\n|---|---:|---:|---:|---:|---:|---:|", highlight=False)
         try:
             rows = benchmark_training(loaded, Workspace(workspace).component_dir(loaded.name), option or list(OPTIONS), report)
         except (CellError, DatasetError, ModelError) as exc:

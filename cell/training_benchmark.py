@@ -31,6 +31,8 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "smallcnn 64px 30ep, 8 insertions": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "insertions": 8},
     "smallcnn 64px 30ep, 8 insertions, 60 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "insertions": 8, "samples": 60},
     "smallcnn 48px 30ep": {"architecture": "smallcnn", "input_px": 48, "max_epochs": 30},
+    "smallcnn 96px 30ep": {"architecture": "smallcnn", "input_px": 96, "max_epochs": 30},
+    "smallcnn 128px 30ep": {"architecture": "smallcnn", "input_px": None, "max_epochs": 30},
     "smallcnn 64px 20ep lr 2e-3": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 20, "learning_rate": 2e-3},
     "smallcnn 64px 15ep from its own 3-insertion model": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 15, "continue_from_first": 3},
     "smallcnn 48px 15ep from its own 3-insertion model": {"architecture": "smallcnn", "input_px": 48, "max_epochs": 15, "continue_from_first": 3},
@@ -94,6 +96,7 @@ def benchmark_training(
             "option": name, **changes, "threads": threads, "insertions": insertions, "samples_per_insertion": samples, "epochs": metadata["epochs_run"], "train_s": round(wall_s, 1),
             "s_per_epoch": round(wall_s / max(metadata["epochs_run"], 1), 1),
             "val_rmse_vs_labels_mm": evaluated["val_rmse_vs_labels_mm"], "rmse_vs_truth_mm": evaluated["rmse_vs_truth_mm"],
+            "rmse_vs_truth_within_0.3mm_mm": evaluated["rmse_vs_truth_within_0.3mm_mm"],
             "train_crops": metadata["train_crops"],
         }
         rows.append(row)
