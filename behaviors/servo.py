@@ -13,7 +13,7 @@ from py_trees.common import Access, Status
 from behaviors import keys
 from behaviors.base import BackendAction, Job, Steps
 from behaviors.context import ServoContext, context_from
-from core.backend import CellBackend
+from core.backend import CellBackend, MovesWhileCapturing
 from core.geometry import MM, Pose
 from core.plan import CyclePlan
 from core.servo_geometry import denormalize, solve_inplane_error, stop_below_mm
@@ -45,7 +45,11 @@ class VisualServo(BackendAction):
         super().setup(**kwargs)
         self._context = context_from(self.name, kwargs)
 
-    def _predict_job(self) -> Job:
+    def _predict_job(self, while_moving: bool = False) -> Job:
+        """Capture, predict and solve for the correction. At rest the correction is relative to the
+        arm's reported pose; `while_moving`, relative to the reported pose at the middle of each
+        camera's exposure (the first camera's pose is the reference: each camera's scalar is moved
+        onto it along its own error direction)."""
         context = self._context
         assert context is not None
         predictor, model = context.predictor, context.state.model
@@ -53,7 +57,7 @@ class VisualServo(BackendAction):
         def predict(backend: CellBackend) -> _Prediction:
             if predictor is None:
                 raise RuntimeError("servoing is enabled but no model is loaded")
-            tcp = backend.tcp_pose()
+            tcp = None if while_moving else backend.tcp_pose()
             capture_started = backend.now()
             crops, frames, cut_s = context.capture_crops(backend)
             # waiting for the arm to come to rest before the first exposure is the move's, not the camera's
@@ -66,14 +70,25 @@ class VisualServo(BackendAction):
                 float(denormalize(float(y_j), context.crops[name].focal_px, context.crops[name].size_px, context.crops[name].depth_m))
                 for name, y_j in zip(names, y, strict=True)
             ]
-            correction = solve_inplane_error([context.crops[name].error_direction for name in names], q)
+            directions = [context.crops[name].error_direction for name in names]
             inference_s = time.perf_counter() - started
+            exposed_at: dict[str, Pose] = {}
+            if tcp is None:
+                assert isinstance(backend, MovesWhileCapturing)
+                exposed_at = {name: backend.tcp_pose_at(frames[name]["timestamp_s"] + 0.5 * frames[name]["exposure_s"]) for name in names}
+                tcp = exposed_at[names[0]]
+                q = [q_j + float(np.dot(u, exposed_at[name].position - tcp.position)) for name, q_j, u in zip(names, q, directions, strict=True)]
+            started = time.perf_counter()
+            correction = solve_inplane_error(directions, q)
+            inference_s += time.perf_counter() - started
             backend.account_compute(inference_s)
             cameras = {
                 name: {"exposed_s": round(frame["timestamp_s"] - capture_started, 6),
                        "received_s": None if frame["received_s"] is None else round(frame["received_s"] - capture_started, 6)}
                 for name, frame in frames.items()
             }
+            for name, pose in exposed_at.items():
+                cameras[name]["tcp_at_exposure_mm"] = [round(float(v) / MM, 5) for v in pose.position]  # type: ignore[assignment]
             return _Prediction(tcp, correction, {name: q_j / MM for name, q_j in zip(names, q, strict=True)},
                                settle_s, capture_s, cut_s + inference_s, cameras, model)
 
@@ -151,7 +166,7 @@ class _Prediction:
     settle_s: float
     capture_s: float
     compute_s: float
-    cameras: dict[str, dict[str, float | None]]
+    cameras: dict[str, dict[str, Any]]
     model: str | None  # the model in use when this prediction was made (relative to the component)
 
 

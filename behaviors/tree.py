@@ -10,6 +10,7 @@ from py_trees.behaviour import Behaviour
 from py_trees.composites import Parallel, Selector, Sequence
 
 from behaviors.collect import CollectData, NeedsData, RefineCenter
+from behaviors.continuous_servo import ContinuousServo
 from behaviors.frames import RecordFrames
 from behaviors.gates import NoteLearningFailure, ReportRejected, ServoEnabled
 from behaviors.monitor import MonitorServo
@@ -40,8 +41,9 @@ def grasp_from_feeder(recipe: Recipe, plan: CyclePlan) -> Behaviour:
 def servo_branch(recipe: Recipe, plan: CyclePlan, learning: bool) -> Behaviour:
     children: list[Behaviour] = [ServoEnabled("ServoEnabled")]
     if learning:
-        children.append(VisualServo("VisualServo", plan, recipe.servo.n_iters, recipe.servo.max_correction_mm,
-                                    recipe.insertion_tolerance_mm / 2, recipe.servo.stop_sigmas))
+        leaf = ContinuousServo if recipe.servo.mode == "continuous" else VisualServo
+        children.append(leaf("VisualServo", plan, recipe.servo.n_iters, recipe.servo.max_correction_mm,
+                             recipe.insertion_tolerance_mm / 2, recipe.servo.stop_sigmas))
     gated = Sequence("VisualServo?", memory=True, children=children)
     return Selector("Servo", memory=False, children=[gated, py_trees.behaviours.Success("SpiralOnly")])
 

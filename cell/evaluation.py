@@ -1,9 +1,10 @@
 """`cell evaluate`: the paper's protocol (section IV) in one resumable run.
 
 Per component: make sure a servoing model is in use (configuring it through the cell if not),
-then run the same seeded trials three times: spiral search alone ("no_vs"), servoing then spiral
-search ("vs"), and the paper's Algorithm 1 on the same cell and model ("paper_vs": `servo.n_iters`
-iterations always, the cameras captured one after the other). Trial i meets the same world (board,
+then run the same seeded trials four times: spiral search alone ("no_vs"), servoing then spiral
+search as the recipe says ("vs"), the same with the recipe's other `servo.mode` ("vs_continuous" or
+"vs_stop_and_go"), and the paper's Algorithm 1 on the same cell and model ("paper_vs": stop and go,
+`servo.n_iters` iterations always, the cameras captured one after the other). Trial i meets the same world (board,
 lighting, grasp) and the same sampled approach error in every mode: both come from (seed, i,
 component) alone. Every finished trial is appended to
 OUT/trials/<component>/<mode>.jsonl at once, so a rerun with the same OUT continues where it
@@ -31,8 +32,16 @@ from models.inference import load_for_recipe
 
 logger = logging.getLogger(__name__)
 
-MODES = ("no_vs", "vs", "paper_vs")
-SERVOED_MODES = ("vs", "paper_vs")
+MODES = ("no_vs", "vs", "vs_continuous", "paper_vs")  # per component: `modes_for(recipe)`, as many
+SERVOED_MODES = ("vs", "vs_continuous", "vs_stop_and_go", "paper_vs")
+SERVO_MODE_OF = {"vs_continuous": "continuous", "vs_stop_and_go": "stop_and_go", "paper_vs": "stop_and_go"}
+
+
+def modes_for(recipe: Recipe) -> tuple[str, ...]:
+    """Spiral search alone, the recipe's servoing as it is, its other `servo.mode`, and the paper's
+    Algorithm 1."""
+    other = "vs_continuous" if recipe.servo.mode == "stop_and_go" else "vs_stop_and_go"
+    return ("no_vs", "vs", other, "paper_vs")
 OPTIONS_FILE = "options.json"
 
 
@@ -85,7 +94,7 @@ class Evaluation:
         for component in self.components:
             name = component.recipe.name
             configuration = self._configure(component)
-            trials = {mode: self._run_mode(component, mode) for mode in MODES}
+            trials = {mode: self._run_mode(component, mode) for mode in modes_for(component.recipe)}
             results[name] = {"configuration": configuration, "trials": trials}
         report = summarize(results, self.options, self.cell_path, [c.recipe.name for c in self.components], self.cell.profile)
         write_json_atomic(self.out_dir / "evaluation.json", report)
@@ -190,6 +199,8 @@ class Evaluation:
         recipe, cell = component.recipe, self.cell
         if mode == "paper_vs":
             recipe, cell = paper_algorithm(recipe, cell)
+        if mode in SERVO_MODE_OF:
+            recipe = recipe.model_copy(update={"servo": recipe.servo.model_copy(update={"mode": SERVO_MODE_OF[mode]})})
         options = RunOptions(
             insertions=missing,
             seed=self.options.seed,

@@ -9,7 +9,9 @@ from typing import Any
 
 from cell.evaluation_summary import PAPER, PAPER_COMPONENTS
 
-MODE_LABELS = {"vs": "vs", "no_vs": "no vs", "paper_vs": "paper's Algorithm 1"}
+MODE_LABELS = {"vs": "vs", "vs_continuous": "vs, continuous", "vs_stop_and_go": "vs, stop and go", "no_vs": "no vs",
+               "paper_vs": "paper's Algorithm 1"}
+MODE_ORDER = ("vs", "vs_continuous", "vs_stop_and_go", "paper_vs", "no_vs")
 SPLIT_PARTS = ("capture", "inference", "motion", "spiral_search", "other")
 
 
@@ -55,7 +57,7 @@ def markdown(report: dict[str, Any], machine: str) -> str:
         header,
         rule,
     ]
-    modes = [mode for mode in ("vs", "paper_vs", "no_vs") if mode in overall]
+    modes = [mode for mode in MODE_ORDER if mode in overall]
     for mode in modes:
         means = [_fmt(report["components"][n][mode]["mean_time_s"]) for n in names]
         lines.append(f"| {profile} {MODE_LABELS[mode]} | " + " | ".join(means) + f" | {_fmt(overall[mode]['mean_of_component_means_s'])} |")
@@ -115,10 +117,10 @@ def plot(report: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     markers = ["o", "s", "^", "D", "v", "P", "X", "*"]
-    colours = {"vs": "tab:blue", "paper_vs": "tab:green", "no_vs": "tab:orange"}
+    colours = {"vs": "tab:blue", "vs_continuous": "tab:purple", "vs_stop_and_go": "tab:purple", "paper_vs": "tab:green", "no_vs": "tab:orange"}
     figure, axes = plt.subplots(figsize=(6.4, 4.2), dpi=150)
     for index, (name, component) in enumerate(report["components"].items()):
-        for mode in (m for m in ("vs", "paper_vs", "no_vs") if m in component["records"]):
+        for mode in (m for m in MODE_ORDER if m in component["records"]):
             points = [
                 (r["retrospective_error_mm"], r["time_s"]) for r in component["records"][mode]
                 if r["success"] and r["retrospective_error_mm"] is not None

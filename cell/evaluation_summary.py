@@ -32,7 +32,9 @@ PAPER: dict[str, Any] = {
 TIME_PARTS = ("capture", "inference", "motion", "spiral_search", "other")
 MODE_DESCRIPTIONS = {
     "no_vs": "spiral search alone",
-    "vs": "servo iterations, then spiral search",
+    "vs": "servo iterations as the recipe says (its servo.mode), then spiral search",
+    "vs_continuous": "continuous servoing (captures while the arm moves), then spiral search",
+    "vs_stop_and_go": "stop-and-go servoing (the arm at rest for every capture), then spiral search",
     "paper_vs": "the paper's Algorithm 1 on the same cell and model: every servo iteration, cameras one after the other, then spiral search",
 }
 

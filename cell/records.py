@@ -95,14 +95,15 @@ def _time_split(
     iterations: list[dict[str, Any]],
 ) -> dict[str, float] | None:
     """Where an insertion's time went, on the cell clock: servo capture, inference (crops, forward
-    pass, least squares) and motion (the moves and the wait for the arm to rest before an exposure),
+    pass, least squares) and motion (the moves and the wait for the arm to rest before an exposure;
+    in continuous servoing, the commands and the wait for the arm to arrive after the last capture),
     then spiral search (its moves and probes); `other` is the rest (the controller's ticks between jobs)."""
     if not success or started_s is None or search_started_s is None or inserted_s is None:
         return None
     split = {
         "capture": sum(float(i.get("capture_s", 0.0)) for i in iterations),
         "inference": sum(float(i.get("inference_s", 0.0)) for i in iterations),
-        "motion": sum(float(i.get("move_s", 0.0)) + float(i.get("settle_s", 0.0)) for i in iterations),
+        "motion": sum(float(i.get("move_s", 0.0)) + float(i.get("settle_s", 0.0)) + float(i.get("arrive_s", 0.0)) for i in iterations),
         "spiral_search": inserted_s - search_started_s,
     }
     split["other"] = (inserted_s - started_s) - sum(split.values())

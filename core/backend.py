@@ -32,6 +32,12 @@ class Frame:
     window: PixelWindow
     timestamp_s: float  # the start of the exposure, on the cell's clock
     received_s: float | None = None  # when the frame was in memory (None: not known)
+    exposure_s: float = 0.0  # how long the sensor integrated (0: not known, taken as an instant)
+
+    @property
+    def mid_exposure_s(self) -> float:
+        """The instant a frame of a moving scene shows on average (the middle of its exposure)."""
+        return self.timestamp_s + 0.5 * self.exposure_s
 
 
 @dataclass(frozen=True)
@@ -86,6 +92,25 @@ class CellBackend(Protocol):
 
     def stop(self) -> None:
         """Stop any motion now (called from another thread when a leaf is preempted)."""
+        ...
+
+
+@runtime_checkable
+class MovesWhileCapturing(Protocol):
+    """A cell that can capture while the arm moves (continuous servoing): moves are commanded
+    without waiting (a new one takes over from the arm's current motion), and the arm's reported
+    pose is known at any recent instant on the cell's clock, the clock its frames are stamped on."""
+
+    def start_move_linear(self, target: Pose, fine: bool = False) -> None:
+        """Command a linear move and return at once; one commanded during another replaces it."""
+        ...
+
+    def tcp_pose_at(self, timestamp_s: float) -> Pose:
+        """The reported TCP pose at a past instant of the cell's clock (within the last second or so)."""
+        ...
+
+    def wait_for_motion(self) -> None:
+        """Return when the last commanded move has ended and the arm is at rest."""
         ...
 
 

@@ -59,6 +59,7 @@ class SimBackend:
         self._time_s = 0.0
         self._motion_end_s = 0.0  # the last move's profile and settling are over
         self._move: LinearMove | None = None
+        self._recent_moves: list[LinearMove] = []
         self._tcp = Pose(np.array([cell.board.position_mm[0] * MM, cell.board.position_mm[1] * MM, 0.25]))
         self._held: HeldPart | None = None
         self._gripper_tool: str | None = None
@@ -111,19 +112,21 @@ class SimBackend:
 
     def start_move_linear(self, target: Pose, fine: bool = False) -> None:
         """Command a move and return while the arm is still on its way (the clock runs on with the
-        next calls): a capture then exposes a moving part. A move commanded during another starts
-        where the arm is, from rest."""
+        next calls): a capture then exposes a moving part. A move commanded during another takes
+        over when the command arrives, from where the arm is then and with its velocity."""
         motion, tm = self._cell.motion, self._settings.time_model
         speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
         accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
-        here = self._pose_at(self._time_s)
-        distance = float(np.linalg.norm(target.position - here.position))
         self._time_s += tm.command_latency_s
-        if distance <= 0:
+        here = self._pose_at(self._time_s)
+        velocity = self._move.velocity_at(self._time_s) if self._move is not None else np.zeros(3)
+        distance = float(np.linalg.norm(target.position - here.position))
+        if distance <= 0 and not np.any(velocity):
             return
         reached = target.with_position(reached_position(target.position, self._settings.arm, self._motion_rng))
-        self._move = LinearMove(here, reached, self._time_s, speed, accel)
-        self._motion_end_s = self._time_s + trapezoid_time(distance, speed, accel) + tm.settle_s
+        self._move = LinearMove(here, reached, self._time_s, speed, accel, tuple(float(v) for v in velocity), target)  # type: ignore[arg-type]
+        self._recent_moves = [*self._recent_moves[-7:], self._move]
+        self._motion_end_s = self._move.end_s + tm.settle_s
         if self._held is not None and self._held.recipe.name in self._inserted and distance > 1e-9:
             del self._inserted[self._held.recipe.name]
         self._tcp = reached
@@ -131,10 +134,23 @@ class SimBackend:
     def _finish_motion(self) -> None:
         self._time_s = max(self._time_s, self._motion_end_s)
 
+    def wait_for_motion(self) -> None:
+        self._finish_motion()
+
+    def tcp_pose_at(self, timestamp_s: float) -> Pose:
+        """The pose the arm reported at a past instant (as a pose stream would give it)."""
+        if timestamp_s > self._time_s + 1e-9:
+            raise BackendError(f"sim backend: no pose at {timestamp_s:.6f} s, later than now ({self._time_s:.6f} s)")
+        here = self._pose_at(timestamp_s)
+        return here.with_position(reported_position(here.position, self._settings.arm, self._motion_rng))
+
     def _pose_at(self, t: float) -> Pose:
-        if self._move is not None and t < self._move.end_s:
-            return self._move.pose_at(t)
-        return self._tcp
+        if self._move is None or t >= self._move.end_s:
+            return self._tcp
+        for move in reversed(self._recent_moves):  # a move that another replaced still says where the arm was
+            if move.start_s <= t:
+                return move.pose_at(t)
+        return self._move.pose_at(t)
 
     def zero_force_sensor(self) -> None:
         self._finish_motion()
@@ -241,7 +257,7 @@ class SimBackend:
             window, exposed = windows[name], started + exposed_after
             image = self._render_exposure(name, calibration[name].intrinsics, window, exposed, exposed + tm.camera_timing(name).exposure_s)
             image = add_sensor_noise(image, self._settings.sensor, self._render_rng)
-            frames[name] = Frame(name, image, window, exposed, started + received_after)
+            frames[name] = Frame(name, image, window, exposed, started + received_after, tm.camera_timing(name).exposure_s)
         self._time_s = started + max((received for _, received in times.values()), default=0.0)
         return frames
 

@@ -12,6 +12,7 @@ import pytest
 from py_trees.common import Access, Status
 
 from behaviors import keys
+from behaviors.continuous_servo import ContinuousServo
 from behaviors.servo import VisualServo
 from behaviors.training_gate import TrainingGate
 from core.backend_worker import BackendWorker
@@ -85,7 +86,9 @@ def test_gate_keeps_the_cell_on_spiral_search_after_a_training_crash(tmp_path: P
     assert context.state.history[-1]["event"] == "training_failed"
 
 
-def run_servo(tmp_path: Path, y: float, val_rmse_mm: float | None = None) -> tuple[Status, VisualServo, Any, Any]:
+def run_servo(
+    tmp_path: Path, y: float, val_rmse_mm: float | None = None, leaf_class: type[VisualServo] = VisualServo,
+) -> tuple[Status, VisualServo, Any, Any]:
     """With `val_rmse_mm`, the model's held-out error and the recipe's stop rule; else always n_iters."""
     sim, recipe, plan = sim_backend("led")
     worker = BackendWorker(sim)
@@ -96,7 +99,7 @@ def run_servo(tmp_path: Path, y: float, val_rmse_mm: float | None = None) -> tup
         context = make_context(tmp_path, recipe, plan, model=FixedModel(y))
         context.state.val_rmse_mm = val_rmse_mm
         stop = {} if val_rmse_mm is None else {"clearance_radius_mm": recipe.insertion_tolerance_mm / 2, "stop_sigmas": recipe.servo.stop_sigmas}
-        leaf = VisualServo("VisualServo", plan, n_iters=3, max_correction_mm=recipe.servo.max_correction_mm, **stop)
+        leaf = leaf_class("VisualServo", plan, n_iters=3, max_correction_mm=recipe.servo.max_correction_mm, **stop)
         leaf.setup(worker=worker, servo=context)
         for _ in range(100):
             leaf.tick_once()
@@ -151,3 +154,40 @@ def test_the_stop_shrinks_with_the_models_error_and_vanishes_for_a_poor_model() 
     assert stop_below_mm(0.1, 0.01, 3.0) == pytest.approx(0.07)
     assert stop_below_mm(0.1, 0.02, 3.0) < stop_below_mm(0.1, 0.01, 3.0)
     assert stop_below_mm(0.1, 0.05, 3.0) == 0.0
+
+
+def test_continuous_servo_captures_while_moving_and_applies_each_correction_to_the_pose_at_its_exposure(tmp_path: Path) -> None:
+    status, leaf, plan, sim = run_servo(tmp_path, y=0.02, leaf_class=ContinuousServo)  # 0.1 mm per camera from wherever it is
+    assert status == Status.SUCCESS
+    iterations = py_trees.blackboard.Blackboard.get(keys.SERVO_ITERATIONS)
+    assert [i["while_moving"] for i in iterations] == [False, True, True]
+    trigger_s = sim._settings.time_model.camera_timing("cam_left").trigger_latency_s
+    assert iterations[0]["settle_s"] > trigger_s + 0.05, "the first capture waits for the arm to rest after the approach"
+    assert all(i["settle_s"] <= trigger_s + 1e-9 for i in iterations[1:]), "the later ones do not wait for the arm to come to rest"
+    reference = np.asarray(iterations[0]["tcp_after_mm"]) - np.asarray(iterations[0]["correction_mm"])  # at rest
+    for before, i in zip(iterations, iterations[1:], strict=False):
+        exposed = np.asarray(i["cameras"]["cam_left"]["tcp_at_exposure_mm"])
+        heading_for = np.asarray(before["tcp_after_mm"])
+        assert 0.0 < float(np.linalg.norm(heading_for - exposed)) < float(np.linalg.norm(heading_for - reference)), "exposed on the way"
+        assert np.allclose(i["tcp_after_mm"], exposed + np.asarray(i["correction_mm"]), atol=2e-5)
+        reference = exposed
+    search_start = py_trees.blackboard.Blackboard.get(keys.SEARCH_START)
+    assert np.allclose(search_start.position / MM, iterations[-1]["tcp_after_mm"], atol=1e-5)
+    assert np.allclose(sim.true_tcp_pose().position, search_start.position, atol=6 * sim._settings.arm.reached_std_m), "arrived"
+    continuous_s = sim.now()
+    _, _, _, stop_and_go = run_servo(tmp_path / "stop-and-go", y=0.02)
+    assert continuous_s < stop_and_go.now(), "the captures overlap the moves"
+
+
+def test_continuous_servo_stops_once_a_capture_on_the_way_agrees_with_the_target(tmp_path: Path) -> None:
+    status, leaf, _, _ = run_servo(tmp_path, y=0.003, val_rmse_mm=0.01, leaf_class=ContinuousServo)
+    assert status == Status.SUCCESS and leaf.feedback_message.startswith("stopped at iteration 1")
+    status, leaf, _, sim = run_servo(tmp_path / "b", y=0.02, val_rmse_mm=0.01, leaf_class=ContinuousServo)
+    iterations = py_trees.blackboard.Blackboard.get(keys.SERVO_ITERATIONS)
+    assert status == Status.SUCCESS and len(iterations) == 3 and "stopped_below_mm" not in iterations[-1], "each estimate 0.1 mm on: never agrees"
+
+
+def test_continuous_servo_refuses_a_correction_beyond_the_bound(tmp_path: Path) -> None:
+    status, leaf, plan, sim = run_servo(tmp_path, y=0.5, leaf_class=ContinuousServo)
+    assert status == Status.FAILURE and "refused" in leaf.feedback_message
+    assert np.allclose(sim.true_tcp_pose().position, plan.hover.position, atol=6 * sim._settings.arm.reached_std_m)

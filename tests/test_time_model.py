@@ -318,3 +318,56 @@ def test_a_short_exposure_while_moving_stays_sharp(write_cell: Callable[..., Pat
 
     assert not np.array_equal(moving, at_rest), "the part has moved"
     assert sharpness(moving) == pytest.approx(sharpness(at_rest), rel=0.03)
+
+
+def test_a_profile_from_an_initial_speed_ends_at_rest_on_its_target() -> None:
+    from sim.motion import along_segments, profile_segments
+
+    speed, accel = 0.05, 0.8
+    for distance, v0 in ((0.0005, 0.0), (0.0005, 0.02), (0.0001, 0.03), (0.0005, -0.02), (0.1, 0.01), (0.0, 0.02)):
+        segments = profile_segments(distance, v0, speed, accel)
+        position, velocity = along_segments(segments, v0, sum(d for d, _ in segments))
+        assert position == pytest.approx(distance, abs=1e-12) and velocity == pytest.approx(0.0, abs=1e-12)
+        assert all(d >= 0 and abs(a) <= accel for d, a in segments)
+        peak = max(abs(along_segments(segments, v0, t)[1]) for t in np.linspace(0, sum(d for d, _ in segments), 200))
+        assert peak <= max(speed, abs(v0)) + 1e-12
+    rest = profile_segments(0.0005, 0.0, speed, accel)
+    assert sum(d for d, _ in rest) == pytest.approx(trapezoid_time(0.0005, speed, accel))
+    carried = profile_segments(0.0005, 0.02, speed, accel)
+    assert sum(d for d, _ in carried) < sum(d for d, _ in rest), "moving towards the target already saves time"
+
+
+def test_a_move_commanded_during_another_carries_the_arms_motion_on() -> None:
+    from core.geometry import Pose
+    from sim.motion import LinearMove
+
+    first = LinearMove(Pose(np.zeros(3)), Pose(np.array([0.0005, 0.0, 0.0])), 0.0, 0.05, 0.8)
+    t = 0.5 * first.end_s
+    here, velocity = first.pose_at(t), first.velocity_at(t)
+    second = LinearMove(here, Pose(np.array([0.0004, 0.0002, 0.0])), t, 0.05, 0.8, tuple(velocity))
+    for dt in (1e-6, 1e-4):  # no jump in position or velocity where one move takes over from the other
+        assert np.allclose(second.pose_at(t + dt).position, first.pose_at(t).position + velocity * dt, atol=1e-8)
+        assert np.allclose(second.velocity_at(t + dt), velocity, atol=0.8 * dt * 2 + 1e-9)
+    assert np.allclose(second.pose_at(second.end_s).position, [0.0004, 0.0002, 0.0])
+    assert np.allclose(second.velocity_at(second.end_s - 1e-9), 0.0, atol=1e-6)
+
+
+def test_the_sim_reports_the_arms_pose_at_a_past_instant_of_a_replaced_move() -> None:
+    sim, _, plan = sim_backend("led")
+    sim.connect()
+    sim.move_linear(plan.hover, fine=True)
+    first = plan.hover.with_position(plan.hover.position + plan.basis[0] * 0.5 * MM)
+    sim.start_move_linear(first, fine=True)
+    early = sim.now() + 0.01
+    sim.account_compute(0.02)
+    during_first = sim.true_tcp_pose()  # not yet replaced: this is where the first move has the arm now
+    at_early = sim._pose_at(early).position
+    sim.start_move_linear(first.with_position(first.position + plan.basis[1] * 0.3 * MM), fine=True)
+    sim.account_compute(0.01)
+    reported = sim.tcp_pose_at(early).position
+    assert float(np.linalg.norm(reported - at_early)) < 6 * sim._settings.arm.reported_pose_std_mm * MM + 1e-9
+    assert 0.0 < float(np.linalg.norm(at_early - plan.hover.position)) < float(np.linalg.norm(during_first.position - plan.hover.position))
+    with pytest.raises(Exception, match="later than now"):
+        sim.tcp_pose_at(sim.now() + 0.1)
+    sim.wait_for_motion()
+    assert sim.now() >= sim._motion_end_s

@@ -1,0 +1,108 @@
+"""Continuous visual servoing: the arm does not stop to capture. The first capture is taken at rest
+after the approach; the move it asks for starts at once, and every later capture is exposed while
+the arm moves, its correction applied to the arm's pose at the middle of the exposure (from the
+backend's pose stream). A new estimate of where the hole is replaces the move in progress; one that
+agrees with it within the stop rule ends servoing, and the arm finishes the move it is on."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from py_trees.common import Status
+
+from behaviors import keys
+from behaviors.base import Steps
+from behaviors.servo import VisualServo, _Prediction
+from core.backend import CellBackend, MovesWhileCapturing
+from core.errors import BackendError
+from core.geometry import MM, Pose
+
+
+def _moving_backend(backend: CellBackend) -> MovesWhileCapturing:
+    if not isinstance(backend, MovesWhileCapturing):
+        raise BackendError(f"servo.mode continuous: the {type(backend).__name__} cannot capture while the arm moves; "
+                           "set servo.mode: stop_and_go in the recipe")
+    return backend
+
+
+def _start_move(target: Pose) -> Callable[[CellBackend], float]:
+    def start(backend: CellBackend) -> float:
+        moving = _moving_backend(backend)
+        started = backend.now()
+        moving.start_move_linear(target, fine=True)
+        return backend.now() - started
+
+    return start
+
+
+def _arrive(backend: CellBackend) -> tuple[float, Pose]:
+    started = backend.now()
+    _moving_backend(backend).wait_for_motion()
+    return backend.now() - started, backend.tcp_pose()
+
+
+class ContinuousServo(VisualServo):
+    """Up to `n_iters` captures, all but the first while moving; the same bound and stop rule as
+    stop-and-go servoing (a correction beyond the bound is refused, and the arm is brought to rest
+    where it is before spiral search starts from there)."""
+
+    def steps(self) -> Steps:
+        self.blackboard.set(keys.SERVO_REFUSED, False)
+        records: list[dict[str, Any]] = []
+        start: Pose | None = None
+        commanded: Pose | None = None
+        for iteration in range(1, self._n_iters + 1):
+            self.feedback_message = f"iteration {iteration}: capturing" + (" while moving" if commanded is not None else "")
+            prediction: _Prediction = yield self._predict_job(while_moving=commanded is not None)
+            reference, correction = prediction.tcp, prediction.correction
+            start = reference if start is None else start
+            estimate = reference.position + correction
+            change = float(np.linalg.norm(estimate - (reference.position if commanded is None else commanded.position)))
+            record: dict[str, Any] = {
+                "iteration": iteration,
+                "while_moving": commanded is not None,
+                "q_mm": {k: round(v, 5) for k, v in prediction.q_mm.items()},
+                "correction_mm": [round(float(v) / MM, 5) for v in correction],
+                "correction_norm_mm": round(float(np.linalg.norm(correction)) / MM, 5),
+                "target_change_mm": round(change / MM, 5),
+                "settle_s": round(prediction.settle_s, 5),
+                "capture_s": round(prediction.capture_s, 5),
+                "cameras": prediction.cameras,
+                "inference_s": round(prediction.compute_s, 5),
+                "model": prediction.model,
+            }
+            records.append(record)
+            self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
+            stop_mm = self._stop_below_mm()
+            if stop_mm is not None and change / MM <= stop_mm:
+                record["stopped_below_mm"] = round(stop_mm, 5)
+                if commanded is None:  # at rest, already inside the clearance: no move at all
+                    self.blackboard.set(keys.SEARCH_START, reference)
+                    self.feedback_message = f"stopped at iteration 1: correction {change / MM:.4f} mm <= {stop_mm:.4f} mm"
+                    return Status.SUCCESS
+                break
+            total = float(np.linalg.norm(estimate - start.position))
+            if float(np.linalg.norm(correction)) > self._max_correction_m or total > self._max_correction_m:
+                record["refused"] = True
+                self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
+                self.blackboard.set(keys.SERVO_REFUSED, True)
+                arrive_s, here = yield _arrive
+                record["arrive_s"] = round(float(arrive_s), 5)
+                self.blackboard.set(keys.SEARCH_START, here)
+                self.fail(f"refused a correction to {total / MM:.3f} mm from the approach (bound "
+                          f"{self._max_correction_m / MM:.3f} mm): spiral search from where the arm came to rest")
+                return Status.FAILURE
+            commanded = start.with_position(estimate)
+            record["tcp_after_mm"] = [round(float(v) / MM, 5) for v in commanded.position]
+            self.feedback_message = f"iteration {iteration}: moving on to a target {change / MM:.3f} mm away"
+            record["move_s"] = round(float((yield _start_move(commanded))), 5)
+            self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
+        assert commanded is not None
+        arrive_s, _ = yield _arrive
+        records[-1]["arrive_s"] = round(float(arrive_s), 5)
+        self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
+        self.blackboard.set(keys.SEARCH_START, commanded)
+        self.feedback_message = f"{len(records)} captures, the last {records[-1]['target_change_mm']:.4f} mm from the target"
+        return Status.SUCCESS
