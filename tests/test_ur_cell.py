@@ -291,3 +291,59 @@ def test_fit_time_model_reads_a_servoed_run_on_the_ur_backend(
     assert profile["command_latency_s"] >= 0 and all(c["exposure_s"] >= 0 for c in profile["cameras"].values())
     twin = write_cell({"extends": [str(SIM_CELL.parent / "profiles" / "paper.yaml"), str(fitted)]}, "twin.yaml")
     assert backend_settings(load_cell_config(twin), twin).time_model.trigger == profile["trigger"]  # type: ignore[attr-defined]
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_the_arms_pose_stream_is_put_on_the_cameras_clock(connected: tuple[URBackend, LoopbackController]) -> None:
+    """The controller stamps its states on its own clock; the backend maps them onto the host's,
+    where the frames are stamped, and gives the pose at any recent instant of the cell's clock."""
+    backend, ctl = connected
+    assert ctl.clock_origin_s is not None
+    offset = backend._arm.clock_offset_s()
+    assert offset is not None and abs(offset - ctl.clock_origin_s) < 0.003, "host = controller stamp + origin, within 3 ms"
+    start = backend.tcp_pose()
+    target = start.with_position(start.position + np.array([0.010, 0.0, 0.0]))
+    backend.start_move_linear(target, fine=True)
+    seen = []
+    while float(np.linalg.norm(backend.tcp_pose().position - start.position)) < 0.008:
+        seen.append(backend.now())
+        time.sleep(0.01)
+    backend.wait_for_motion()
+    assert float(np.linalg.norm(backend.tcp_pose().position - target.position)) < 1e-4
+    assert len(seen) >= 5, "the move took long enough to look at"
+    along = [float(np.dot(backend.tcp_pose_at(t).position - start.position, [1.0, 0.0, 0.0])) for t in seen]
+    assert all(b > a for a, b in zip(along, along[1:], strict=False)) and 0.0 <= along[0] < along[-1] < 0.010
+    for t, x in zip(seen[1:], along[1:], strict=True):  # on the line it was commanded along
+        assert np.allclose(backend.tcp_pose_at(t).position, start.position + np.array([x, 0.0, 0.0]), atol=1e-6)
+    with pytest.raises(BackendError, match="no pose"):
+        backend.tcp_pose_at(backend.now() - 60.0)
+
+
+@pytest.mark.timeout(240, method="thread")
+def test_continuous_servoing_on_the_ur_backend_captures_while_the_arm_moves(
+    ur_cell: Callable[..., Path], tmp_path: Path, trained_led: tuple[Path, Path],
+) -> None:
+    import shutil
+
+    from tests.conftest import deep_update
+
+    recipe, trained = trained_led
+    workspace = tmp_path / "ws"
+    shutil.copytree(trained, workspace)
+    # the replayed stills mean nothing to the model: let its corrections through, keep the spiral short
+    changes = {"servo": {"max_correction_mm": 4.0, "mode": "continuous", "stop_sigmas": None}, "spiral": {"search_radius_mm": 0.3}}
+    continuous = tmp_path / "led.yaml"
+    continuous.write_text(yaml.safe_dump(deep_update(yaml.safe_load(recipe.read_text()), changes), sort_keys=False))
+    cell_path = ur_cell("127.78.0.11")
+    with LoopbackController("127.78.0.11", loopback_world(cell_path, time_scale=1.0)):
+        result = CliRunner().invoke(app, ["run", str(continuous), "--cell", str(cell_path), "--workspace", str(workspace),
+                                          "--insertions", "1", "--no-snapshots"])
+    assert result.exit_code == 0, result.output
+    run_dir = sorted((workspace / "led" / "runs").iterdir())[-1]
+    record = json.loads((run_dir / "summary.json").read_text())["records"][0]
+    iterations = record["servo_iterations"]
+    assert [i["while_moving"] for i in iterations] == [False, True, True]
+    assert iterations[-1]["arrive_s"] > 0, "waited for the arm to arrive after the last capture"  # (the stills mean nothing: no insertion expected)
+    for i in iterations[1:]:
+        exposed = np.asarray(i["cameras"]["cam_left"]["tcp_at_exposure_mm"])
+        assert np.allclose(i["tcp_after_mm"], exposed + np.asarray(i["correction_mm"]), atol=2e-5), "applied to the pose at the exposure"

@@ -21,7 +21,9 @@ import numpy as np
 from core.backend_worker import leave_behind
 from core.errors import BackendError
 from core.geometry import MM, Pose, Vector
+from core.pose_stream import PoseStreamError
 from ur.config import RobotSettings
+from ur.pose_sampler import PoseSampler
 
 logger = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -141,6 +143,8 @@ class URArm:
         self._receive: Any = None
         self._stop_requested = stop_event if stop_event is not None else threading.Event()
         self._last_timestamp: tuple[float, float] | None = None
+        self._sampler: PoseSampler | None = None
+        self._moving_to: Pose | None = None
         self.fault: str | None = None
         self.fault_kind: str | None = None
 
@@ -164,11 +168,16 @@ class URArm:
             raise BackendError(f"{self.name}: ur_rtde could not connect ({exc})") from None
         self.fault = self.fault_kind = None
         self.check()
+        self._sampler = PoseSampler(self._receive, vector_to_pose)
+        self._sampler.start()
 
     def disconnect(self) -> None:
         """Always safe to call and bounded: ur_rtde's disconnect can wait forever on a controller
         that stopped answering (its receive thread keeps reconnecting), so each runs on a daemon
         thread for at most DISCONNECT_TIMEOUT_S; one that does not return is left behind (`_retire`)."""
+        if self._sampler is not None:
+            self._sampler.stop()
+            self._sampler = None
         for interface in (self._control, self._receive):
             if interface is not None:
                 _retire(interface, "disconnect", self.name)
@@ -323,7 +332,31 @@ class URArm:
         (None when the target was reached without contact)."""
         return self._run_move(target, speed_m_s, acceleration_m_s2, contact_threshold_n=threshold_n)
 
-    def _run_move(self, target: Pose, speed: float, acceleration: float, contact_threshold_n: float | None) -> float | None:
+    def start_move(self, target: Pose, speed_m_s: float, acceleration_m_s2: float) -> None:
+        """Command a move and return while the arm is on its way (continuous servoing); one
+        commanded during another replaces it on the controller. `wait_for_motion()` waits for it."""
+        self._send_move(target, speed_m_s, acceleration_m_s2)
+        self._moving_to = target
+
+    def wait_for_motion(self) -> None:
+        target, self._moving_to = self._moving_to, None
+        if target is not None:
+            self._await_move(target, None)
+
+    def pose_at(self, host_monotonic_s: float) -> Pose:
+        """The reported TCP pose at an instant of this host's monotonic clock (see ur/pose_sampler.py)."""
+        if self._sampler is None:
+            raise ArmFault(f"{self.name}: not connected")
+        try:
+            return self._sampler.pose_at(host_monotonic_s)
+        except PoseStreamError as exc:
+            raise ArmFault(f"{self.name}: {exc}") from None
+
+    def clock_offset_s(self) -> float | None:
+        """host monotonic = controller timestamp + this (None before the first state)."""
+        return None if self._sampler is None else self._sampler.clock.offset_s
+
+    def _send_move(self, target: Pose, speed: float, acceleration: float) -> None:
         if self._stop_requested.is_set():
             raise MotionStopped(f"{self.name}: a stop was requested; no further move in this job")
         self.check()
@@ -335,6 +368,12 @@ class URArm:
             why = ""
         if not accepted:
             self._fail_stalled_or(f"the controller refused a move to {np.round(target.position / MM, 3).tolist()} mm{why}")
+
+    def _run_move(self, target: Pose, speed: float, acceleration: float, contact_threshold_n: float | None) -> float | None:
+        self._send_move(target, speed, acceleration)
+        return self._await_move(target, contact_threshold_n)
+
+    def _await_move(self, target: Pose, contact_threshold_n: float | None) -> float | None:
         deadline = time.monotonic() + self.settings.command_timeout_s
         while True:
             time.sleep(POLL_S)

@@ -206,6 +206,23 @@ class URBackend:
         accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
         self._arm.move_linear(self._to_robot(target), speed, accel)
 
+    def start_move_linear(self, target: Pose, fine: bool = False) -> None:
+        """Checked like every move, then commanded without waiting (continuous servoing)."""
+        self._check_travel(target)
+        motion = self._cell.motion
+        speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
+        accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
+        self._arm.start_move(self._to_robot(target), speed, accel)
+
+    def wait_for_motion(self) -> None:
+        self._arm.wait_for_motion()
+
+    def tcp_pose_at(self, timestamp_s: float) -> Pose:
+        """The arm's reported pose at an instant of the cell's clock (the host's monotonic clock less
+        the connect time, the clock the frames are stamped on), from the controller's own stamps
+        mapped onto it (ur/pose_sampler.py)."""
+        return self._from_robot(self._arm.pose_at(timestamp_s + self._t0))
+
     def zero_force_sensor(self) -> None:
         self._arm.zero_force_sensor()
 

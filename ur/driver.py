@@ -168,6 +168,21 @@ class ArmProcess:
                                            timeout_s=self.settings.command_timeout_s)
         return contact
 
+    def start_move(self, target: Pose, speed_m_s: float, acceleration_m_s2: float) -> None:
+        self._call("start_move", target, speed_m_s, acceleration_m_s2, timeout_s=self.settings.command_ack_timeout_s)
+
+    def wait_for_motion(self) -> None:
+        self._call("wait_for_motion", timeout_s=self.settings.command_timeout_s)
+
+    def pose_at(self, host_monotonic_s: float) -> Pose:
+        """The child stamps on the same clock: CLOCK_MONOTONIC is the host's, not the process's."""
+        pose: Pose = self._call("pose_at", host_monotonic_s, timeout_s=1.0)
+        return pose
+
+    def clock_offset_s(self) -> float | None:
+        offset: float | None = self._call("clock_offset_s", timeout_s=1.0)
+        return offset
+
     def recover_from_protective_stop(self) -> str:
         done: str = self._call("recover_from_protective_stop",
                                timeout_s=self.settings.recovery_timeout_s + 3 * self.settings.connect_timeout_s)

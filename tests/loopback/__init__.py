@@ -47,6 +47,7 @@ class LoopbackController:
         self.ready_timeout_s = ready_timeout_s
         self.log_dir = log_dir
         self.process: subprocess.Popen[str] | None = None
+        self.clock_origin_s: float | None = None  # where its clock's zero lies on the host's monotonic clock
         self.log_path: Path | None = None
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
 
@@ -85,7 +86,9 @@ class LoopbackController:
                 if not selector.select(timeout=0.1):
                     continue
                 line = self.process.stdout.readline()
-                if line.strip() == "ready":
+                words = line.split()
+                if words and words[0] == "ready":
+                    self.clock_origin_s = float(words[1])
                     return
                 if not line:
                     break

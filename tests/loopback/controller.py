@@ -72,6 +72,11 @@ class Controller(ControlScriptMixin, GripperMixin):
 
     # ----------------------------------------------------------------------------------------------------------- time
 
+    @property
+    def clock_origin_s(self) -> float:
+        """The host monotonic instant this controller's clock counts from."""
+        return self._t_start
+
     def now(self) -> float:
         """Simulated seconds since the controller started (real time multiplied by ``time_scale``)."""
         return (time.monotonic() - self._t_start) * self.world.time_scale

@@ -5,7 +5,7 @@ uploads its control script, whose register protocol is emulated here) and the Ro
 A deterministic world (straight-line moves, a board with holes, parts at feeders) stands in for the arm.
 
 Run: ``python -m tests.loopback.ur_controller --host 127.0.0.2 --world world.json [--die-after-moves N] [--log F]``.
-It prints ``ready`` once every port listens; SIGUSR1 is a protective stop, SIGUSR2 an emergency stop, SIGTERM exits.
+It prints ``ready S`` once every port listens (S: its clock's zero on the host's monotonic clock); SIGUSR1 is a protective stop, SIGUSR2 an emergency stop, SIGTERM exits.
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     for signum in (signal.SIGUSR1, signal.SIGUSR2, signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, on_signal)
     server.start()
-    print("ready", flush=True)
+    print(f"ready {server.controller.clock_origin_s!r}", flush=True)  # and where its clock's zero lies on the host's monotonic clock
     while not stop.is_set():
         time.sleep(0.05)
     logger.info("terminating")
