@@ -1,8 +1,10 @@
 """Continuous visual servoing: the arm does not stop to capture. The first capture is taken at rest
 after the approach; the move it asks for starts at once, and every later capture is exposed while
-the arm moves, its correction applied to the arm's pose at the middle of the exposure (from the
-backend's pose stream). A new estimate of where the hole is replaces the move in progress; one that
-agrees with it within the stop rule ends servoing, and the arm finishes the move it is on."""
+the arm still moves, once it is within half the clearance radius of its target (an estimate from
+where the arm started would only repeat the first one, and the model is most accurate near the
+hole), its correction applied to the arm's pose at the middle of each camera's exposure (from the
+backend's pose stream). The new estimate replaces the move in progress, which carries the arm's
+motion on; a correction inside the stop rule ends servoing, and the arm finishes the move it is on."""
 
 from __future__ import annotations
 
@@ -43,10 +45,23 @@ def _arrive(backend: CellBackend) -> tuple[float, Pose]:
     return backend.now() - started, backend.tcp_pose()
 
 
+def _near_target(within_m: float) -> Callable[[CellBackend], float]:
+    def approach(backend: CellBackend) -> float:
+        started = backend.now()
+        _moving_backend(backend).wait_for_motion(within_m)
+        return backend.now() - started
+
+    return approach
+
+
 class ContinuousServo(VisualServo):
     """Up to `n_iters` captures, all but the first while moving; the same bound and stop rule as
     stop-and-go servoing (a correction beyond the bound is refused, and the arm is brought to rest
     where it is before spiral search starts from there)."""
+
+    @property
+    def _capture_within_m(self) -> float:
+        return 0.5 * (self._clearance_radius_mm if self._clearance_radius_mm is not None else 0.1) * MM
 
     def steps(self) -> Steps:
         self.blackboard.set(keys.SERVO_REFUSED, False)
@@ -54,15 +69,21 @@ class ContinuousServo(VisualServo):
         start: Pose | None = None
         commanded: Pose | None = None
         for iteration in range(1, self._n_iters + 1):
+            approach_s = 0.0
+            if commanded is not None:
+                self.feedback_message = f"iteration {iteration}: waiting for the arm to near its target"
+                approach_s = float((yield _near_target(self._capture_within_m)))
             self.feedback_message = f"iteration {iteration}: capturing" + (" while moving" if commanded is not None else "")
             prediction: _Prediction = yield self._predict_job(while_moving=commanded is not None)
             reference, correction = prediction.tcp, prediction.correction
             start = reference if start is None else start
             estimate = reference.position + correction
+            magnitude = float(np.linalg.norm(correction))
             change = float(np.linalg.norm(estimate - (reference.position if commanded is None else commanded.position)))
             record: dict[str, Any] = {
                 "iteration": iteration,
                 "while_moving": commanded is not None,
+                "approach_s": round(approach_s, 5),
                 "q_mm": {k: round(v, 5) for k, v in prediction.q_mm.items()},
                 "correction_mm": [round(float(v) / MM, 5) for v in correction],
                 "correction_norm_mm": round(float(np.linalg.norm(correction)) / MM, 5),
@@ -76,15 +97,15 @@ class ContinuousServo(VisualServo):
             records.append(record)
             self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
             stop_mm = self._stop_below_mm()
-            if stop_mm is not None and change / MM <= stop_mm:
+            if stop_mm is not None and magnitude / MM <= stop_mm:  # where the arm was exposed is inside the clearance
                 record["stopped_below_mm"] = round(stop_mm, 5)
                 if commanded is None:  # at rest, already inside the clearance: no move at all
                     self.blackboard.set(keys.SEARCH_START, reference)
-                    self.feedback_message = f"stopped at iteration 1: correction {change / MM:.4f} mm <= {stop_mm:.4f} mm"
+                    self.feedback_message = f"stopped at iteration 1: correction {magnitude / MM:.4f} mm <= {stop_mm:.4f} mm"
                     return Status.SUCCESS
                 break
             total = float(np.linalg.norm(estimate - start.position))
-            if float(np.linalg.norm(correction)) > self._max_correction_m or total > self._max_correction_m:
+            if magnitude > self._max_correction_m or total > self._max_correction_m:
                 record["refused"] = True
                 self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
                 self.blackboard.set(keys.SERVO_REFUSED, True)

@@ -12,6 +12,7 @@ from cell.backends import create_backend
 from core.backend_worker import BackendWorker
 from core.cell_config import CellConfig
 from core.crops import cut_crop, servo_views
+from core.dataset import CropParameters, Dataset
 from core.plan import plan_for
 from core.predictor import Predictor
 from core.recipe import Recipe
@@ -80,3 +81,28 @@ def servo_latency(recipe: Recipe, recipe_path: Path, cell: CellConfig, cell_path
         "architecture": model.metadata["architecture"], "crop_px": recipe.servo.crop_size_px, "cameras": len(crops),
         "iterations": iterations, **{key: _stats(values) for key, values in timings.items()},
     }
+
+
+def inference_runtimes(model: Any, dataset: Dataset, crop: CropParameters, onnx_path: Path,
+                       pairs: int = 100, threads: int = 2) -> dict[str, Any]:
+    """torch against ONNX Runtime on the component's own crops, two per batch as servoing sends
+    them: latency of each and the largest difference between their predictions of y."""
+    from models.data import load_tensors
+    from models.export import OnnxServoModel, export_onnx
+
+    export_onnx(model, onnx_path, crop.size_px)
+    onnx_model = OnnxServoModel(onnx_path, model.metadata, threads)
+    images = load_tensors(dataset, dataset.samples(crop)[: 2 * pairs], crop).images.numpy()
+    batches = [[images[i], images[i + 1]] for i in range(0, len(images) - 1, 2)]
+    timings: dict[str, list[float]] = {"torch": [], "onnxruntime": []}
+    largest = 0.0
+    for runner in (model, onnx_model):  # warm both up first
+        runner.predict(batches[0])
+    for batch in batches:
+        y_torch = model.predict(batch)
+        timings["torch"].append(model.last_inference_s)
+        y_onnx = onnx_model.predict(batch)
+        timings["onnxruntime"].append(onnx_model.last_inference_s)
+        largest = max(largest, float(np.max(np.abs(y_torch - y_onnx))))
+    return {"batches": len(batches), "crops_per_batch": 2, "threads": threads,
+            **{name: _stats(values) for name, values in timings.items()}, "max_abs_y_difference": largest}

@@ -103,7 +103,8 @@ def _time_split(
     split = {
         "capture": sum(float(i.get("capture_s", 0.0)) for i in iterations),
         "inference": sum(float(i.get("inference_s", 0.0)) for i in iterations),
-        "motion": sum(float(i.get("move_s", 0.0)) + float(i.get("settle_s", 0.0)) + float(i.get("arrive_s", 0.0)) for i in iterations),
+        "motion": sum(float(i.get("move_s", 0.0)) + float(i.get("settle_s", 0.0)) + float(i.get("arrive_s", 0.0))
+                      + float(i.get("approach_s", 0.0)) for i in iterations),
         "spiral_search": inserted_s - search_started_s,
     }
     split["other"] = (inserted_s - started_s) - sum(split.values())

@@ -109,8 +109,9 @@ class MovesWhileCapturing(Protocol):
         """The reported TCP pose at a past instant of the cell's clock (within the last second or so)."""
         ...
 
-    def wait_for_motion(self) -> None:
-        """Return when the last commanded move has ended and the arm is at rest."""
+    def wait_for_motion(self, within_m: float = 0.0) -> None:
+        """Return when the arm is within `within_m` of the last commanded target, still moving or
+        not (0: when the move has ended and the arm is at rest)."""
         ...
 
 

@@ -56,6 +56,10 @@ class ServoModel:
         return cls(model, metadata, path)
 
     @property
+    def network(self) -> torch.nn.Module:
+        return self._model
+
+    @property
     def y_scale(self) -> float:
         return float(self.metadata["y_scale"])
 

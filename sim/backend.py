@@ -134,8 +134,16 @@ class SimBackend:
     def _finish_motion(self) -> None:
         self._time_s = max(self._time_s, self._motion_end_s)
 
-    def wait_for_motion(self) -> None:
-        self._finish_motion()
+    def wait_for_motion(self, within_m: float = 0.0) -> None:
+        move = self._move
+        if within_m <= 0 or move is None or self._time_s >= move.end_s:
+            self._finish_motion()
+            return
+        step = 0.0005  # the arm's state as a 500 Hz controller reports it, a little finer
+        t = self._time_s
+        while t < move.end_s and float(np.linalg.norm(move.pose_at(t).position - move.end.position)) > within_m:
+            t += step
+        self._time_s = min(max(self._time_s, t), self._motion_end_s)
 
     def tcp_pose_at(self, timestamp_s: float) -> Pose:
         """The pose the arm reported at a past instant (as a pose stream would give it)."""

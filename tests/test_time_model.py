@@ -371,3 +371,17 @@ def test_the_sim_reports_the_arms_pose_at_a_past_instant_of_a_replaced_move() ->
         sim.tcp_pose_at(sim.now() + 0.1)
     sim.wait_for_motion()
     assert sim.now() >= sim._motion_end_s
+
+
+def test_waiting_for_the_arm_to_near_its_target_returns_before_it_stops() -> None:
+    sim, _, plan = sim_backend("led")
+    sim.connect()
+    sim.move_linear(plan.hover, fine=True)
+    target = plan.hover.with_position(plan.hover.position + plan.basis[0] * 0.5 * MM)
+    sim.start_move_linear(target, fine=True)
+    sim.wait_for_motion(within_m=0.05 * MM)
+    remaining = float(np.linalg.norm(sim._pose_at(sim.now()).position - sim._move.end.position))
+    assert 0.0 < remaining <= 0.05 * MM and sim.now() < sim._move.end_s, "near, and still moving"
+    assert float(np.linalg.norm(sim._pose_at(sim.now() - 0.001).position - sim._move.end.position)) > 0.05 * MM, "not long after"
+    sim.wait_for_motion()
+    assert sim.now() >= sim._motion_end_s

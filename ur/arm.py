@@ -338,10 +338,13 @@ class URArm:
         self._send_move(target, speed_m_s, acceleration_m_s2)
         self._moving_to = target
 
-    def wait_for_motion(self) -> None:
-        target, self._moving_to = self._moving_to, None
-        if target is not None:
-            self._await_move(target, None)
+    def wait_for_motion(self, within_m: float = 0.0) -> None:
+        target = self._moving_to
+        if target is None:
+            return
+        if within_m <= 0:
+            self._moving_to = None
+        self._await_move(target, None, within_m)
 
     def pose_at(self, host_monotonic_s: float) -> Pose:
         """The reported TCP pose at an instant of this host's monotonic clock (see ur/pose_sampler.py)."""
@@ -373,7 +376,7 @@ class URArm:
         self._send_move(target, speed, acceleration)
         return self._await_move(target, contact_threshold_n)
 
-    def _await_move(self, target: Pose, contact_threshold_n: float | None) -> float | None:
+    def _await_move(self, target: Pose, contact_threshold_n: float | None, within_m: float = 0.0) -> float | None:
         deadline = time.monotonic() + self.settings.command_timeout_s
         while True:
             time.sleep(POLL_S)
@@ -388,8 +391,10 @@ class URArm:
                 self._try_stop()
                 raise MotionStopped(f"{self.name}: move stopped on request")
             position = np.asarray(self._receive.getActualTCPPose()[:3], dtype=float)
-            arrived = float(np.linalg.norm(position - target.position)) < REACHED_M
-            if arrived and not self._control.getAsyncOperationProgressEx().isAsyncOperationRunning():
+            remaining = float(np.linalg.norm(position - target.position))
+            if 0 < within_m and remaining <= within_m:
+                return None
+            if remaining < REACHED_M and not self._control.getAsyncOperationProgressEx().isAsyncOperationRunning():
                 return None
             if time.monotonic() > deadline:
                 self._fail(f"move did not finish within {self.settings.command_timeout_s:.0f} s (robot.command_timeout_s)")

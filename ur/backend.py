@@ -214,8 +214,8 @@ class URBackend:
         accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
         self._arm.start_move(self._to_robot(target), speed, accel)
 
-    def wait_for_motion(self) -> None:
-        self._arm.wait_for_motion()
+    def wait_for_motion(self, within_m: float = 0.0) -> None:
+        self._arm.wait_for_motion(within_m)
 
     def tcp_pose_at(self, timestamp_s: float) -> Pose:
         """The arm's reported pose at an instant of the cell's clock (the host's monotonic clock less

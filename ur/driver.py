@@ -171,8 +171,8 @@ class ArmProcess:
     def start_move(self, target: Pose, speed_m_s: float, acceleration_m_s2: float) -> None:
         self._call("start_move", target, speed_m_s, acceleration_m_s2, timeout_s=self.settings.command_ack_timeout_s)
 
-    def wait_for_motion(self) -> None:
-        self._call("wait_for_motion", timeout_s=self.settings.command_timeout_s)
+    def wait_for_motion(self, within_m: float = 0.0) -> None:
+        self._call("wait_for_motion", within_m, timeout_s=self.settings.command_timeout_s)
 
     def pose_at(self, host_monotonic_s: float) -> Pose:
         """The child stamps on the same clock: CLOCK_MONOTONIC is the host's, not the process's."""
