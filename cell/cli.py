@@ -478,6 +478,38 @@ def benchmark_servo(
     out.print(json.dumps(result, indent=2), highlight=False)
 
 
+@app.command(name="benchmark-inference")
+def benchmark_inference(
+    recipe: RecipeArg,
+    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+    pairs: Annotated[int, typer.Option(min=2, help="batches of two crops (both cameras) to time")] = 100,
+) -> None:
+    """The component's model in torch against the same model exported to ONNX Runtime, on its own
+    crops: latency and the largest difference in y (needs the onnx extra)."""
+    from cell.benchmarks import inference_runtimes
+    from core.dataset import CropParameters, Dataset, DatasetError
+    from core.errors import ModelError
+    from core.recipe import load_recipe
+    from core.servo_state import ServoState
+    from core.workspace import Workspace
+    from models.inference import load_torch_for_recipe
+
+    try:
+        loaded = load_recipe(recipe)
+        component_dir = Workspace(workspace).component_dir(loaded.name)
+        state = ServoState.load(component_dir, loaded.collection.insertions)
+        if not state.model:
+            _fail(f"{component_dir}: no model in use for {loaded.name}; configure it first (`cell run`)")
+            return
+        model = load_torch_for_recipe(component_dir / state.model, loaded)
+        result = inference_runtimes(model, Dataset(component_dir / "dataset"), CropParameters.of(loaded),
+                                    component_dir / "benchmarks" / "inference" / "model.onnx", pairs)
+    except (CellError, DatasetError, ModelError) as exc:
+        _fail(str(exc))
+        return
+    out.print(json.dumps(result, indent=2), highlight=False)
+
+
 @app.command(name="benchmark-training")
 def benchmark_training_command(
     recipe: RecipeArg,

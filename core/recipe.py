@@ -111,7 +111,7 @@ class Servo(StrictModel):
     crop_size_px: Annotated[int, Field(ge=16, le=1024)] = 128
     crop_span_mm: PositiveMm = 5.0
     max_correction_mm: PositiveMm = 2.0
-    mode: Annotated[Literal["stop_and_go", "continuous"], Field(description="stop_and_go: the arm comes to rest for every capture (the paper's Algorithm 1); continuous: captures while the arm moves, each applied to the arm's pose at its exposure")] = "stop_and_go"
+    mode: Annotated[Literal["stop_and_go", "continuous"], Field(description="continuous: captures while the arm moves, each applied to the arm's pose at its exposure (the default: faster and as accurate on every component, measured with cell evaluate); stop_and_go: the arm comes to rest for every capture (the paper's Algorithm 1)")] = "continuous"
     stop_sigmas: Annotated[float | None, Field(gt=0, description="stop servoing once the predicted correction plus this many of the model's held-out errors lies inside the clearance radius, where the spiral's first point inserts (none: always n_iters)")] = 3.0
 
 

@@ -1,11 +1,16 @@
-"""A servo model exported to ONNX and run on ONNX Runtime (the `onnx` extra), for measuring it
-against torch (`cell benchmark-inference`). The cell serves with torch unless this is faster with
-equal outputs; the preprocessing (scaling to the network's input, normalisation) stays in torch so
-that both see the same tensor."""
+"""A servo model exported to ONNX and run on ONNX Runtime (the `onnx` extra). On this project's
+2-core CPU ONNX Runtime ran both crops of an iteration 2-3.5 ms faster on average than torch with
+the same y to 4e-8 (`cell benchmark-inference`), so where the extra is installed each training
+also writes `model.onnx` beside `model.pt`, and a CPU cell serves with it once it has checked that
+it predicts what torch predicts; without the extra, or on CUDA, torch serves. The preprocessing
+(scaling to the network's input, normalisation) stays in torch so that both see the same tensor."""
 
 from __future__ import annotations
 
 import copy
+import importlib.util
+import logging
+import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,6 +23,8 @@ from numpy.typing import NDArray
 from core.errors import ModelError
 from models.inference import ServoModel
 from models.regressor import to_input
+
+logger = logging.getLogger(__name__)
 
 
 def export_onnx(model: ServoModel, path: Path, crop_px: int) -> Path:
@@ -34,8 +41,43 @@ def export_onnx(model: ServoModel, path: Path, crop_px: int) -> Path:
     program = torch.onnx.export(network, (example,), dynamo=True, dynamic_shapes=({0: torch.export.Dim("batch", min=1, max=16)},))
     if program is None:
         raise ModelError(f"{path}: the ONNX exporter returned nothing")
-    program.save(str(path))
+    tmp = path.with_name(f".{path.name}.tmp")
+    program.save(str(tmp))
+    os.replace(tmp, path)  # a loader never sees half a file
     return path
+
+
+def onnx_available() -> bool:
+    return importlib.util.find_spec("onnxruntime") is not None and importlib.util.find_spec("onnxscript") is not None
+
+
+def export_beside(checkpoint: Path) -> str | None:
+    """After a training: `model.onnx` next to the checkpoint when the onnx extra is installed (the
+    path written, or None). A failed export leaves the cell serving with torch and says why."""
+    if not onnx_available():
+        return None
+    try:
+        model = ServoModel.load_unchecked(checkpoint)
+        return str(export_onnx(model, checkpoint.with_suffix(".onnx"), int(model.metadata["crop"]["size_px"])))
+    except (ModelError, RuntimeError, ValueError) as exc:
+        logger.warning("%s: no ONNX export (%s); the model is served by torch", checkpoint, exc)
+        return None
+
+
+def serve_with_onnx(model: ServoModel, probe_rng: np.random.Generator, tolerance_y: float = 1e-4) -> OnnxServoModel | None:
+    """The model's ONNX twin when it exists beside it, the extra is installed, the model runs on the
+    CPU and both predict the same y (within `tolerance_y`) for a probe batch; else None."""
+    path = model.path.with_suffix(".onnx")
+    if model.device.type != "cpu" or not path.is_file() or not onnx_available():
+        return None
+    twin = OnnxServoModel(path, model.metadata)
+    size = int(model.metadata["crop"]["size_px"])
+    probe = [probe_rng.integers(0, 256, size=(size, size, 3), dtype=np.uint8) for _ in range(2)]
+    difference = float(np.max(np.abs(model.predict(probe) - twin.predict(probe))))
+    if difference > tolerance_y:
+        logger.warning("%s: predicts y up to %.2g away from torch's; serving with torch", path, difference)
+        return None
+    return twin
 
 
 class OnnxServoModel:

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from core.dataset import CropParameters
 from core.errors import ModelError
+from core.predictor import Predictor
 from core.recipe import Recipe
 from models.regressor import build_regressor, compute_device, to_input
 
@@ -32,14 +33,7 @@ class ServoModel:
 
     @classmethod
     def load(cls, path: Path, crop: CropParameters, recipe_hash: str, threads: int = 2) -> ServoModel:
-        if not path.is_file():
-            raise ModelError(f"{path}: model file not found")
-        try:
-            checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-            metadata = checkpoint["metadata"]
-            state = checkpoint["state_dict"]
-        except Exception as exc:  # torch raises many types for a truncated or foreign file
-            raise ModelError(f"{path}: not a readable servocell model ({type(exc).__name__}: {exc})") from None
+        metadata, state = _read(path)
         if metadata.get("crop") != crop.as_dict():
             raise ModelError(
                 f"{path}: trained on crops {metadata.get('crop')}, the recipe asks for {crop.as_dict()}; "
@@ -47,13 +41,14 @@ class ServoModel:
             )
         if metadata.get("recipe_hash") != recipe_hash:
             logger.warning("%s: trained for another version of the recipe; using it, retrain if the part changed", path)
-        try:
-            model = build_regressor(metadata["architecture"], "none")
-            model.load_state_dict(state)
-        except (KeyError, RuntimeError) as exc:
-            raise ModelError(f"{path}: weights do not fit {metadata.get('architecture')} ({exc})") from None
         torch.set_num_threads(threads)
-        return cls(model, metadata, path)
+        return cls(_network(path, metadata, state), metadata, path)
+
+    @classmethod
+    def load_unchecked(cls, path: Path) -> ServoModel:
+        """For exporting the model a training just wrote (no recipe to check it against)."""
+        metadata, state = _read(path)
+        return cls(_network(path, metadata, state), metadata, path)
 
     @property
     def network(self) -> torch.nn.Module:
@@ -74,7 +69,36 @@ class ServoModel:
         return y
 
 
-def load_for_recipe(checkpoint: Path, recipe: Recipe) -> ServoModel:
-    """The one way to load a model for servoing: its crops must be the recipe's, and a model trained
-    for another version of the part is named in the log (`core.predictor.ModelLoader`)."""
+def _read(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    if not path.is_file():
+        raise ModelError(f"{path}: model file not found")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        return checkpoint["metadata"], checkpoint["state_dict"]
+    except Exception as exc:  # torch raises many types for a truncated or foreign file
+        raise ModelError(f"{path}: not a readable servocell model ({type(exc).__name__}: {exc})") from None
+
+
+def _network(path: Path, metadata: dict[str, Any], state: dict[str, Any]) -> torch.nn.Module:
+    try:
+        model = build_regressor(metadata["architecture"], "none")
+        model.load_state_dict(state)
+    except (KeyError, RuntimeError) as exc:
+        raise ModelError(f"{path}: weights do not fit {metadata.get('architecture')} ({exc})") from None
+    return model
+
+
+def load_torch_for_recipe(checkpoint: Path, recipe: Recipe) -> ServoModel:
+    """The model in torch, whatever else exists beside it (for measuring against it)."""
     return ServoModel.load(checkpoint, CropParameters.of(recipe), recipe.appearance_hash())
+
+
+def load_for_recipe(checkpoint: Path, recipe: Recipe) -> Predictor:
+    """The one way to load a model for servoing: its crops must be the recipe's, and a model trained
+    for another version of the part is named in the log (`core.predictor.ModelLoader`). Served by
+    ONNX Runtime where its checked export exists (models/export.py), else by torch."""
+    model = load_torch_for_recipe(checkpoint, recipe)
+    from models.export import serve_with_onnx
+
+    twin = serve_with_onnx(model, np.random.default_rng(0))
+    return model if twin is None else twin

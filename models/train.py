@@ -209,7 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     except (DatasetError, ModelError) as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
-    print(json.dumps({"done": True, "val_rmse_mm": metadata["val_rmse_mm"]}), flush=True)
+    from models.export import export_beside
+
+    exported = export_beside(args.out / CHECKPOINT)
+    print(json.dumps({"done": True, "val_rmse_mm": metadata["val_rmse_mm"], "onnx": exported}), flush=True)
     return 0
 
 

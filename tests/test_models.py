@@ -129,3 +129,55 @@ def test_training_and_serving_use_the_gpu_only_where_there_is_one() -> None:
     assert compute_device(cuda_available=False) == torch.device("cpu")
     assert compute_device(cuda_available=True) == torch.device("cuda")
     assert compute_device() == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+@pytest.mark.parametrize("input_px", [48, 64])
+def test_a_model_exported_to_onnx_predicts_what_torch_predicts(tmp_path: Path, input_px: int) -> None:
+    pytest.importorskip("onnxruntime", reason="the onnx extra (installed with the test extra)")
+    import torch
+
+    from models.export import OnnxServoModel, export_onnx
+
+    torch.manual_seed(0)
+    network = build_regressor("smallcnn", "none")
+    metadata = {"architecture": "smallcnn", "input_px": input_px, "y_scale": 0.5}
+    served = ServoModel(network, metadata, tmp_path / "model.pt")
+    path = export_onnx(served, tmp_path / "model.onnx", crop_px=128)
+    exported = OnnxServoModel(path, metadata)
+    rng = np.random.default_rng(0)
+    for batch in (1, 2, 3):
+        crops = [rng.integers(0, 256, size=(128, 128, 3), dtype=np.uint8) for _ in range(batch)]
+        y_torch, y_onnx = served.predict(crops), exported.predict(crops)
+        assert y_onnx.shape == (batch,)
+        assert float(np.max(np.abs(y_torch - y_onnx))) < 1e-4
+    assert float(np.std(served.predict([rng.integers(0, 256, size=(128, 128, 3), dtype=np.uint8) for _ in range(4)]))) > 0, \
+        "different crops, different predictions: the comparison is not of constants"
+
+
+def test_the_cell_serves_with_the_onnx_twin_only_when_it_predicts_what_torch_predicts(
+    tmp_path: Path, trained_led: tuple[Path, Path],
+) -> None:
+    pytest.importorskip("onnxruntime", reason="the onnx extra (installed with the test extra)")
+    import shutil
+
+    import torch
+
+    from core.recipe import load_recipe
+    from core.servo_state import ServoState
+    from models.export import OnnxServoModel, export_beside, export_onnx
+    from models.inference import load_for_recipe
+
+    recipe_path, trained = trained_led
+    workspace = tmp_path / "ws"
+    shutil.copytree(trained, workspace)
+    recipe = load_recipe(recipe_path)
+    checkpoint = workspace / "led" / ServoState.load(workspace / "led", recipe.collection.insertions).model  # type: ignore[operator]
+    checkpoint.with_suffix(".onnx").unlink(missing_ok=True)
+    assert isinstance(load_for_recipe(checkpoint, recipe), ServoModel), "no export beside it: torch"
+    assert export_beside(checkpoint) == str(checkpoint.with_suffix(".onnx"))
+    served = load_for_recipe(checkpoint, recipe)
+    assert isinstance(served, OnnxServoModel)
+    torch.manual_seed(1)
+    stranger = ServoModel(build_regressor("smallcnn", "none"), served.metadata, tmp_path / "other.pt")
+    export_onnx(stranger, checkpoint.with_suffix(".onnx"), recipe.servo.crop_size_px)  # not this model's twin
+    assert isinstance(load_for_recipe(checkpoint, recipe), ServoModel), "a twin that disagrees is not used"
