@@ -597,6 +597,9 @@ def fit_time_model_command(
     text = f"# fitted by `cell fit-time-model` to {fit.iterations} servo iterations of {run_dir}\n" + yaml.safe_dump(profile, sort_keys=False)
     out.print(text, highlight=False, markup=False)
     out.print(f"unexplained (rms): {json.dumps({k: round(v, 5) for k, v in fit.residuals.items()})}", highlight=False)
+    if fit.kept:
+        out.print(f"not in these records (the --cell profile's values kept): {', '.join(fit.kept)}; "
+                  "record a run with servo.mode: stop_and_go to fit them", highlight=False)
     if out_file is not None:
         out_file.write_text(text, encoding="utf-8")
         console.print(f"written to {out_file}; a cell config uses it with `extends: [..., {out_file.name}]`", highlight=False)

@@ -4,10 +4,13 @@ Every servo iteration records, on the cell's own clock, how long its move took, 
 was waited for before the first exposure, and when each camera's exposure started and its frame
 was in memory. From those, with the motion limits and the cameras' windows of the cell config:
 
-- command latency: a move's time less its trapezoidal profile and the configured settling;
+- command latency: a move's time less its trapezoidal profile and the configured settling; in
+  continuous servoing, where a move is commanded without waiting for it, the command's own time;
 - rest before an exposure: the wait before the first exposure, less the trigger latency, over the
-  iterations that follow a servo move (the first follows the approach, whose end the records do not
-  time: the force sensor's zeroing after it already counts towards the rest);
+  stop-and-go iterations that follow a servo move (the first follows the approach, whose end the
+  records do not time: the force sensor's zeroing after it already counts towards the rest; a
+  continuous servo's later captures do not wait for rest): from a run with none, the base's value
+  is kept and named in `kept`;
 - capture: `one_after_another` when each exposure waits for the last frame, else together; then the
   trigger: `hardware` when the exposures start at once, `software` when a trigger latency apart;
 - exposure per camera: exposure start to frame in memory, less the window's readout and transfer.
@@ -37,6 +40,7 @@ class TimeFit:
     capture_settle_s: float
     exposure_s: dict[str, float]
     residuals: dict[str, float] = field(default_factory=dict)  # rms of what the fitted model leaves unexplained, s
+    kept: list[str] = field(default_factory=list)  # what the records could not tell: the base's values kept
 
     def as_profile(self, base: TimeModel, source: str) -> dict[str, Any]:
         cameras = {
@@ -67,13 +71,16 @@ def fit_time_model(records: Sequence[dict[str, Any]], cell: CellConfig, base: Ti
     motion = cell.motion
     speed, accel = motion.fine_speed_mm_s * MM, motion.fine_acceleration_mm_s2 * MM
     overheads = np.array([
-        float(i["move_s"]) - trapezoid_time(float(i["correction_norm_mm"]) * MM, speed, accel) - base.settle_s
+        float(i["move_s"]) if "while_moving" in i  # continuous: the move is commanded, not waited for
+        else float(i["move_s"]) - trapezoid_time(float(i["correction_norm_mm"]) * MM, speed, accel) - base.settle_s
         for i in iterations
     ])
     first_trigger = [base.camera_timing(min(i["cameras"], key=lambda n: i["cameras"][n]["exposed_s"])).trigger_latency_s
                      for i in iterations]
-    after_a_move = [(i, t) for i, t in zip(iterations, first_trigger, strict=True) if int(i["iteration"]) > 1]
-    rests = np.array([float(i["settle_s"]) - t for i, t in (after_a_move or list(zip(iterations, first_trigger, strict=True)))])
+    stop_and_go = [(i, t) for i, t in zip(iterations, first_trigger, strict=True) if "while_moving" not in i]
+    after_a_move = [(i, t) for i, t in stop_and_go if int(i["iteration"]) > 1]
+    rests = np.array([float(i["settle_s"]) - t for i, t in (after_a_move or stop_and_go)])
+    kept = [] if len(rests) else ["capture_settle_s"]
     windows = {camera.name: camera.window_px for camera in cell.cameras}
     exposures: dict[str, list[float]] = {}
     starts_apart: list[float] = []
@@ -94,8 +101,10 @@ def fit_time_model(records: Sequence[dict[str, Any]], cell: CellConfig, base: Ti
     trigger = base.trigger if not together else ("hardware" if apart <= max(0.5 * min(first_trigger), 1e-5) else "software")
     return TimeFit(
         iterations=len(iterations), camera_capture="together" if together else "one_after_another", trigger=trigger,
-        command_latency_s=max(0.0, float(overheads.mean())), capture_settle_s=max(0.0, float(rests.mean())),
+        command_latency_s=max(0.0, float(overheads.mean())),
+        capture_settle_s=max(0.0, float(rests.mean())) if len(rests) else base.capture_settle_s,
         exposure_s={name: max(0.0, float(np.mean(values))) for name, values in exposures.items()},
-        residuals={"move_s": float(overheads.std()), "rest_s": float(rests.std()),
+        residuals={"move_s": float(overheads.std()), **({"rest_s": float(rests.std())} if len(rests) else {}),
                    **{f"exposure_s[{name}]": float(np.std(values)) for name, values in exposures.items()}},
+        kept=kept,
     )

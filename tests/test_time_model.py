@@ -3,6 +3,7 @@ controller's own time, the arm's scatter and the sensor's noise (statistics over
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -194,10 +195,21 @@ def test_a_bent_lead_changes_which_offsets_insert_and_shows_in_the_crops(write_c
     assert float(np.percentile(difference, 99.5)) > 40.0
 
 
+def _recipe_in_mode(recipe: Path, mode: str, tmp_path: Path) -> Path:
+    import yaml
+
+    data = yaml.safe_load(recipe.read_text())
+    data.setdefault("servo", {})["mode"] = mode
+    path = tmp_path / f"led-{mode}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
 @pytest.mark.parametrize(("cell_name", "capture"), [("sim.yaml", "together"), ("sim-modern.yaml", "together"), ("sim.yaml", "one_after_another")])
 def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
     trained_led: tuple[Path, Path], tmp_path: Path, cell_name: str, capture: str, write_cell: Callable[..., Path]
 ) -> None:
+    """From stop-and-go servoing, where every capture after a move waits for the arm to rest."""
     import shutil
 
     import yaml
@@ -207,6 +219,7 @@ def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
     from tests.conftest import SIM_CELL, cell_command
 
     recipe, trained = trained_led
+    recipe = _recipe_in_mode(recipe, "stop_and_go", tmp_path)
     workspace = tmp_path / "ws"
     shutil.copytree(trained, workspace)
     cell = SIM_CELL.parent / cell_name
@@ -235,6 +248,37 @@ def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
     twin = backend_settings(load_cell_config(twin_path), twin_path).time_model  # type: ignore[attr-defined]
     assert load_cell_config(twin_path).camera_capture == capture
     assert twin.trigger == truth.trigger and twin.camera_timing("cam_left").exposure_s == pytest.approx(truth.camera.exposure_s, abs=2e-4)
+
+
+def test_fit_time_model_from_continuous_servoing_keeps_what_it_cannot_tell(
+    trained_led: tuple[Path, Path], tmp_path: Path,
+) -> None:
+    """Continuous servoing never waits for rest before a capture: the rest is not in its records, so
+    the base profile's is kept (and said), while the latencies and exposures are fitted."""
+    import shutil
+
+    import yaml
+
+    from tests.conftest import SIM_CELL, cell_command
+
+    recipe, trained = trained_led
+    recipe = _recipe_in_mode(recipe, "continuous", tmp_path)
+    workspace = tmp_path / "ws"
+    shutil.copytree(trained, workspace)
+    recorded_on, fitted_from = SIM_CELL, SIM_CELL.parent / "sim-modern.yaml"  # paper's cameras, a modern base
+    cell_command("run", str(recipe), "--cell", str(recorded_on), "--insertions", "3", "--initial-error-mm", "0.5",
+                 "--workspace", str(workspace), "--no-snapshots")
+    run_dir = sorted((workspace / "led" / "runs").iterdir())[-1]
+    iterations = [i for r in json.loads((run_dir / "summary.json").read_text())["records"] for i in r.get("servo_iterations") or []]
+    assert any(i["while_moving"] for i in iterations), "the run captured while moving"
+    fitted = tmp_path / "fitted.yaml"
+    output = cell_command("fit-time-model", str(run_dir), "--cell", str(fitted_from), "--out", str(fitted))["output"]
+    assert "not in these records" in output and "capture_settle_s" in output
+    profile = yaml.safe_load(fitted.read_text())["backend"]["time_model"]
+    assert profile["capture_settle_s"] == 0.0, "the modern base's rest, kept"
+    assert profile["command_latency_s"] == pytest.approx(0.006, abs=1.5e-3)
+    assert profile["cameras"]["cam_left"]["exposure_s"] == pytest.approx(0.078, abs=2e-4), "the recording's own exposure"
+    assert profile["trigger"] == "software"
 
 
 def test_a_move_in_progress_follows_its_trapezoid() -> None:
