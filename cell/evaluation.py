@@ -95,7 +95,7 @@ class Evaluation:
             name = component.recipe.name
             configuration = self._configure(component)
             trials = {mode: self._run_mode(component, mode) for mode in modes_for(component.recipe)}
-            results[name] = {"configuration": configuration, "trials": trials}
+            results[name] = {"configuration": configuration, "trials": trials, "servo_mode": component.recipe.servo.mode}
         report = summarize(results, self.options, self.cell_path, [c.recipe.name for c in self.components], self.cell.profile)
         write_json_atomic(self.out_dir / "evaluation.json", report)
         return report

@@ -35,6 +35,18 @@ def _fmt(value: float | None, digits: int = 1) -> str:
     return "n/a" if value is None else f"{value:.{digits}f}"
 
 
+def _mode_lines(protocol: dict[str, Any]) -> list[str]:
+    modes = protocol.get("modes") or {}
+    servo_modes = {mode for mode in (protocol.get("servo_mode") or {}).values() if mode}
+    lines = []
+    for mode in (m for m in MODE_ORDER if m in modes):
+        said = modes[mode]
+        if mode == "vs" and servo_modes:
+            said += f" (here: {', '.join(sorted(servo_modes))})"
+        lines.append(f"- {MODE_LABELS[mode]}: {said}")
+    return [*lines, ""] if lines else []
+
+
 def markdown(report: dict[str, Any], machine: str) -> str:
     names = list(report["components"])
     overall = report["overall"]
@@ -51,6 +63,7 @@ def markdown(report: dict[str, Any], machine: str) -> str:
         f"`{protocol['cell']}` (hardware profile: {profile}); each trial meets the same world and the same "
         f"sampled error in every mode. Machine: {machine}.",
         "",
+        *_mode_lines(protocol),
         "Mean insertion time in seconds (cell clock, TCP above the hole to inserted; Avg is the mean of the "
         "component means, as in the paper):",
         "",

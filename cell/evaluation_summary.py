@@ -113,6 +113,7 @@ def summarize(
             "cell": str(cell_path),
             "profile": profile,
             "modes": {mode: MODE_DESCRIPTIONS[mode] for mode in modes},
+            "servo_mode": {name: results[name].get("servo_mode") for name in order},  # what "vs" ran, per component
             "time": "cell clock, from the TCP above the hole at the sampled error to the successful insertion",
         },
         "components": components,
