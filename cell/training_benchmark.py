@@ -31,6 +31,7 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "smallcnn 64px 30ep, 8 insertions": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "insertions": 8},
     "smallcnn 64px 30ep, 8 insertions, 60 samples/insertion": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 30, "insertions": 8, "samples": 60},
     "smallcnn 48px 30ep": {"architecture": "smallcnn", "input_px": 48, "max_epochs": 30},
+    "smallcnn 48px 30ep, 3 insertions, 1 held out (the early model)": {"architecture": "smallcnn", "input_px": 48, "max_epochs": 30, "insertions": 3, "validation_insertions": 1},
     "smallcnn 96px 30ep": {"architecture": "smallcnn", "input_px": 96, "max_epochs": 30},
     "smallcnn 128px 30ep": {"architecture": "smallcnn", "input_px": None, "max_epochs": 30},
     "smallcnn 64px 20ep lr 2e-3": {"architecture": "smallcnn", "input_px": 64, "max_epochs": 20, "learning_rate": 2e-3},
