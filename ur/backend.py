@@ -199,20 +199,19 @@ class URBackend:
             "(backend.travel_limits)"
         )
 
-    def move_linear(self, target: Pose, fine: bool = False) -> None:
-        self._check_travel(target)
+    def _limits(self, fine: bool) -> tuple[float, float]:
         motion = self._cell.motion
         speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
-        accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
-        self._arm.move_linear(self._to_robot(target), speed, accel)
+        return speed, (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
+
+    def move_linear(self, target: Pose, fine: bool = False) -> None:
+        self._check_travel(target)
+        self._arm.move_linear(self._to_robot(target), *self._limits(fine))
 
     def start_move_linear(self, target: Pose, fine: bool = False) -> None:
         """Checked like every move, then commanded without waiting (continuous servoing)."""
         self._check_travel(target)
-        motion = self._cell.motion
-        speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
-        accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
-        self._arm.start_move(self._to_robot(target), speed, accel)
+        self._arm.start_move(self._to_robot(target), *self._limits(fine))
 
     def wait_for_motion(self, within_m: float = 0.0) -> None:
         self._arm.wait_for_motion(within_m)
