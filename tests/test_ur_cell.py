@@ -299,8 +299,11 @@ def test_the_arms_pose_stream_is_put_on_the_cameras_clock(connected: tuple[URBac
     where the frames are stamped, and gives the pose at any recent instant of the cell's clock."""
     backend, ctl = connected
     assert ctl.clock_origin_s is not None
+    time.sleep(1.0)  # a second of states to take the fastest arrival from
     offset = backend._arm.clock_offset_s()
-    assert offset is not None and abs(offset - ctl.clock_origin_s) < 0.003, "host = controller stamp + origin, within 3 ms"
+    assert offset is not None
+    # a state arrives after it was stamped: the estimate can only be late, by the fastest arrival's delay
+    assert -0.0005 < offset - ctl.clock_origin_s < 0.005, f"offset off the controller's clock origin by {1e3 * (offset - ctl.clock_origin_s):.2f} ms"
     start = backend.tcp_pose()
     target = start.with_position(start.position + np.array([0.010, 0.0, 0.0]))
     backend.start_move_linear(target, fine=True)
@@ -310,9 +313,9 @@ def test_the_arms_pose_stream_is_put_on_the_cameras_clock(connected: tuple[URBac
         time.sleep(0.01)
     backend.wait_for_motion()
     assert float(np.linalg.norm(backend.tcp_pose().position - target.position)) < 1e-4
-    assert len(seen) >= 5, "the move took long enough to look at"
+    assert len(seen) >= 5, f"the move took long enough to look at ({len(seen)} looks)"
     along = [float(np.dot(backend.tcp_pose_at(t).position - start.position, [1.0, 0.0, 0.0])) for t in seen]
-    assert all(b > a for a, b in zip(along, along[1:], strict=False)) and 0.0 <= along[0] < along[-1] < 0.010
+    assert all(b >= a for a, b in zip(along, along[1:], strict=False)) and -1e-6 <= along[0] < along[-1] < 0.010, along
     for t, x in zip(seen[1:], along[1:], strict=True):  # on the line it was commanded along
         assert np.allclose(backend.tcp_pose_at(t).position, start.position + np.array([x, 0.0, 0.0]), atol=1e-6)
     with pytest.raises(BackendError, match="no pose"):

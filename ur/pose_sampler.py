@@ -19,7 +19,7 @@ from core.pose_stream import PoseStream, PoseStreamError
 
 logger = logging.getLogger(__name__)
 
-POLL_S = 0.0005  # RTDE states come at 500 Hz (2 ms)
+POLL_S = 0.001  # RTDE states come at 500 Hz (2 ms): a state is read within a millisecond of its arrival
 
 
 class ClockOffset:
