@@ -32,6 +32,8 @@ def start_run(cell_path: Path, workspace: Path, *extra: str) -> subprocess.Popen
          "--no-snapshots", "--no-learning", *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "COLUMNS": "250", "PYTHONFAULTHANDLER": "1"},  # a hung run shows where, on SIGABRT
+        # a test suite started in the background (`cmd &`) ignores SIGINT, and its children would inherit that
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
 
 
