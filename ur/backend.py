@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,6 +67,7 @@ class URBackend:
         self._cameras = {name: OpenCVCamera(calibration[name], source) for name, source in settings.cameras.items()}
         self._zones = allowed_zones(cell, settings, recipes)
         self._gripper_fault: str | None = None
+        self._grab_pool: ThreadPoolExecutor | None = None  # one thread per camera, from connect to disconnect
         self._recoveries = 0
         self._safe_plane_z = (cell.board.position_mm[2] + cell.safe_height_mm) * MM - 1e-6
         rx, ry, rz = np.deg2rad(settings.tool_rotation_xyz_deg)
@@ -81,6 +83,8 @@ class URBackend:
             self._gripper.activate()
             for camera in self._cameras.values():
                 camera.open()
+            if self._grab_pool is None:
+                self._grab_pool = ThreadPoolExecutor(max_workers=max(len(self._cameras), 1), thread_name_prefix="camera")
             self._gripper_fault = None
         except BaseException:
             self.disconnect()
@@ -88,6 +92,9 @@ class URBackend:
         self._t0 = time.monotonic()
 
     def disconnect(self) -> None:
+        if self._grab_pool is not None:
+            self._grab_pool.shutdown(wait=False, cancel_futures=True)  # a grab that hangs must not hold up the disconnect
+            self._grab_pool = None
         for close in (*(camera.close for camera in self._cameras.values()), self._gripper.disconnect, self._arm.disconnect):
             try:
                 close()
@@ -251,7 +258,7 @@ class URBackend:
     # -- cameras ---------------------------------------------------------------------------
     def capture(self, windows: dict[str, PixelWindow]) -> dict[str, Frame]:
         self._arm.check()
-        return capture_all(self._cameras, windows, self.now, together=self._cell.camera_capture == "together")
+        return capture_all(self._cameras, windows, self.now, together=self._cell.camera_capture == "together", pool=self._grab_pool)
 
 
 def create_ur_backend(request: BackendRequest) -> URBackend:

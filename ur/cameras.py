@@ -95,16 +95,19 @@ class OpenCVCamera:
 
 
 def capture_all(
-    cameras: dict[str, OpenCVCamera], windows: dict[str, PixelWindow], clock: Any, together: bool = True
+    cameras: dict[str, OpenCVCamera], windows: dict[str, PixelWindow], clock: Any, together: bool = True,
+    pool: ThreadPoolExecutor | None = None,
 ) -> dict[str, Frame]:
-    """One fresh frame from each named camera, taken with the arm at rest: all grabs started at once
-    (one thread per camera), or one after the other. Each frame is stamped when its grab started and
-    when it was in memory, on the cell's clock."""
+    """One fresh frame from each named camera: all grabs started at once (on `pool`, one thread per
+    camera, or a pool made for this capture), or one after the other. Each frame is stamped when its
+    grab started and when it was in memory, on the cell's clock."""
     unknown = set(windows) - set(cameras)
     if unknown:
         raise BackendError(f"no camera source configured for {sorted(unknown)} (backend.cameras)")
     if not together or len(windows) < 2:
         return {name: cameras[name].grab(window, clock) for name, window in windows.items()}
-    with ThreadPoolExecutor(max_workers=len(windows), thread_name_prefix="camera") as pool:
-        grabs = {name: pool.submit(cameras[name].grab, window, clock) for name, window in windows.items()}
-        return {name: grab.result() for name, grab in grabs.items()}
+    if pool is None:
+        with ThreadPoolExecutor(max_workers=len(windows), thread_name_prefix="camera") as own:
+            return capture_all(cameras, windows, clock, together, own)
+    grabs = {name: pool.submit(cameras[name].grab, window, clock) for name, window in windows.items()}
+    return {name: grab.result() for name, grab in grabs.items()}
