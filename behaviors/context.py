@@ -112,7 +112,7 @@ class ServoContext:
         cut_s = time.perf_counter() - started
         backend.account_compute(cut_s)
         meta = {
-            name: {"timestamp_s": frame.timestamp_s, "received_s": frame.received_s, "exposure_s": frame.exposure_s,
+            name: {"timestamp_s": frame.timestamp_s, "received_s": frame.received_s, "mid_exposure_s": frame.mid_exposure_s,
                    "window": [frame.window.x0, frame.window.y0, frame.window.width, frame.window.height]}
             for name, frame in frames.items()
         }

@@ -80,20 +80,8 @@ class ContinuousServo(VisualServo):
             estimate = reference.position + correction
             magnitude = float(np.linalg.norm(correction))
             change = float(np.linalg.norm(estimate - (reference.position if commanded is None else commanded.position)))
-            record: dict[str, Any] = {
-                "iteration": iteration,
-                "while_moving": commanded is not None,
-                "approach_s": round(approach_s, 5),
-                "q_mm": {k: round(v, 5) for k, v in prediction.q_mm.items()},
-                "correction_mm": [round(float(v) / MM, 5) for v in correction],
-                "correction_norm_mm": round(float(np.linalg.norm(correction)) / MM, 5),
-                "target_change_mm": round(change / MM, 5),
-                "settle_s": round(prediction.settle_s, 5),
-                "capture_s": round(prediction.capture_s, 5),
-                "cameras": prediction.cameras,
-                "inference_s": round(prediction.compute_s, 5),
-                "model": prediction.model,
-            }
+            record = prediction.record(iteration, while_moving=commanded is not None, approach_s=round(approach_s, 5),
+                                       target_change_mm=round(change / MM, 5))
             records.append(record)
             self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
             stop_mm = self._stop_below_mm()

@@ -75,7 +75,7 @@ class VisualServo(BackendAction):
             exposed_at: dict[str, Pose] = {}
             if tcp is None:
                 assert isinstance(backend, MovesWhileCapturing)
-                exposed_at = {name: backend.tcp_pose_at(frames[name]["timestamp_s"] + 0.5 * frames[name]["exposure_s"]) for name in names}
+                exposed_at = {name: backend.tcp_pose_at(frames[name]["mid_exposure_s"]) for name in names}
                 tcp = exposed_at[names[0]]
                 q = [q_j + float(np.dot(u, exposed_at[name].position - tcp.position)) for name, q_j, u in zip(names, q, directions, strict=True)]
             started = time.perf_counter()
@@ -111,17 +111,7 @@ class VisualServo(BackendAction):
             prediction: _Prediction = yield self._predict_job()
             tcp, correction = prediction.tcp, prediction.correction
             magnitude = float(np.linalg.norm(correction))
-            record: dict[str, Any] = {
-                "iteration": iteration,
-                "q_mm": {k: round(v, 5) for k, v in prediction.q_mm.items()},
-                "correction_mm": [round(float(v) / MM, 5) for v in correction],
-                "correction_norm_mm": round(magnitude / MM, 5),
-                "settle_s": round(prediction.settle_s, 5),
-                "capture_s": round(prediction.capture_s, 5),
-                "cameras": prediction.cameras,  # each camera's exposure start and frame in memory, from the capture's start
-                "inference_s": round(prediction.compute_s, 5),  # crops, forward pass and least squares
-                "model": prediction.model,
-            }
+            record = prediction.record(iteration)
             start = tcp if start is None else start
             stop_mm = self._stop_below_mm()
             if stop_mm is not None and magnitude / MM <= stop_mm:
@@ -168,6 +158,21 @@ class _Prediction:
     compute_s: float
     cameras: dict[str, dict[str, Any]]
     model: str | None  # the model in use when this prediction was made (relative to the component)
+
+    def record(self, iteration: int, **fields: Any) -> dict[str, Any]:
+        """The iteration's entry in `servo_iterations` (what both servo leaves record of a prediction)."""
+        return {
+            "iteration": iteration,
+            **fields,
+            "q_mm": {k: round(v, 5) for k, v in self.q_mm.items()},
+            "correction_mm": [round(float(v) / MM, 5) for v in self.correction],
+            "correction_norm_mm": round(float(np.linalg.norm(self.correction)) / MM, 5),
+            "settle_s": round(self.settle_s, 5),
+            "capture_s": round(self.capture_s, 5),
+            "cameras": self.cameras,  # each camera's exposure start and frame in memory, from the capture's start
+            "inference_s": round(self.compute_s, 5),  # crops, forward pass and least squares
+            "model": self.model,
+        }
 
 
 def _timed_move(target: Pose) -> Callable[[CellBackend], float]:

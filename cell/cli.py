@@ -639,7 +639,7 @@ def evaluate(
     Configures a component through the cell first when it has no servoing model; writes
     OUT/evaluation.json, OUT/evaluation.md (Table I) and OUT/error_vs_time.png (Fig. 7)."""
     _configure_logging(verbose)
-    from cell.evaluation import MODES, Component, Evaluation, EvaluationOptions
+    from cell.evaluation import Component, Evaluation, EvaluationOptions, modes_for
     from cell.evaluation_report import write_reports
     from cell.runner import RunInterrupted
     from core.board_job import is_board_job, load_board_job
@@ -668,7 +668,7 @@ def evaluate(
             TextColumn("{task.fields[last]}"), console=console,
         )
         with progress:
-            task = progress.add_task("trials", total=len(components) * len(MODES) * trials, last="")
+            task = progress.add_task("trials", total=sum(len(modes_for(c.recipe)) for c in components) * trials, last="")
             evaluation = Evaluation(components, loaded_cell, cell, Workspace(workspace), out_dir, options,
                                     _EvaluationProgress(progress, task))
             report = evaluation.run()

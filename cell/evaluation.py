@@ -32,9 +32,8 @@ from models.inference import load_for_recipe
 
 logger = logging.getLogger(__name__)
 
-MODES = ("no_vs", "vs", "vs_continuous", "paper_vs")  # per component: `modes_for(recipe)`, as many
 SERVOED_MODES = ("vs", "vs_continuous", "vs_stop_and_go", "paper_vs")
-SERVO_MODE_OF = {"vs_continuous": "continuous", "vs_stop_and_go": "stop_and_go", "paper_vs": "stop_and_go"}
+SERVO_MODE_OF = {"vs_continuous": "continuous", "vs_stop_and_go": "stop_and_go"}
 
 
 def modes_for(recipe: Recipe) -> tuple[str, ...]:
@@ -231,9 +230,9 @@ class Evaluation:
 
 
 def paper_algorithm(recipe: Recipe, cell: CellConfig) -> tuple[Recipe, CellConfig]:
-    """The paper's Algorithm 1 on this cell: every servo iteration taken, each camera captured after
-    the last (the same model, crops, limits and spiral)."""
-    servo = recipe.servo.model_copy(update={"stop_sigmas": None})
+    """The paper's Algorithm 1 on this cell: stop and go, every servo iteration taken, each camera
+    captured after the last (the same model, crops, limits and spiral)."""
+    servo = recipe.servo.model_copy(update={"stop_sigmas": None, "mode": "stop_and_go"})
     return recipe.model_copy(update={"servo": servo}), cell.model_copy(update={"camera_capture": "one_after_another"})
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -18,23 +19,6 @@ def trapezoid_time(distance: float, speed: float, acceleration: float) -> float:
     if distance < ramp_distance:
         return 2.0 * math.sqrt(distance / acceleration)
     return distance / speed + speed / acceleration
-
-
-def trapezoid_distance(elapsed: float, distance: float, speed: float, acceleration: float) -> float:
-    """How far a rest-to-rest move of `distance` (see `trapezoid_time`) has gone after `elapsed` s."""
-    total = trapezoid_time(distance, speed, acceleration)
-    if elapsed <= 0 or distance <= 0:
-        return 0.0
-    if elapsed >= total:
-        return distance
-    peak = min(speed, math.sqrt(distance * acceleration))  # a short move never reaches `speed`
-    ramp = peak / acceleration
-    if elapsed < ramp:
-        return 0.5 * acceleration * elapsed**2
-    if elapsed <= total - ramp:
-        return 0.5 * acceleration * ramp**2 + peak * (elapsed - ramp)
-    remaining = total - elapsed
-    return distance - 0.5 * acceleration * remaining**2
 
 
 def _rest_to_rest(distance: float, speed: float, acceleration: float) -> list[tuple[float, float]]:
@@ -105,6 +89,7 @@ class LinearMove:
     def distance(self) -> float:
         return float(np.linalg.norm(self._planned - self.start.position))
 
+    @cached_property
     def _axes(self) -> tuple[np.ndarray, float, np.ndarray, float]:
         velocity = np.asarray(self.initial_velocity, dtype=float)
         offset = self._planned - self.start.position
@@ -119,14 +104,15 @@ class LinearMove:
         v_across = float(np.linalg.norm(across))
         return along, v_along, (across / v_across if v_across > 0 else np.zeros(3)), v_across
 
+    @cached_property  # a frame's motion blur asks for the pose at many instants of one move
     def _profiles(self) -> tuple[list[tuple[float, float]], float, list[tuple[float, float]], float]:
-        _, v_along, _, v_across = self._axes()
+        _, v_along, _, v_across = self._axes
         return (profile_segments(self.distance, v_along, self.speed, self.acceleration), v_along,
                 profile_segments(0.0, v_across, self.speed, self.acceleration), v_across)
 
     @property
     def duration_s(self) -> float:
-        along, _, across, _ = self._profiles()
+        along, _, across, _ = self._profiles
         return max(sum(d for d, _ in along), sum(d for d, _ in across))
 
     @property
@@ -138,8 +124,8 @@ class LinearMove:
             return self.end
         if t <= self.start_s:
             return self.start
-        along, v_along, across, v_across = self._profiles()
-        axis_along, _, axis_across, _ = self._axes()
+        along, v_along, across, v_across = self._profiles
+        axis_along, _, axis_across, _ = self._axes
         s_along, _ = along_segments(along, v_along, t - self.start_s)
         s_across, _ = along_segments(across, v_across, t - self.start_s)
         scatter = (s_along / self.distance) * (self.end.position - self._planned) if self.distance > 0 else 0.0
@@ -148,8 +134,8 @@ class LinearMove:
     def velocity_at(self, t: float) -> np.ndarray:
         if t >= self.end_s or t < self.start_s:
             return np.zeros(3)
-        along, v_along, across, v_across = self._profiles()
-        axis_along, _, axis_across, _ = self._axes()
+        along, v_along, across, v_across = self._profiles
+        axis_along, _, axis_across, _ = self._axes
         _, speed_along = along_segments(along, v_along, t - self.start_s)
         _, speed_across = along_segments(across, v_across, t - self.start_s)
         scatter = (speed_along / self.distance) * (self.end.position - self._planned) if self.distance > 0 else 0.0
