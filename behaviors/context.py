@@ -16,6 +16,7 @@ import py_trees
 
 from core.backend import CellBackend, PixelWindow
 from core.cell_config import CameraConfig
+from core.crop_log import CropLog
 from core.crops import CropGeometry, cut_crop
 from core.dataset import CropParameters, Dataset
 from core.predictor import ModelLoader, Predictor
@@ -44,6 +45,7 @@ class ServoContext:
     training_queue: TrainingQueue = field(default_factory=TrainingQueue)  # shared by a board job's components
     predictor: Predictor | None = None
     collection_enabled: bool = True
+    crop_log: CropLog | None = None  # keeps what each servo iteration saw, for the run's viewer
     notes: list[str] = field(default_factory=list)
 
     @property

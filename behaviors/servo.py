@@ -60,6 +60,7 @@ class VisualServo(BackendAction):
             tcp = None if while_moving else backend.tcp_pose()
             capture_started = backend.now()
             crops, frames, cut_s = context.capture_crops(backend)
+            crop_files = None if context.crop_log is None else context.crop_log.save(context.recipe.name, crops)
             # waiting for the arm to come to rest before the first exposure is the move's, not the camera's
             settle_s = max(0.0, min(frame["timestamp_s"] for frame in frames.values()) - capture_started)
             capture_s = backend.now() - capture_started - cut_s - settle_s
@@ -90,7 +91,7 @@ class VisualServo(BackendAction):
             for name, pose in exposed_at.items():
                 cameras[name]["tcp_at_exposure_mm"] = [round(float(v) / MM, 5) for v in pose.position]  # type: ignore[assignment]
             return _Prediction(tcp, correction, {name: q_j / MM for name, q_j in zip(names, q, strict=True)},
-                               settle_s, capture_s, cut_s + inference_s, cameras, model)
+                               settle_s, capture_s, cut_s + inference_s, cameras, model, crop_files)
 
         return predict
 
@@ -158,6 +159,7 @@ class _Prediction:
     compute_s: float
     cameras: dict[str, dict[str, Any]]
     model: str | None  # the model in use when this prediction was made (relative to the component)
+    crop_files: dict[str, str] | None = None  # per camera, the crop it saw (relative to the run directory)
 
     def record(self, iteration: int, **fields: Any) -> dict[str, Any]:
         """The iteration's entry in `servo_iterations` (what both servo leaves record of a prediction)."""
@@ -172,6 +174,7 @@ class _Prediction:
             "cameras": self.cameras,  # each camera's exposure start and frame in memory, from the capture's start
             "inference_s": round(self.compute_s, 5),  # crops, forward pass and least squares
             "model": self.model,
+            **({} if self.crop_files is None else {"crops": self.crop_files}),
         }
 
 

@@ -91,6 +91,9 @@ def run(
     snapshots: Annotated[bool, typer.Option(help="record a tree snapshot every tick")] = True,
     learning: Annotated[bool, typer.Option(help="collect data, train and servo (off: spiral search only)")] = True,
     shift: Annotated[list[str] | None, typer.Option(help="sim only: change the world unannounced, KIND@N (camera_moved, lighting, supplier_change; from grasp N on)")] = None,
+    view: Annotated[bool, typer.Option("--view", help="serve the viewer on this run while it runs (see `cell view`)")] = False,
+    view_host: Annotated[str, typer.Option(help="with --view: the address to serve on")] = "127.0.0.1",
+    view_port: Annotated[int, typer.Option(min=0, max=65535, help="with --view: the port (0: any free one)")] = 8765,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Run N cell cycles of one component, or a board job's boards, and write RUN_DIR/summary.json."""
@@ -100,6 +103,8 @@ def run(
     if is_board_job(recipe):
         from cell.job_runner import JobOptions
 
+        if view:
+            _fail(f"{recipe}: --view follows one component's run; for a board job run `cell view {workspace}` beside it")
         if frames:
             _fail(f"{recipe}: --frames records one component's camera frames; run that component alone with `cell run RECIPE --frames`")
 
@@ -121,7 +126,10 @@ def run(
                 TextColumn(f"[bold]{loaded_recipe.name}[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                 TextColumn("{task.fields[last]}"), console=console,
             )
-            with progress:
+            viewer = _start_viewer(workspace, view_host, view_port, loaded_recipe.name) if view else None
+            with progress, ExitStack() as viewing:
+                if viewer is not None:
+                    viewing.callback(viewer.stop)
                 task = progress.add_task("cycles", total=insertions, last="")
 
                 def on_cycle(record: dict[str, Any], failed_snapshot: str | None) -> None:
@@ -251,6 +259,57 @@ def tree(recipe: RecipeOrJobArg, cell: CellOpt = DEFAULT_CELL) -> None:
         _fail(str(exc))
         return
     out.print(py_trees.display.unicode_tree(root), highlight=False, markup=False)
+
+
+def _viewer_server(path: Path, host: str, port: int, live_component: str | None) -> Any:
+    from cell.viewer.app import ViewerState
+    from cell.viewer.server import LOCALHOST, ViewerServer
+    from cell.viewer.workspace_index import ViewerInputError, ViewTarget, classify
+
+    try:
+        # a live run's workspace may hold nothing yet
+        target = ViewTarget("workspace", path.resolve(), path.resolve()) if live_component else classify(path)
+    except ViewerInputError as exc:
+        _fail(str(exc))
+    server = ViewerServer(ViewerState(target, live_component), host, port)
+    try:
+        server.bind()
+    except OSError as exc:
+        _fail(f"viewer: {exc.strerror or exc}")
+    if host not in (LOCALHOST, "localhost", "::1"):
+        console.print(f"warning: the viewer listens on {host}: anyone who can reach it can read {target.root}", highlight=False)
+    return server
+
+
+def _start_viewer(workspace: Path, host: str, port: int, component: str) -> Any:
+    workspace.mkdir(parents=True, exist_ok=True)
+    server = _viewer_server(workspace, host, port, component)
+    server.start_in_thread()
+    console.print(f"viewer: {server.url} (follows this run)", highlight=False)
+    return server
+
+
+@app.command()
+def view(
+    path: Annotated[Path, typer.Argument(help="a run directory, a workspace or an evaluation directory", show_default=False)] = DEFAULT_WORKSPACE,
+    host: Annotated[str, typer.Option(help="the address to serve on (another than 127.0.0.1 exposes the data)")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(min=0, max=65535, help="the port (0: any free one)")] = 8765,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Serve a web page of a run (the tree over its ticks, the cameras' crops, the plots), a
+    workspace (components, models, datasets, runs) or an evaluation (Fig. 7 and Table I)."""
+    _configure_logging(verbose)
+    server = _viewer_server(path, host, port, None)
+    if server.state.target.kind == "run":
+        from cell.viewer.run_log import RunLog
+
+        log = RunLog(server.state.target.start)
+        log.refresh()
+        torn = log.torn_tail()
+        for warning in log.warnings + ([torn] if torn else []):
+            console.print(f"warning: {warning}", highlight=False)
+    out.print(f"viewer: {server.url}  (Ctrl-C to stop)", highlight=False)
+    server.serve_forever()
 
 
 @app.command(name="snapshots")

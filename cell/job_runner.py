@@ -36,6 +36,7 @@ from core.backend import ChangesBoards
 from core.backend_worker import BackendWorker
 from core.board_job import BoardJob
 from core.cell_config import CellConfig
+from core.crop_log import CropLog
 from core.crops import servo_views
 from core.errors import BackendError, CellError
 from core.geometry import MM
@@ -136,12 +137,14 @@ class _JobRun:
         self.result = JobResult(runner.workspace.new_job_run_dir(job.name, seed))
         run_dir = self.result.run_dir
         self.events = EventLog(run_dir / "events.jsonl")
+        self.crop_log = CropLog(run_dir) if self.options.record_snapshots else None
         self.queue = TrainingQueue(_training_slots(self.cell))
         try:
             if self.options.learning:
                 for slot in self.slots.values():
                     slot.context = open_servo_context(slot.recipe, slot.views, runner.workspace, self.events,
-                                                      np.random.default_rng([seed, 2, self.first_board, len(slot.name)]))
+                                                      np.random.default_rng([seed, 2, self.first_board, len(slot.name)]),
+                                                      self.crop_log)
                     slot.context.training_queue = self.queue
         except BaseException:
             self.events.close()
@@ -326,4 +329,4 @@ class _JobRun:
                 logger.warning("%s: the job ended during training; training restarts on the next run", slot.name)
                 context.event("training_stopped", reason="job ended")
                 context.trainer.stop()
-        disconnect_and_close(self.worker, self.events, self.snapshot_stream)
+        disconnect_and_close(self.worker, self.events, self.snapshot_stream, self.crop_log)

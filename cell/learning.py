@@ -8,6 +8,7 @@ import numpy as np
 
 from behaviors.context import ServoContext
 from cell.training import TrainingSupervisor
+from core.crop_log import CropLog
 from core.crops import ServoViews
 from core.dataset import Dataset, DatasetError
 from core.errors import CellError, ModelError
@@ -20,7 +21,8 @@ logger = logging.getLogger(__name__)
 
 
 def open_servo_context(
-    recipe: Recipe, views: ServoViews, workspace: Workspace, events: EventLog, sample_rng: np.random.Generator
+    recipe: Recipe, views: ServoViews, workspace: Workspace, events: EventLog, sample_rng: np.random.Generator,
+    crop_log: CropLog | None = None,
 ) -> ServoContext:
     """The component's ServoContext: a dataset that does not fit the recipe turns collection off, a
     model in use that cannot be loaded turns servoing off; both say why in the run's notes."""
@@ -32,8 +34,10 @@ def open_servo_context(
     context = ServoContext(
         recipe=recipe, cameras=views.cameras, crops=views.crops, windows=views.windows, component_dir=component_dir,
         dataset=Dataset(component_dir / "dataset").open(), state=state, trainer=TrainingSupervisor(component_dir),
-        load_model=load_for_recipe, sample_rng=sample_rng, events=events,
+        load_model=load_for_recipe, sample_rng=sample_rng, events=events, crop_log=crop_log,
     )
+    if crop_log is not None:
+        crop_log.describe(recipe.name, views)
     try:
         context.dataset.samples(context.crop_parameters)
     except DatasetError as exc:

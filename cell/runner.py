@@ -25,6 +25,7 @@ from cell.records import aggregate
 from core.backend import FaultReporting, RecoversFaults, ReplayableWorld
 from core.backend_worker import BackendWorker
 from core.cell_config import CellConfig
+from core.crop_log import CropLog
 from core.crops import servo_views
 from core.errors import BackendError
 from core.geometry import MM
@@ -125,9 +126,11 @@ class _Run:
         self.result = RunResult(runner.workspace.new_run_dir(recipe.name, seed))
         run_dir = self.result.run_dir
         self.events = EventLog(run_dir / "events.jsonl")
+        self.crop_log = CropLog(run_dir) if self.options.record_snapshots else None
         if self.options.learning:
             try:
-                self.slot.context = open_servo_context(recipe, views, runner.workspace, self.events, np.random.default_rng([seed, 2]))
+                self.slot.context = open_servo_context(recipe, views, runner.workspace, self.events, np.random.default_rng([seed, 2]),
+                                                       self.crop_log)
             except BaseException:
                 self.events.close()
                 raise
@@ -266,10 +269,12 @@ class _Run:
             logger.warning("%s: the run ended during training; training restarts on the next run", self.runner.recipe.name)
             self.events.write("training_stopped", reason="run ended")
             self.context.trainer.stop()
-        disconnect_and_close(self.worker, self.events, self.snapshot_stream)
+        disconnect_and_close(self.worker, self.events, self.snapshot_stream, self.crop_log)
 
 
-def disconnect_and_close(worker: BackendWorker, events: EventLog, snapshot_stream: IO[str] | None) -> None:
+def disconnect_and_close(
+    worker: BackendWorker, events: EventLog, snapshot_stream: IO[str] | None, crop_log: CropLog | None = None
+) -> None:
     """The end of every run: the backend disconnects (or is left behind after CLOSE_TIMEOUT_S), its
     worker ends, and the logs are closed whatever happened."""
     try:
@@ -281,6 +286,8 @@ def disconnect_and_close(worker: BackendWorker, events: EventLog, snapshot_strea
         events.close()
         if snapshot_stream is not None:
             snapshot_stream.close()
+        if crop_log is not None:
+            crop_log.close()
 
 
 @dataclass(frozen=True)
