@@ -261,6 +261,28 @@ def tree(recipe: RecipeOrJobArg, cell: CellOpt = DEFAULT_CELL) -> None:
     out.print(py_trees.display.unicode_tree(root), highlight=False, markup=False)
 
 
+def _print_pytrees_js(run_dir: Path, tick: int | None, failures: bool, cycle: int | None) -> None:
+    from cell.viewer.pytrees_js import to_pytrees_js
+    from cell.viewer.run_log import RunLog
+
+    log = RunLog(run_dir)
+    log.refresh()
+    if log.structure is None:
+        _fail(f"{run_dir}: the snapshots hold no tree structure")
+    assert log.structure is not None
+    for index, compact in enumerate(log.ticks):
+        if cycle is not None and compact["cycle"] != cycle:
+            continue
+        if tick is not None:
+            selected = compact["tick"] == tick
+        elif failures:
+            selected = compact["root_status"] == "FAILURE"
+        else:
+            selected = compact["root_status"] != "RUNNING"
+        if selected:
+            out.print(json.dumps(to_pytrees_js(log.snapshot(index), log.structure)), highlight=False, markup=False, soft_wrap=True)
+
+
 def _viewer_server(path: Path, host: str, port: int, live_component: str | None) -> Any:
     from cell.viewer.app import ViewerState
     from cell.viewer.server import LOCALHOST, ViewerServer
@@ -318,12 +340,16 @@ def snapshots_command(
     tick: Annotated[int | None, typer.Option(help="show the tree at this tick")] = None,
     failures: Annotated[bool, typer.Option("--failures", help="show the tree at every failed cycle")] = False,
     cycle: Annotated[int | None, typer.Option(help="only ticks of this cycle")] = None,
+    py_trees_js: Annotated[bool, typer.Option("--py-trees-js", help="print each selected tick as one line of py_trees_js's snapshot JSON")] = False,
 ) -> None:
     """Show recorded tree snapshots: one tick, every failure, or the last tick of each cycle."""
     from behaviors.snapshots import SNAPSHOT_FILE, is_failure, load_snapshots, render_snapshot
 
     if not (run_dir / SNAPSHOT_FILE).is_file():
         _fail(f"{run_dir}: no {SNAPSHOT_FILE} here (was the run started with --no-snapshots?)")
+    if py_trees_js:
+        _print_pytrees_js(run_dir, tick, failures, cycle)
+        return
     shown = 0
     previous: dict[str, Any] | None = None
     try:

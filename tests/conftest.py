@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -104,3 +105,24 @@ def trained_led(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     trained = cell_command("train", str(recipe), "--workspace", str(workspace))
     assert "servoing enabled" in trained["output"], trained["output"]
     return recipe, workspace
+
+
+@pytest.fixture(scope="session")
+def viewer_run(trained_led: tuple[Path, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A recorded run for the viewer: the trained LED servoing, on a cell whose feeder misses 70 %
+    of grasps (three tries a cycle), so that some cycles fail. Seed 1: servoed and failed cycles."""
+    recipe, trained = trained_led
+    root = tmp_path_factory.mktemp("viewer-run")
+    workspace = root / "ws"
+    shutil.copytree(trained, workspace)
+    shutil.rmtree(workspace / "led" / "runs", ignore_errors=True)
+    data = yaml.safe_load(SIM_CELL.read_text())
+    data["extends"] = str((SIM_CELL.parent / data["extends"]).resolve())
+    data["backend"]["board_recipes"] = [str((SIM_CELL.parent / p).resolve()) for p in data["backend"]["board_recipes"]]
+    data = deep_update(data, {"backend": {"uncertainty": {"grasp_failure_probability": 0.7}}})
+    cell = root / "flaky-feeder.yaml"
+    cell.write_text(yaml.safe_dump(data, sort_keys=False))
+    cell_command("run", str(recipe), "--cell", str(cell), "--insertions", "4", "--initial-error-mm", "1.0", "--seed", "1",
+                 "--workspace", str(workspace))
+    [run_dir] = (workspace / "led" / "runs").iterdir()
+    return run_dir
