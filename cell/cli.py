@@ -284,7 +284,10 @@ def _print_pytrees_js(run_dir: Path, tick: int | None, failures: bool, cycle: in
 
 
 def _viewer_server(path: Path, host: str, port: int, live_component: str | None) -> Any:
-    from cell.viewer.app import ViewerState
+    try:
+        from cell.viewer.app import ViewerState
+    except ImportError as exc:
+        _fail(f"the viewer needs starlette and uvicorn ({exc.name} is missing): pip install -e '.[view]'")
     from cell.viewer.server import LOCALHOST, ViewerServer
     from cell.viewer.workspace_index import ViewerInputError, ViewTarget, classify
 

@@ -46,6 +46,15 @@ else
   mesa_ok || { echo "servocell: mesa-vulkan-drivers >= 24.3 could not be installed" >&2; exit 1; }
 fi
 
+# Headless Chromium for the viewer's browser tests (Debian's package; Playwright drives it). Where
+# none can be installed the tests say so and are skipped; nothing else needs it.
+if ! command -v chromium >/dev/null 2>&1; then
+  echo "servocell: installing Debian's chromium (for the viewer's browser tests)"
+  if ! { $SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q chromium; }; then
+    echo "servocell: warning: chromium could not be installed; the viewer's browser tests will be skipped" >&2
+  fi
+fi
+
 # Python 3.11 where there is one (the torch and torchvision wheels this project pins have files for it).
 PYTHON=${PYTHON:-$(command -v python3.11 || command -v python3)}
 if ! "$PYTHON" -c 'import sys; assert sys.version_info >= (3, 11)' 2>/dev/null; then

@@ -170,7 +170,15 @@ class RunPage {
 
   async poll() {
     if (this.stopped) return;
-    const timeline = await api("/api/timeline", { run: this.run, since: this.ticks.length });
+    let timeline;
+    try {
+      timeline = await api("/api/timeline", { run: this.run, since: this.ticks.length });
+    } catch (error) {
+      // `cell run --view` stops serving when its run ends: what was shown stays, replay with `cell view`
+      clearInterval(this.poller);
+      document.getElementById("live-badge").textContent = "disconnected (the run ended or was stopped)";
+      return;
+    }
     if (!this.structure && timeline.structure) { this.structure = timeline.structure; this.drawTree(); }
     const grew = timeline.ticks.length > 0;
     this.merge(timeline);
@@ -297,6 +305,7 @@ class RunPage {
     });
     for (const [child, path] of this.links) path.classList.toggle("running", nodes[child].status === "RUNNING");
     this.paintSelection();
+    this.treeSvg.dataset.tickIndex = this.snapshot.index;
   }
 
   showDetails() {
