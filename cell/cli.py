@@ -129,7 +129,7 @@ def run(
             viewer = _start_viewer(workspace, view_host, view_port, loaded_recipe.name) if view else None
             with progress, ExitStack() as viewing:
                 if viewer is not None:
-                    viewing.callback(viewer.stop)
+                    viewing.callback(viewer)
                 task = progress.add_task("cycles", total=insertions, last="")
 
                 def on_cycle(record: dict[str, Any], failed_snapshot: str | None) -> None:
@@ -307,11 +307,15 @@ def _viewer_server(path: Path, host: str, port: int, live_component: str | None)
 
 
 def _start_viewer(workspace: Path, host: str, port: int, component: str) -> Any:
+    """The viewer of a live run, in a child process; returns what stops it."""
+    from cell.viewer.server import stop_child
+
     workspace.mkdir(parents=True, exist_ok=True)
     server = _viewer_server(workspace, host, port, component)
-    server.start_in_thread()
-    console.print(f"viewer: {server.url} (follows this run)", highlight=False)
-    return server
+    url = server.url
+    child = server.spawn(workspace, component)
+    console.print(f"viewer: {url} (follows this run)", highlight=False)
+    return lambda: stop_child(child)
 
 
 @app.command()
@@ -319,11 +323,25 @@ def view(
     path: Annotated[Path, typer.Argument(help="a run directory, a workspace or an evaluation directory", show_default=False)] = DEFAULT_WORKSPACE,
     host: Annotated[str, typer.Option(help="the address to serve on (another than 127.0.0.1 exposes the data)")] = "127.0.0.1",
     port: Annotated[int, typer.Option(min=0, max=65535, help="the port (0: any free one)")] = 8765,
+    follow: Annotated[str | None, typer.Option(hidden=True, help="`cell run --view`: follow this component's new run")] = None,
+    follow_since: Annotated[float | None, typer.Option(hidden=True, help="`cell run --view`: a run begun at or after this time")] = None,
+    socket_fd: Annotated[int | None, typer.Option(hidden=True, help="`cell run --view`: serve on this inherited socket")] = None,
+    parent_pid: Annotated[int | None, typer.Option(hidden=True, help="`cell run --view`: stop when this process is gone")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Serve a web page of a run (the tree over its ticks, the cameras' crops, the plots), a
     workspace (components, models, datasets, runs) or an evaluation (Fig. 7 and Table I)."""
     _configure_logging(verbose)
+    if socket_fd is not None:
+        from cell.viewer.app import ViewerState
+        from cell.viewer.server import ViewerServer
+        from cell.viewer.workspace_index import ViewTarget
+
+        workspace = path.resolve()
+        child = ViewerServer(ViewerState(ViewTarget("workspace", workspace, workspace), follow, follow_since), host)
+        child.adopt(socket_fd)
+        child.serve_forever(parent_pid)
+        return
     server = _viewer_server(path, host, port, None)
     if server.state.target.kind == "run":
         from cell.viewer.run_log import RunLog

@@ -95,6 +95,10 @@ def test_a_recorded_runs_page_shows_the_tree_steps_jumps_to_failures_and_opens_c
         page.wait_for_selector("p.failure")
         assert failed["failure_reason"] in page.inner_text("p.failure")
 
+        finished = page.eval_on_selector_all("#events option", "options => options.filter(o => o.textContent.startsWith('run_finished'))[0].value")
+        page.select_option("#events", value=finished)
+        wait_for_tick(page, len(ticks) - 1)
+
         page.goto(f"{url}#/run?run={run}&i={in_servo[-1]}&tab=cameras")
         page.reload()
         wait_for_tick(page, in_servo[-1])

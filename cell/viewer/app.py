@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,6 @@ from cell.viewer.workspace_index import (
     gate_thresholds,
     insertion_strip,
     newest_run,
-    run_dirs,
     workspace_summary,
 )
 
@@ -36,11 +36,12 @@ IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".svg"}
 class ViewerState:
     """The served target and the run logs opened so far (one per run directory)."""
 
-    def __init__(self, target: ViewTarget, live_component: str | None = None) -> None:
-        """`live_component`: the page follows that component's run that starts after this (`cell run --view`)."""
+    def __init__(self, target: ViewTarget, live_component: str | None = None, live_since: float | None = None) -> None:
+        """`live_component`: the page follows that component's newest run begun at or after the
+        wall-clock time `live_since` (`cell run --view`; by default, now)."""
         self.target = target
         self.live_component = live_component
-        self._runs_before = set(run_dirs(target.root)) if live_component is not None else set()
+        self.live_since = time.time() if live_since is None else live_since
         self._logs: dict[Path, RunLog] = {}
         self._lock = threading.Lock()
 
@@ -74,7 +75,8 @@ class ViewerState:
             start["evaluation"] = target.relative(target.start)
         if self.live_component is not None:
             newest = newest_run(target.root, self.live_component)
-            start["run"] = None if newest is None or newest in self._runs_before else target.relative(newest)
+            begun_since = newest is not None and newest.stat().st_mtime >= self.live_since
+            start["run"] = target.relative(newest) if newest is not None and begun_since else None
             start["component"] = self.live_component
         return start
 

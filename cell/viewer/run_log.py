@@ -51,7 +51,7 @@ class _Tail:
             try:
                 records.append(json.loads(raw))
             except (json.JSONDecodeError, UnicodeDecodeError):
-                self._skip(f"{self.path}: line {self.line_number} is not valid JSON (skipped)")
+                self.skip(f"{self.path}: line {self.line_number} is not valid JSON (skipped)")
         return records
 
     def torn_tail(self) -> str | None:
@@ -60,7 +60,7 @@ class _Tail:
             return None
         return f"{self.path}: line {self.line_number + 1} is incomplete (the run was interrupted or is still writing it); skipped"
 
-    def _skip(self, message: str) -> None:
+    def skip(self, message: str) -> None:
         self.skipped.append(message)
         logger.warning("%s", message)
 
@@ -80,6 +80,7 @@ class RunLog:
         self._cycle_ticks: dict[int, list[int]] = {}  # cycle -> [first, last] tick index
         self._tick_wall: list[float] = []
         self._checkpoints: dict[int, dict[str, dict[str, Any]]] = {}
+        self.finished = False  # the run wrote `run_finished`
 
     @property
     def warnings(self) -> list[str]:
@@ -88,10 +89,6 @@ class RunLog:
     def torn_tail(self) -> str | None:
         return self._snapshots.torn_tail()
 
-    @property
-    def finished(self) -> bool:
-        return any(event.get("event") == "run_finished" for event in self.events[-3:])
-
     def refresh(self) -> None:
         with self._lock:
             for record in self._snapshots.read():
@@ -99,10 +96,10 @@ class RunLog:
                     self.structure = record["nodes"]
                     continue
                 if self.structure is None:
-                    self._snapshots._skip(f"{self._snapshots.path}: a tick before the tree's structure (skipped)")
+                    self._snapshots.skip(f"{self._snapshots.path}: a tick before the tree's structure (skipped)")
                     continue
                 if len(record.get("status", "")) != len(self.structure):
-                    self._snapshots._skip(f"{self._snapshots.path}: tick {record.get('tick')} does not fit the tree (skipped)")
+                    self._snapshots.skip(f"{self._snapshots.path}: tick {record.get('tick')} does not fit the tree (skipped)")
                     continue
                 index = len(self.ticks)
                 self.ticks.append(record)
@@ -111,6 +108,7 @@ class RunLog:
                 span[1] = index
             for event in self._events_tail.read():
                 self.events.append(event)
+                self.finished = self.finished or event.get("event") == "run_finished"
                 if event.get("event") == "cycle_finished" and "index" in event:
                     self.records[int(event["index"])] = {k: v for k, v in event.items() if k not in ("event", "wall_time")}
 

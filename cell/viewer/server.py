@@ -1,13 +1,24 @@
-"""Serving the viewer with uvicorn: in the foreground (`cell view`) or on a thread beside a run
-(`cell run --view`). The socket is bound here first, so a port in use is one clear error."""
+"""Serving the viewer with uvicorn: in the foreground (`cell view`), or beside a run (`cell run
+--view`) in a process of its own, so that none of its work holds the run's interpreter. The
+socket is bound first, by the command the user started, so a port in use is one clear error
+before anything runs, and the page can connect as soon as the URL is printed."""
 
 from __future__ import annotations
 
 import errno
 import logging
+import os
 import socket
+import subprocess
+import sys
 import threading
+import time
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from cell.viewer.app import ViewerState
 
 logger = logging.getLogger(__name__)
 
@@ -20,14 +31,10 @@ class PortInUseError(OSError):
 
 @dataclass
 class ViewerServer:
-    """`state` is a `cell.viewer.app.ViewerState`."""
-
-    state: object
+    state: ViewerState
     host: str = LOCALHOST
     port: int = 8765
     _socket: socket.socket | None = field(default=None, repr=False)
-    _server: object | None = field(default=None, repr=False)
-    _thread: threading.Thread | None = field(default=None, repr=False)
 
     @property
     def url(self) -> str:
@@ -52,34 +59,54 @@ class ViewerServer:
     def _uvicorn(self) -> object:
         import uvicorn
 
-        from cell.viewer.app import ViewerState, create_app
+        from cell.viewer.app import create_app
 
-        assert isinstance(self.state, ViewerState)
         config = uvicorn.Config(create_app(self.state), log_level="warning", access_log=False, lifespan="off")
         return uvicorn.Server(config)
 
-    def serve_forever(self) -> None:
-        """Until Ctrl-C (uvicorn handles it and returns)."""
+    def adopt(self, fd: int) -> None:
+        """Serve on a listening socket a parent process bound and handed down."""
+        self._socket = socket.socket(fileno=fd)
+        self.port = self._socket.getsockname()[1]
+
+    def serve_forever(self, parent_pid: int | None = None) -> None:
+        """Until Ctrl-C or SIGTERM (uvicorn handles both and returns), or, with `parent_pid`, until
+        that process is gone."""
         if self._socket is None:
             self.bind()
         server = self._uvicorn()
+        if parent_pid is not None:
+            threading.Thread(target=_exit_with_parent, args=(server, parent_pid), name="parent-watch", daemon=True).start()
         assert self._socket is not None
         server.run(sockets=[self._socket])  # type: ignore[attr-defined]
 
-    def start_in_thread(self) -> None:
-        """Serve beside a run: a daemon thread, no signal handlers of its own."""
+    def spawn(self, workspace: Path, component: str) -> subprocess.Popen[bytes]:
+        """`cell view WORKSPACE --follow COMPONENT` in a child process, on this server's socket."""
         if self._socket is None:
             self.bind()
-        server = self._uvicorn()  # off the main thread uvicorn installs no signal handlers: the run keeps Ctrl-C
-        self._server = server
-        sockets = [self._socket]
-        self._thread = threading.Thread(target=lambda: server.run(sockets=sockets), name="viewer", daemon=True)  # type: ignore[attr-defined]
-        self._thread.start()
+        assert self._socket is not None
+        fd = self._socket.fileno()
+        command = [sys.executable, "-c", "from cell.cli import main; main()", "view", str(workspace), "--follow", component,
+                   "--follow-since", repr(self.state.live_since), "--socket-fd", str(fd), "--parent-pid", str(os.getpid())]
+        # its own session: a Ctrl-C at the terminal reaches the run, which then stops the viewer
+        child = subprocess.Popen(command, pass_fds=(fd,), stdin=subprocess.DEVNULL, start_new_session=True)
+        self._socket.close()
+        self._socket = None
+        return child
 
-    def stop(self) -> None:
-        if self._server is not None:
-            self._server.should_exit = True  # type: ignore[attr-defined]
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-        if self._socket is not None:
-            self._socket.close()
+
+def stop_child(child: subprocess.Popen[bytes], timeout_s: float = 5.0) -> None:
+    if child.poll() is None:
+        child.terminate()
+        try:
+            child.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            logger.warning("the viewer did not stop within %.0f s; killing it", timeout_s)
+            child.kill()
+            child.wait(timeout=timeout_s)
+
+
+def _exit_with_parent(server: object, parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(0.5)
+    server.should_exit = True  # type: ignore[attr-defined]
