@@ -181,3 +181,27 @@ def test_the_server_draws_plots_serves_crops_and_nothing_outside_the_workspace(s
         with pytest.raises(urllib.error.HTTPError) as refused:
             urllib.request.urlopen(url + "api/file?" + urllib.parse.urlencode({"path": outside}), timeout=10)
         assert refused.value.code in (403, 404)
+
+
+def test_another_address_than_localhost_is_served_with_a_warning(viewer_run: Path) -> None:
+    with CellProcess("view", str(viewer_run), "--host", "127.0.0.2", "--port", "0") as process:
+        url = process.wait_for_url()
+        assert url.startswith("http://127.0.0.2:")
+        assert "warning: the viewer listens on 127.0.0.2: anyone who can reach it can read" in process.output
+        assert get_json(url + "api/start")["kind"] == "run"
+
+
+def test_an_evaluation_directory_shows_fig_7_drawn_from_its_report(tmp_path: Path, viewer_run: Path) -> None:
+    evaluation = tmp_path / "eval"
+    evaluation.mkdir()
+    records = records_of(viewer_run)
+    (evaluation / "evaluation.json").write_text(json.dumps({"components": {"led": {"records": {"vs": records}}}}))
+    with CellProcess("view", str(evaluation), "--port", "0") as process:
+        url = process.wait_for_url()
+        start = get_json(url + "api/start")
+        assert start["kind"] == "evaluation"
+        report = get_json(url + "api/evaluation?" + urllib.parse.urlencode({"evaluation": start["evaluation"]}))
+        assert report["components"] == ["led"] and report["markdown"] is None
+        with urllib.request.urlopen(url + "api/file?" + urllib.parse.urlencode({"path": report["figure"]}), timeout=30) as response:
+            figure = response.read()
+    assert figure.startswith(b"\x89PNG") and figure == (evaluation / "error_vs_time.png").read_bytes()

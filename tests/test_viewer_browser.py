@@ -130,3 +130,20 @@ def test_a_live_runs_page_follows_the_run_while_it_goes_on(page: Any, tmp_path: 
         assert first < second and first < total - 1, "the page showed ticks while the run was still ticking"
         page.wait_for_function("document.getElementById('live-badge').textContent.startsWith('disconnected')", timeout=15_000)
         assert page.evaluate(index) >= second, "what the page showed stays when the run's viewer stops"
+
+
+def test_the_workspace_page_lists_the_components_servo_state_models_and_runs(page: Any, viewer_run: Path) -> None:
+    workspace = viewer_run.parents[2]
+    state = json.loads((workspace / "led" / "servo.json").read_text())
+    models = sorted(p.name for p in (workspace / "led" / "models").iterdir())
+    with CellProcess("view", str(workspace), "--port", "0") as server:
+        page.goto(server.wait_for_url())
+        page.wait_for_selector("tr[data-component='led']")
+        assert page.inner_text("tr[data-component='led'] td.servo-state") == f"on ({state['stage']})"
+        assert page.eval_on_selector_all("a.model-link", "links => links.map(a => a.textContent)") == models
+        assert page.eval_on_selector_all("a.run-link", "links => links.map(a => a.textContent)") == [viewer_run.name]
+        page.click("a.model-link >> nth=-1")
+        page.wait_for_function("document.querySelector('#training img')?.complete && document.querySelector('#training img').naturalWidth > 0")
+        page.click("a.run-link")
+        page.wait_for_selector("svg#tree g.node")
+        assert page.inner_text("#title") == f"run led/runs/{viewer_run.name}"

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-URL_LINE = re.compile(r"viewer: (http://127\.0\.0\.1:\d+/)")
+URL_LINE = re.compile(r"viewer: (http://127\.\d+\.\d+\.\d+:\d+/)")
 
 
 class CellProcess:
