@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from core.cell_config import CellConfig
+from core.charuco import CharucoBoardSpec
 from core.geometry import Pose, Vector
 from core.recipe import Recipe
 
@@ -182,3 +183,13 @@ class BackendRequest:
 
 class BackendFactory(Protocol):
     def __call__(self, request: BackendRequest) -> CellBackend: ...
+
+
+@runtime_checkable
+class HoldsCalibrationBoard(Protocol):
+    """A cell whose arm holds a calibration board for `cell calibrate`: a real cell is told that the
+    operator mounted it (and where, relative to the TCP); the simulator also renders it there."""
+
+    def hold_calibration_board(self, spec: CharucoBoardSpec, tcp_from_board: Pose) -> None: ...
+
+    def release_calibration_board(self) -> None: ...

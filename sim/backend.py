@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from core.backend import BackendRequest, Frame, InsertionAttempt, PixelWindow
 from core.cell_config import CellConfig, Intrinsics
+from core.charuco import CharucoBoardSpec
 from core.errors import BackendError, CellError, ConfigError
 from core.geometry import MM, Pose, Vector, rotation_from_axis_angle
 from core.plan import CyclePlan, board_from_component
@@ -74,6 +75,7 @@ class SimBackend:
         self._grasps = 0
         self._pending_shifts = sorted(settings.shifts, key=lambda shift: shift.after_grasps)
         self._light_shift: Shift | None = None
+        self._calibration_mount: Pose | None = None  # tcp_from_board while the arm holds a calibration board
 
     # -- lifecycle -------------------------------------------------------------------------
     def connect(self) -> None:
@@ -88,6 +90,24 @@ class SimBackend:
 
     def disconnect(self) -> None:
         self._scene = None
+
+    # -- calibration -------------------------------------------------------------------------
+    def hold_calibration_board(self, spec: CharucoBoardSpec, tcp_from_board: Pose) -> None:
+        """Render `spec`'s board at the TCP from now on (printed at 40 px/mm: sharper than any camera here sees it)."""
+        if self._scene is None:
+            raise BackendError("sim backend: hold_calibration_board() before connect()")
+        self._scene.show_calibration_board(spec.image(px_per_mm=40.0), spec.size_m)
+        self._calibration_mount = tcp_from_board
+
+    def release_calibration_board(self) -> None:
+        if self._scene is not None:
+            self._scene.show_calibration_board(None)
+        self._calibration_mount = None
+
+    def true_camera_poses(self) -> dict[str, Pose]:
+        """Where the cameras really are (the controller never sees this; `cell calibrate` in the
+        sim compares its result with it)."""
+        return dict(self._cameras)
 
     def stop(self) -> None:
         """Motions are instantaneous in wall time; nothing is ever in progress to stop."""
@@ -285,7 +305,8 @@ class SimBackend:
             parts = dict(self._inserted)
             if self._held is not None:
                 parts[self._held.recipe.name] = tcp @ self._held.tcp_from_part
-            self._scene.place(self._gripper_tool, tcp, parts)
+            board = None if self._calibration_mount is None else tcp @ self._calibration_mount
+            self._scene.place(self._gripper_tool, tcp, parts, board)
             image = self._scene.render(camera, cell_from_camera, intrinsics, window)
             if samples == 1:
                 return image

@@ -84,6 +84,34 @@ class FixtureScene:
         self._parts = {name: self._build_part(recipe) for name, recipe in self._recipes.items()}
         self._grippers = {name: self._build_gripper(recipe) for name, recipe in self._recipes.items()}
         self._cameras: dict[tuple[str, int, int], Any] = {}
+        self._calibration_board: Any = None
+
+    def show_calibration_board(self, image: NDArray[np.uint8] | None, size_m: tuple[float, float] = (0.0, 0.0)) -> None:
+        """A printed board (`image`, grey levels, edge to edge) of `size_m` in OpenCV's board frame,
+        its face towards -z; None removes it. Placed with `place(..., calibration_board=...)`."""
+        if self._calibration_board is not None:
+            self.scene.remove_entity(self._calibration_board)
+            self._calibration_board = None
+        if image is None:
+            return
+        sapien = self._sapien
+        rgba = np.dstack([image, image, image, np.full_like(image, 255)])
+        texture = sapien.render.RenderTexture2D(rgba, "R8G8B8A8Unorm", mipmap_levels=6, filter_mode="linear",
+                                                address_mode="edge", srgb=False)
+        material = sapien.render.RenderMaterial(base_color=[1.0, 1.0, 1.0, 1.0], roughness=0.9)
+        material.base_color_texture = texture
+        width, height = size_m
+        vertices = np.array([[0, 0, 0], [width, 0, 0], [width, height, 0], [0, height, 0]], dtype=np.float32)
+        uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float32)
+        normals = np.tile(np.array([[0.0, 0.0, -1.0]], dtype=np.float32), (4, 1))
+        triangles = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 2], [0, 2, 3]], dtype=np.uint32)  # seen from both sides
+        body = sapien.render.RenderBodyComponent()
+        body.attach(sapien.render.RenderShapeTriangleMesh(vertices, triangles, normals, uvs, material))
+        entity = sapien.Entity()
+        entity.add_component(body)
+        entity.set_pose(_sapien_pose(PARKED))
+        self.scene.add_entity(entity)
+        self._calibration_board = entity
 
     def _material(self, rgb: Sequence[float], roughness: float = 0.6, metallic: float = 0.0) -> Any:
         return self._sapien.render.RenderMaterial(
@@ -197,12 +225,15 @@ class FixtureScene:
         actor.set_pose(_sapien_pose(PARKED))
         return actor
 
-    def place(self, tool: str | None, cell_from_tcp: Pose, parts: dict[str, Pose]) -> None:
-        """Show the gripper `tool` at the TCP and each listed part at its pose; park the rest."""
+    def place(self, tool: str | None, cell_from_tcp: Pose, parts: dict[str, Pose], calibration_board: Pose | None = None) -> None:
+        """Show the gripper `tool` at the TCP, each listed part at its pose and the calibration
+        board, if shown, at its pose; park the rest."""
         for name, actor in self._grippers.items():
             actor.set_pose(_sapien_pose(cell_from_tcp if name == tool else PARKED))
         for name, actor in self._parts.items():
             actor.set_pose(_sapien_pose(parts.get(name, PARKED)))
+        if self._calibration_board is not None:
+            self._calibration_board.set_pose(_sapien_pose(calibration_board or PARKED))
 
     def add_lamp(self, direction: Sequence[float], rgb: Sequence[float]) -> None:
         self.scene.add_directional_light(list(direction), list(rgb))
