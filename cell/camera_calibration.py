@@ -7,20 +7,24 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+import yaml
 from numpy.typing import NDArray
 
 from core.backend import CellBackend, HoldsCalibrationBoard, PixelWindow
 from core.cameras import project
-from core.cell_config import CameraConfig, CellConfig, Intrinsics
+from core.cell_config import CameraConfig, CellConfig, Extrinsics, Intrinsics
 from core.charuco import BoardDetection, CharucoBoardSpec, detect_board
 from core.errors import CellError
-from core.geometry import MM, Pose, rotation_from_axis_angle
+from core.geometry import MM, Pose, matrix_to_quaternion_wxyz, rotation_from_axis_angle
+from core.truth import KnowsCameraPoses
 
 logger = logging.getLogger(__name__)
 
@@ -264,3 +268,93 @@ def pose_error(estimate: Pose, truth: Pose) -> tuple[float, float]:
     relative = estimate.rotation.T @ truth.rotation
     angle = math.degrees(math.acos(float(np.clip((np.trace(relative) - 1.0) / 2.0, -1.0, 1.0))))
     return position, angle
+
+
+@dataclass(frozen=True)
+class CameraResult:
+    name: str
+    intrinsics: Intrinsics
+    cell_from_camera: Pose
+    rms_px: float
+    views: int
+    hole_shift_px: float  # where the calibration moves the nominal hole in this camera's image, against the old one
+    expected_crop_error_mm: float  # the corner RMS at the hole's scale: how far off a crop may be cut
+    truth_error: tuple[float, float] | None = None  # (mm, deg) against the simulator's true pose, where known
+    truth_hole_px: float | None = None  # the hole's projection against the true camera's, where known
+
+
+MAX_RMS_PX = 0.5
+
+
+def calibrate(
+    backend: CellBackend, cell: CellConfig, spec: CharucoBoardSpec, mount: Pose, views_per_camera: int = 24,
+    check_target: Callable[[Pose], None] | None = None, progress: Callable[[int, int], None] | None = None,
+    search_mm: float = 12.0,
+) -> list[CameraResult]:
+    """Every camera's intrinsics and pose from views of the board the arm holds (joint fit, the
+    lens's k1 free); CellError where a camera did not see the board often enough or fits badly."""
+    # the readout window: where the nominal calibration puts the board, `search_mm` around it
+    margin_px = max(int(math.ceil(search_mm * MM * camera.intrinsics.fx / _depth_to_board(camera, cell))) for camera in cell.cameras)
+    views = collect_views(backend, cell, spec, mount, views_per_camera, margin_px, check_target=check_target, progress=progress)
+    truth = backend.true_camera_poses() if isinstance(backend, KnowsCameraPoses) else None
+    hole = np.asarray(cell.board.position_mm) * MM
+    results = []
+    for camera in cell.cameras:
+        fit, cell_from_camera = fit_joint(camera, views, mount, "k1")
+        if fit.rms_px > MAX_RMS_PX:
+            raise CellError(f"camera {camera.name}: the board's corners fit with {fit.rms_px:.2f} px RMS (at most "
+                            f"{MAX_RMS_PX} px): is the board flat, mounted rigidly, and the definition the one printed?")
+        calibrated = camera.model_copy(update={"intrinsics": fit.intrinsics, "extrinsics": extrinsics_of(cell_from_camera)})
+        new_uv, depth = project(calibrated, hole)
+        old_uv, _ = project(camera, hole)
+        px_per_mm = fit.intrinsics.fx * MM / depth
+        result = CameraResult(camera.name, fit.intrinsics, cell_from_camera, fit.rms_px, fit.views,
+                              float(np.linalg.norm(new_uv - old_uv)), fit.rms_px / px_per_mm)
+        if truth is not None:
+            true_camera = camera.model_copy(update={"extrinsics": extrinsics_of(truth[camera.name])})
+            true_uv, _ = project(true_camera, hole)
+            result = CameraResult(**{**result.__dict__, "truth_error": pose_error(cell_from_camera, truth[camera.name]),
+                                     "truth_hole_px": float(np.linalg.norm(new_uv - true_uv))})
+        results.append(result)
+    return results
+
+
+def _depth_to_board(camera: CameraConfig, cell: CellConfig) -> float:
+    return float(np.linalg.norm(np.asarray(cell.board.position_mm) * MM - camera.extrinsics.cell_from_camera().position))
+
+
+def extrinsics_of(cell_from_camera: Pose) -> Extrinsics:
+    q = matrix_to_quaternion_wxyz(cell_from_camera.rotation)
+    p = cell_from_camera.position / MM
+    return Extrinsics(position_mm=(float(p[0]), float(p[1]), float(p[2])),
+                      quaternion_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+
+
+def check_in_workspace(cell: CellConfig) -> Callable[[Pose], None]:
+    """A view's TCP target inside the cell's workspace box and reach, or CellError before any move."""
+
+    def check(target: Pose) -> None:
+        why = cell.workspace.outside(target.position / MM)
+        if why is not None:
+            raise CellError(f"calibration view at {np.round(target.position / MM, 1).tolist()} mm: {why}")
+
+    return check
+
+
+def calibrated_cell_yaml(cell_path: Path, results: list[CameraResult], cell: CellConfig, target: Path) -> str:
+    """A cell config, to be written at `target`, that builds on `cell_path` with the calibrated cameras."""
+    windows = {camera.name: camera.window_px for camera in cell.cameras}
+    cameras = []
+    for result in results:
+        i, e = result.intrinsics, extrinsics_of(result.cell_from_camera)
+        cameras.append({
+            "name": result.name,
+            "intrinsics": {"width": i.width, "height": i.height, "fx": round(i.fx, 3), "fy": round(i.fy, 3),
+                           "cx": round(i.cx, 3), "cy": round(i.cy, 3), "distortion": [round(v, 6) for v in i.distortion]},
+            "extrinsics": {"position_mm": [round(v, 4) for v in e.position_mm], "quaternion_wxyz": [round(v, 7) for v in e.quaternion_wxyz]},
+            "window_px": windows[result.name],
+        })
+    header = (f"# Written by `cell calibrate {cell_path.name}`: the cameras as calibrated, over {cell_path.name}.\n"
+              + "".join(f"# {r.name}: {r.views} views, corner RMS {r.rms_px:.3f} px, the nominal hole moved {r.hole_shift_px:.1f} px\n" for r in results))
+    base = os.path.relpath(cell_path.resolve(), target.resolve().parent)
+    return header + yaml.safe_dump({"extends": base, "cameras": cameras}, sort_keys=False)

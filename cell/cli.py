@@ -355,6 +355,60 @@ def view(
     server.serve_forever()
 
 
+@app.command()
+def calibrate(
+    cell: Annotated[Path, typer.Argument(help="the cell config whose cameras to calibrate", show_default=False)],
+    board: Annotated[Path | None, typer.Option(help="the ChArUco board as printed (YAML: squares, square_mm, marker_mm, dictionary)")] = None,
+    views: Annotated[int, typer.Option(min=3, max=60, help="board poses per camera")] = 24,
+    search_mm: Annotated[float, typer.Option(min=1.0, max=50.0, help="how far from where the nominal calibration puts the board to look for it")] = 12.0,
+    output: Annotated[Path | None, typer.Option("--out", help="the calibrated cell config to write (default: CELL's name + .calibrated.yaml)")] = None,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Calibrate every camera (intrinsics and pose in the robot base frame) from a ChArUco board the
+    arm holds, driven to poses the command chooses; write a cell config with the result."""
+    _configure_logging(verbose)
+    import numpy as np
+
+    from cell.backends import create_backend
+    from cell.camera_calibration import calibrate as run_calibration
+    from cell.camera_calibration import calibrated_cell_yaml, check_in_workspace, default_mount
+    from core.cell_config import load_cell_config
+    from core.charuco import CharucoBoardSpec
+    from core.config_loading import load_model
+    from core.workspace import write_text_atomic
+
+    try:
+        loaded = load_cell_config(cell)
+        spec = CharucoBoardSpec() if board is None else load_model(board, CharucoBoardSpec)
+        backend = create_backend(loaded, cell, {}, np.random.default_rng([seed, 0]))
+        backend.connect()
+        try:
+            results = run_calibration(backend, loaded, spec, default_mount(spec), views, check_target=check_in_workspace(loaded),
+                                      progress=lambda i, n: console.print(f"view {i}/{n}", highlight=False) if verbose else None,
+                                      search_mm=search_mm)
+        finally:
+            backend.disconnect()
+    except CellError as exc:
+        _fail(str(exc))
+        return
+    target = output or cell.with_name(cell.stem + ".calibrated.yaml")
+    for result in results:
+        line = (f"{result.name}: {result.views} views, corner RMS {result.rms_px:.3f} px, fx {result.intrinsics.fx:.1f} "
+                f"fy {result.intrinsics.fy:.1f} cx {result.intrinsics.cx:.1f} cy {result.intrinsics.cy:.1f} k1 {result.intrinsics.distortion[0]:.4f}; "
+                f"the nominal hole moves {result.hole_shift_px:.1f} px; expected crop error {result.expected_crop_error_mm * 1000:.1f} um")
+        if result.truth_error is not None:
+            line += (f"; against the simulator's truth: {result.truth_error[0]:.3f} mm, {result.truth_error[1]:.4f} deg, "
+                     f"the hole {result.truth_hole_px:.2f} px")
+        out.print(line, highlight=False)
+    if target.exists():
+        backup = target.with_name(target.name + ".bak")
+        backup.write_bytes(target.read_bytes())
+        out.print(f"the previous {target.name} is kept as {backup.name}", highlight=False)
+    write_text_atomic(target, calibrated_cell_yaml(cell, results, loaded, target))
+    out.print(f"wrote {target}: run with --cell {target}", highlight=False)
+
+
 @app.command(name="snapshots")
 def snapshots_command(
     run_dir: Annotated[Path, typer.Argument(help="a run directory (printed by `cell run`)", show_default=False)],

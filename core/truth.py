@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from core.crops import CropGeometry
-from core.geometry import Vector
+from core.geometry import Pose, Vector
 from core.plan import CyclePlan
 
 
@@ -37,3 +37,10 @@ class CountsParts(Protocol):
     def part_counts(self) -> dict[str, int]:
         """{"rejected_parts": in the reject bin, "dropped_parts": released anywhere but a hole or the bin}"""
         ...
+
+
+@runtime_checkable
+class KnowsCameraPoses(Protocol):
+    """A simulator that knows where its cameras really are (for checking a calibration only)."""
+
+    def true_camera_poses(self) -> dict[str, Pose]: ...

@@ -93,10 +93,13 @@ class SimBackend:
 
     # -- calibration -------------------------------------------------------------------------
     def hold_calibration_board(self, spec: CharucoBoardSpec, tcp_from_board: Pose) -> None:
-        """Render `spec`'s board at the TCP from now on (printed at 40 px/mm: sharper than any camera here sees it)."""
+        """From now on the arm holds the simulated cell's own board (`calibration_board`, printed at
+        40 px/mm, finer than any camera here resolves), mounted as `tcp_from_board` says; `spec`
+        is what the controller believes the board is, and the simulator does not use it."""
         if self._scene is None:
             raise BackendError("sim backend: hold_calibration_board() before connect()")
-        self._scene.show_calibration_board(spec.image(px_per_mm=40.0), spec.size_m)
+        printed = self._settings.calibration_board
+        self._scene.show_calibration_board(printed.image(px_per_mm=40.0), printed.size_m)
         self._calibration_mount = tcp_from_board
 
     def release_calibration_board(self) -> None:

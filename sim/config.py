@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
+from core.charuco import CharucoBoardSpec
 from core.config_loading import StrictModel
 from core.geometry import MM
 from core.recipe import Recipe, check_board_layout, load_recipe
@@ -207,6 +208,9 @@ class SimBackendConfig(StrictModel):
     sensor: SensorNoise = SensorNoise()
     motion_blur: MotionBlur = MotionBlur()
     uncertainty: Uncertainty = Uncertainty()
+    # the ChArUco board as printed and mounted in this simulated cell; `cell calibrate --board` says
+    # what the user believes it is (a wrong definition then finds nothing)
+    calibration_board: CharucoBoardSpec = CharucoBoardSpec()
     lighting: Lighting = Lighting()
     shifts: list[Shift] = Field(default_factory=list, description="changes of the world during a run")
 

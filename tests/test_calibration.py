@@ -1,0 +1,82 @@
+"""`cell calibrate` in the simulator: a ChArUco board held by the arm, rendered by SAPIEN; the
+result checked against the simulator's true cameras (which the controller never sees)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from cell.backends import create_backend
+from cell.camera_calibration import calibrate, default_mount, pose_error
+from cell.cli import app
+from core.cell_config import load_cell_config
+from core.charuco import CharucoBoardSpec, detect_board
+from tests.conftest import SIM_CELL
+
+
+def run_cli(args: list[str]) -> tuple[int, str]:
+    result = CliRunner().invoke(app, args)
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        raise result.exception
+    return result.exit_code, result.output
+
+
+def test_the_printed_board_is_found_with_every_corner() -> None:
+    spec = CharucoBoardSpec()
+    found = detect_board(spec, spec.image(px_per_mm=20.0))
+    assert found is not None and len(found) == spec.corner_count
+    assert np.allclose(found.image_points / 20.0 * 1e-3, found.object_points[:, :2], atol=0.05e-3), "corners where printed"
+
+
+def test_calibration_in_the_sim_recovers_the_true_cameras(tmp_path: Path) -> None:
+    cell = load_cell_config(SIM_CELL)
+    backend = create_backend(cell, SIM_CELL, {}, np.random.default_rng([0, 0]))
+    backend.connect()
+    spec = CharucoBoardSpec()
+    results = calibrate(backend, cell, spec, default_mount(spec), views_per_camera=12, search_mm=5.0)
+    truth = backend.true_camera_poses()  # type: ignore[attr-defined]
+    for result, camera in zip(results, cell.cameras, strict=True):
+        assert abs(result.intrinsics.fx / camera.intrinsics.fx - 1) < 0.005 and abs(result.intrinsics.fy / camera.intrinsics.fy - 1) < 0.005
+        nominal_mm, nominal_deg = pose_error(camera.extrinsics.cell_from_camera(), truth[camera.name])
+        assert result.truth_error is not None
+        calibrated_mm, calibrated_deg = result.truth_error
+        assert calibrated_mm < 0.2 < nominal_mm and calibrated_deg < 0.05 < nominal_deg, (result.truth_error, nominal_mm, nominal_deg)
+        assert result.truth_hole_px is not None and result.truth_hole_px < 2.0 < result.hole_shift_px
+
+
+def test_cell_calibrate_writes_a_cell_config_that_loads_and_keeps_the_old_one(tmp_path: Path) -> None:
+    out = tmp_path / "calibrated.yaml"
+    out.write_text("# an older calibration\n")
+    code, output = run_cli(["calibrate", str(SIM_CELL), "--views", "8", "--search-mm", "5", "--out", str(out)])
+    assert code == 0, output
+    assert "against the simulator's truth" in output and (tmp_path / "calibrated.yaml.bak").read_text() == "# an older calibration\n"
+    calibrated = load_cell_config(out)
+    assert [c.name for c in calibrated.cameras] == ["cam_left", "cam_right"]
+    assert calibrated.board == load_cell_config(SIM_CELL).board, "everything but the cameras from the cell it builds on"
+    assert (out.parent / yaml.safe_load(out.read_text())["extends"]).resolve() == SIM_CELL.resolve()
+
+
+@pytest.mark.parametrize(
+    ("board", "views", "message"),
+    [
+        ({"dictionary": "DICT_4X4_50"}, 6, "the board was found in 0 views, 6 needed"),
+        ({}, 3, "views, 6 needed"),
+    ],
+)
+def test_a_board_not_seen_or_too_few_views_is_one_line_and_exit_2(tmp_path: Path, board: dict, views: int, message: str) -> None:
+    board_file = tmp_path / "board.yaml"
+    board_file.write_text(yaml.safe_dump(board))
+    code, output = run_cli(["calibrate", str(SIM_CELL), "--board", str(board_file), "--views", str(views), "--out", str(tmp_path / "c.yaml")])
+    assert code == 2 and output.startswith("error:") and message in output and output.strip().count("\n") == 0, output
+    assert not (tmp_path / "c.yaml").exists()
+
+
+def test_a_wrong_board_definition_is_refused_before_anything_moves(tmp_path: Path) -> None:
+    board_file = tmp_path / "board.yaml"
+    board_file.write_text(yaml.safe_dump({"square_mm": 5.0, "marker_mm": 6.0}))
+    code, output = run_cli(["calibrate", str(SIM_CELL), "--board", str(board_file)])
+    assert code == 2 and str(board_file) in output and "marker_mm" in output and output.strip().count("\n") == 0, output
