@@ -281,6 +281,7 @@ class CameraResult:
     expected_crop_error_mm: float  # the corner RMS at the hole's scale: how far off a crop may be cut
     truth_error: tuple[float, float] | None = None  # (mm, deg) against the simulator's true pose, where known
     truth_hole_px: float | None = None  # the hole's projection against the true camera's, where known
+    nominal_truth_hole_px: float | None = None  # the same with the calibration the cell had before
 
 
 MAX_RMS_PX = 0.5
@@ -314,7 +315,8 @@ def calibrate(
             true_camera = camera.model_copy(update={"extrinsics": extrinsics_of(truth[camera.name])})
             true_uv, _ = project(true_camera, hole)
             result = CameraResult(**{**result.__dict__, "truth_error": pose_error(cell_from_camera, truth[camera.name]),
-                                     "truth_hole_px": float(np.linalg.norm(new_uv - true_uv))})
+                                     "truth_hole_px": float(np.linalg.norm(new_uv - true_uv)),
+                                     "nominal_truth_hole_px": float(np.linalg.norm(old_uv - true_uv))})
         results.append(result)
     return results
 

@@ -399,7 +399,7 @@ def calibrate(
                 f"the nominal hole moves {result.hole_shift_px:.1f} px; expected crop error {result.expected_crop_error_mm * 1000:.1f} um")
         if result.truth_error is not None:
             line += (f"; against the simulator's truth: {result.truth_error[0]:.3f} mm, {result.truth_error[1]:.4f} deg, "
-                     f"the hole {result.truth_hole_px:.2f} px")
+                     f"the hole {result.truth_hole_px:.2f} px off (with the old calibration {result.nominal_truth_hole_px:.1f} px)")
         out.print(line, highlight=False)
     if target.exists():
         backup = target.with_name(target.name + ".bak")

@@ -82,8 +82,12 @@ class SimBackend:
         if self._scene is not None:
             return
         u = self._settings.uncertainty
+        built = self._settings.as_built_cameras or {}
+        unknown = set(built) - {cam.name for cam in self._cell.cameras}
+        if unknown:
+            raise BackendError(f"sim backend: as_built_cameras names camera(s) {sorted(unknown)} the cell does not have")
         self._cameras = {
-            cam.name: sample_camera(cam.extrinsics.cell_from_camera(), u, self._cell_rng) for cam in self._cell.cameras
+            cam.name: sample_camera(built.get(cam.name, cam.extrinsics).cell_from_camera(), u, self._cell_rng) for cam in self._cell.cameras
         }
         self._scene = FixtureScene(self._settings, self._recipes, self._cell.board.size_mm)
         self._new_board()

@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
+from core.cell_config import Extrinsics
 from core.charuco import CharucoBoardSpec
 from core.config_loading import StrictModel
 from core.geometry import MM
@@ -208,6 +209,10 @@ class SimBackendConfig(StrictModel):
     sensor: SensorNoise = SensorNoise()
     motion_blur: MotionBlur = MotionBlur()
     uncertainty: Uncertainty = Uncertainty()
+    # Where the simulated cameras were built to sit (by name); each really sits there give or take
+    # the hidden `uncertainty`. Unset: the cell's `cameras` poses. Set in the shipped cells, so that
+    # a cell config with calibrated cameras (`cell calibrate`) moves the controller's belief, not the truth.
+    as_built_cameras: dict[str, Extrinsics] | None = None
     # the ChArUco board as printed and mounted in this simulated cell; `cell calibrate --board` says
     # what the user believes it is (a wrong definition then finds nothing)
     calibration_board: CharucoBoardSpec = CharucoBoardSpec()

@@ -45,7 +45,8 @@ def test_calibration_in_the_sim_recovers_the_true_cameras(tmp_path: Path) -> Non
         assert result.truth_error is not None
         calibrated_mm, calibrated_deg = result.truth_error
         assert calibrated_mm < 0.2 < nominal_mm and calibrated_deg < 0.05 < nominal_deg, (result.truth_error, nominal_mm, nominal_deg)
-        assert result.truth_hole_px is not None and result.truth_hole_px < 2.0 < result.hole_shift_px
+        assert result.truth_hole_px is not None and result.nominal_truth_hole_px is not None
+        assert result.truth_hole_px < 2.0 < 10 * result.truth_hole_px < result.nominal_truth_hole_px, "the crops now centre the hole"
 
 
 def test_cell_calibrate_writes_a_cell_config_that_loads_and_keeps_the_old_one(tmp_path: Path) -> None:

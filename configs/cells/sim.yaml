@@ -38,6 +38,9 @@ reject_position_mm: [300.0, -150.0, 80.0]
 backend:
   type: sim
   cell_seed: 0            # the simulated cell's own camera miscalibration (constant across runs)
+  as_built_cameras:       # where the cameras were built to sit: `cameras` above, kept here for a calibrated config
+    cam_left: {position_mm: [270.041, -185.601, 125.655], quaternion_wxyz: [0.512432, -0.804357, 0.253613, -0.161569]}
+    cam_right: {position_mm: [529.959, -185.601, 125.655], quaternion_wxyz: [0.512432, -0.804357, -0.253613, 0.161569]}
   shader: minimal
   board_recipes:
     - ../components/ph.yaml
