@@ -12,6 +12,7 @@ import numpy as np
 
 from core.backend import BackendRequest, Frame, InsertionAttempt, PixelWindow
 from core.cell_config import CellConfig
+from core.charuco import CharucoBoardSpec
 from core.errors import BackendError, ConfigError
 from core.geometry import MM, Pose, Vector, project_inplane, rotation_from_axis_angle, rotation_z
 from core.plan import plan_for
@@ -210,6 +211,13 @@ class URBackend:
         motion = self._cell.motion
         speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
         return speed, (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
+
+    def hold_calibration_board(self, spec: CharucoBoardSpec, tcp_from_board: Pose) -> None:
+        """The operator has mounted `spec`'s board on the tool as `tcp_from_board` says; nothing to send."""
+        logger.info("calibration board %s x %s squares of %.2f mm held at the TCP", spec.squares[0], spec.squares[1], spec.square_mm)
+
+    def release_calibration_board(self) -> None:
+        logger.info("calibration finished: take the board off the tool")
 
     def move_linear(self, target: Pose, fine: bool = False) -> None:
         self._check_travel(target)
