@@ -358,5 +358,10 @@ def calibrated_cell_yaml(cell_path: Path, results: list[CameraResult], cell: Cel
         })
     header = (f"# Written by `cell calibrate {cell_path.name}`: the cameras as calibrated, over {cell_path.name}.\n"
               + "".join(f"# {r.name}: {r.views} views, corner RMS {r.rms_px:.3f} px, the nominal hole moved {r.hole_shift_px:.1f} px\n" for r in results))
-    base = os.path.relpath(cell_path.resolve(), target.resolve().parent)
-    return header + yaml.safe_dump({"extends": base, "cameras": cameras}, sort_keys=False)
+    here = target.resolve().parent
+    data: dict[str, Any] = {"extends": os.path.relpath(cell_path.resolve(), here), "cameras": cameras}
+    recipes = cell.backend.get("board_recipes") if isinstance(cell.backend, dict) else None
+    if recipes and here != cell_path.resolve().parent:
+        # a cell's relative paths resolve from the file given to --cell: re-base them on this one
+        data["backend"] = {"board_recipes": [os.path.relpath((cell_path.resolve().parent / str(r)).resolve(), here) for r in recipes]}
+    return header + yaml.safe_dump(data, sort_keys=False)

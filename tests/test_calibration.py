@@ -58,13 +58,22 @@ def test_cell_calibrate_writes_a_cell_config_that_loads_and_keeps_the_old_one(tm
     calibrated = load_cell_config(out)
     assert [c.name for c in calibrated.cameras] == ["cam_left", "cam_right"]
     assert calibrated.board == load_cell_config(SIM_CELL).board, "everything but the cameras from the cell it builds on"
-    assert (out.parent / yaml.safe_load(out.read_text())["extends"]).resolve() == SIM_CELL.resolve()
+    written = yaml.safe_load(out.read_text())
+    assert (out.parent / written["extends"]).resolve() == SIM_CELL.resolve()
+    assert all((out.parent / r).resolve().is_file() for r in written["backend"]["board_recipes"]), "re-based on the new file"
+    truths = []
+    for config, path in ((calibrated, out), (load_cell_config(SIM_CELL), SIM_CELL)):
+        backend = create_backend(config, path, {}, np.random.default_rng(0))
+        backend.connect()
+        truths.append(backend.true_camera_poses())  # type: ignore[attr-defined]
+    for name in ("cam_left", "cam_right"):
+        assert np.allclose(truths[0][name].as_matrix(), truths[1][name].as_matrix()), "a calibration moves the belief, not the cameras"
 
 
 @pytest.mark.parametrize(
     ("board", "views", "message"),
     [
-        ({"dictionary": "DICT_4X4_50"}, 6, "the board was found in 0 views, 6 needed"),
+        ({"dictionary": "DICT_4X4_50"}, 3, "the board was found in 0 views, 6 needed"),
         ({}, 3, "views, 6 needed"),
     ],
 )
