@@ -409,6 +409,45 @@ def calibrate(
     out.print(f"wrote {target}: run with --cell {target}", highlight=False)
 
 
+@app.command()
+def commission(
+    cell: Annotated[Path, typer.Argument(help="the cell config to commission", show_default=False)],
+    recipes: Annotated[list[Path] | None, typer.Argument(help="the recipes it will run (default: the five shipped)", show_default=False)] = None,
+    out_dir: Annotated[Path, typer.Option("--out", help="where the images to look at are written")] = Path("commissioning"),
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """A checked first run of a new cell: config, controller, gripper, camera frames, each recipe's
+    hole in each camera's window (images to look at), the workspace drawn, and one dry cycle of
+    each recipe at a quarter of the speed. Each step one line, OK or why not; exit 1 if any failed."""
+    _configure_logging(verbose)
+    import numpy as np
+
+    from cell.backends import check_feasible, create_backend
+    from cell.commissioning import commission as run_commissioning
+    from core.cell_config import load_cell_config
+    from core.recipe import load_recipe
+
+    paths = recipes or PAPER_RECIPES
+    try:
+        loaded = load_cell_config(cell)
+        loaded_recipes = {path: load_recipe(path) for path in paths}
+        check_feasible(loaded, cell, loaded_recipes)
+    except CellError as exc:
+        _fail(str(exc))
+        return
+    out.print(f"OK   config: {cell} and {len(loaded_recipes)} recipe(s) load and fit the cell", highlight=False)
+    try:
+        backend = create_backend(loaded, cell, loaded_recipes, np.random.default_rng([seed, 0]))
+    except CellError as exc:
+        _fail(str(exc))
+        return
+    steps = run_commissioning(backend, loaded, cell, loaded_recipes, out_dir, seed,
+                              lambda step: out.print(step.line(), highlight=False, markup=False))
+    if not all(step.ok for step in steps):
+        raise typer.Exit(1)
+
+
 @app.command(name="snapshots")
 def snapshots_command(
     run_dir: Annotated[Path, typer.Argument(help="a run directory (printed by `cell run`)", show_default=False)],
