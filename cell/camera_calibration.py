@@ -22,6 +22,7 @@ from core.backend import CellBackend, HoldsCalibrationBoard, PixelWindow
 from core.cameras import project
 from core.cell_config import CameraConfig, CellConfig, Extrinsics, Intrinsics
 from core.charuco import BoardDetection, CharucoBoardSpec, detect_board
+from core.config_loading import StrictModel
 from core.errors import CellError
 from core.geometry import MM, Pose, matrix_to_quaternion_wxyz, rotation_from_axis_angle
 from core.truth import KnowsCameraPoses
@@ -285,6 +286,7 @@ class CameraResult:
 
 
 MAX_RMS_PX = 0.5
+MIN_PLACED_CORNERS = 12
 
 
 def calibrate(
@@ -365,3 +367,64 @@ def calibrated_cell_yaml(cell_path: Path, results: list[CameraResult], cell: Cel
         # a cell's relative paths resolve from the file given to --cell: re-base them on this one
         data["backend"] = {"board_recipes": [os.path.relpath((cell_path.resolve().parent / str(r)).resolve(), here) for r in recipes]}
     return header + yaml.safe_dump(data, sort_keys=False)
+
+
+class TouchedBoard(StrictModel):
+    """A board lying in the cell, located by touching it with the TCP (positions read from the
+    pendant, mm, base frame): its origin corner, a point along its x edge, a point along its y edge."""
+
+    origin_mm: tuple[float, float, float]
+    x_edge_mm: tuple[float, float, float]
+    y_edge_mm: tuple[float, float, float]
+
+    def cell_from_board(self) -> Pose:
+        origin = np.asarray(self.origin_mm, dtype=float) * MM
+        along_x = np.asarray(self.x_edge_mm, dtype=float) * MM - origin
+        along_y = np.asarray(self.y_edge_mm, dtype=float) * MM - origin
+        if np.linalg.norm(along_x) < 5 * MM or np.linalg.norm(along_y) < 5 * MM:
+            raise CellError("touched points: the x and y edge points must be at least 5 mm from the origin corner")
+        x = along_x / np.linalg.norm(along_x)
+        y = along_y - x * float(x @ along_y)
+        if np.linalg.norm(y) < 0.5 * np.linalg.norm(along_y):
+            raise CellError("touched points: the x and y edges are not at right angles (more than 30 deg off)")
+        y = y / np.linalg.norm(y)
+        return Pose(origin, np.stack([x, y, np.cross(x, y)], axis=1))
+
+
+def calibrate_placed(backend: CellBackend, cell: CellConfig, spec: CharucoBoardSpec, touched: TouchedBoard,
+                     search_mm: float = 12.0) -> list[CameraResult]:
+    """Each camera's pose from one view of a board lying where the TCP touched it (for a cell whose
+    arm cannot hold one); the intrinsics are the cell config's (one view does not give them)."""
+    cell_from_board = touched.cell_from_board()
+    windows = {}
+    for camera in cell.cameras:
+        margin = int(math.ceil(search_mm * MM * camera.intrinsics.fx / _depth_to_board(camera, cell)))
+        windows[camera.name] = board_window(camera, spec, cell_from_board, margin)
+    frames = backend.capture(windows)
+    truth = backend.true_camera_poses() if isinstance(backend, KnowsCameraPoses) else None
+    hole = np.asarray(cell.board.position_mm) * MM
+    results = []
+    for camera in cell.cameras:
+        frame = frames[camera.name]
+        found = detect_board(spec, frame.image)
+        if found is None or len(found) < MIN_PLACED_CORNERS:
+            raise CellError(f"camera {camera.name}: the placed board was not found ({0 if found is None else len(found)} corners, "
+                            f"{MIN_PLACED_CORNERS} needed); is it where the touched points say, and is the definition the one printed?")
+        image_points = found.image_points + np.array([frame.window.x0, frame.window.y0], dtype=float)
+        points = np.array([cell_from_board.apply(p) for p in found.object_points])
+        view = View(Pose(np.zeros(3), np.eye(3)), {camera.name: BoardDetection(found.ids, points, image_points)})
+        cell_from_camera, rms = extrinsics_direct(camera.name, camera.intrinsics, [view], Pose(np.zeros(3), np.eye(3)))
+        if rms > MAX_RMS_PX:
+            raise CellError(f"camera {camera.name}: the placed board's corners fit with {rms:.2f} px RMS (at most {MAX_RMS_PX} px)")
+        calibrated = camera.model_copy(update={"extrinsics": extrinsics_of(cell_from_camera)})
+        new_uv, depth = project(calibrated, hole)
+        old_uv, _ = project(camera, hole)
+        result = CameraResult(camera.name, camera.intrinsics, cell_from_camera, rms, 1, float(np.linalg.norm(new_uv - old_uv)),
+                              rms / (camera.intrinsics.fx * MM / depth))
+        if truth is not None:
+            true_uv, _ = project(camera.model_copy(update={"extrinsics": extrinsics_of(truth[camera.name])}), hole)
+            result = CameraResult(**{**result.__dict__, "truth_error": pose_error(cell_from_camera, truth[camera.name]),
+                                     "truth_hole_px": float(np.linalg.norm(new_uv - true_uv)),
+                                     "nominal_truth_hole_px": float(np.linalg.norm(old_uv - true_uv))})
+        results.append(result)
+    return results

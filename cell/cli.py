@@ -361,6 +361,7 @@ def calibrate(
     board: Annotated[Path | None, typer.Option(help="the ChArUco board as printed (YAML: squares, square_mm, marker_mm, dictionary)")] = None,
     views: Annotated[int, typer.Option(min=3, max=60, help="board poses per camera")] = 24,
     search_mm: Annotated[float, typer.Option(min=1.0, max=50.0, help="how far from where the nominal calibration puts the board to look for it")] = 12.0,
+    placed: Annotated[Path | None, typer.Option(help="the board lies in the cell instead, located by touching it with the TCP (YAML: origin_mm, x_edge_mm, y_edge_mm); poses only")] = None,
     output: Annotated[Path | None, typer.Option("--out", help="the calibrated cell config to write (default: CELL's name + .calibrated.yaml)")] = None,
     seed: Annotated[int, typer.Option(min=0)] = 0,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
@@ -371,8 +372,14 @@ def calibrate(
     import numpy as np
 
     from cell.backends import create_backend
+    from cell.camera_calibration import (
+        TouchedBoard,
+        calibrate_placed,
+        calibrated_cell_yaml,
+        check_in_workspace,
+        default_mount,
+    )
     from cell.camera_calibration import calibrate as run_calibration
-    from cell.camera_calibration import calibrated_cell_yaml, check_in_workspace, default_mount
     from core.cell_config import load_cell_config
     from core.charuco import CharucoBoardSpec
     from core.config_loading import load_model
@@ -381,12 +388,16 @@ def calibrate(
     try:
         loaded = load_cell_config(cell)
         spec = CharucoBoardSpec() if board is None else load_model(board, CharucoBoardSpec)
+        touched = None if placed is None else load_model(placed, TouchedBoard)
         backend = create_backend(loaded, cell, {}, np.random.default_rng([seed, 0]))
         backend.connect()
         try:
-            results = run_calibration(backend, loaded, spec, default_mount(spec), views, check_target=check_in_workspace(loaded),
-                                      progress=lambda i, n: console.print(f"view {i}/{n}", highlight=False) if verbose else None,
-                                      search_mm=search_mm)
+            if touched is not None:
+                results = calibrate_placed(backend, loaded, spec, touched, search_mm)
+            else:
+                results = run_calibration(backend, loaded, spec, default_mount(spec), views, check_target=check_in_workspace(loaded),
+                                          progress=lambda i, n: console.print(f"view {i}/{n}", highlight=False) if verbose else None,
+                                          search_mm=search_mm)
         finally:
             backend.disconnect()
     except CellError as exc:

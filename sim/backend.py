@@ -90,6 +90,8 @@ class SimBackend:
             cam.name: sample_camera(built.get(cam.name, cam.extrinsics).cell_from_camera(), u, self._cell_rng) for cam in self._cell.cameras
         }
         self._scene = FixtureScene(self._settings, self._recipes, self._cell.board.size_mm)
+        if self._settings.placed_calibration_board is not None:
+            self._show_printed_board()
         self._new_board()
 
     def disconnect(self) -> None:
@@ -102,12 +104,16 @@ class SimBackend:
         is what the controller believes the board is, and the simulator does not use it."""
         if self._scene is None:
             raise BackendError("sim backend: hold_calibration_board() before connect()")
-        printed = self._settings.calibration_board
-        self._scene.show_calibration_board(printed.image(px_per_mm=40.0), printed.size_m)
+        self._show_printed_board()
         self._calibration_mount = tcp_from_board
 
+    def _show_printed_board(self) -> None:
+        assert self._scene is not None
+        printed = self._settings.calibration_board
+        self._scene.show_calibration_board(printed.image(px_per_mm=40.0), printed.size_m)
+
     def release_calibration_board(self) -> None:
-        if self._scene is not None:
+        if self._scene is not None and self._settings.placed_calibration_board is None:
             self._scene.show_calibration_board(None)
         self._calibration_mount = None
 
@@ -312,7 +318,9 @@ class SimBackend:
             parts = dict(self._inserted)
             if self._held is not None:
                 parts[self._held.recipe.name] = tcp @ self._held.tcp_from_part
-            board = None if self._calibration_mount is None else tcp @ self._calibration_mount
+            placed = self._settings.placed_calibration_board
+            board = tcp @ self._calibration_mount if self._calibration_mount is not None else (
+                None if placed is None else placed.cell_from_board())
             self._scene.place(self._gripper_tool, tcp, parts, board)
             image = self._scene.render(camera, cell_from_camera, intrinsics, window)
             if samples == 1:

@@ -6,12 +6,13 @@ import math
 from pathlib import Path
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import Field, PrivateAttr, ValidationInfo, field_validator, model_validator
 
 from core.cell_config import Extrinsics
 from core.charuco import CharucoBoardSpec
 from core.config_loading import StrictModel
-from core.geometry import MM
+from core.geometry import MM, Pose
 from core.recipe import Recipe, check_board_layout, load_recipe
 
 NonNegative = Annotated[float, Field(ge=0)]
@@ -196,6 +197,17 @@ def parse_shift(text: str) -> Shift:
     return Shift(kind=kind, after_grasps=int(after))  # type: ignore[arg-type]
 
 
+class PlacedBoard(StrictModel):
+    origin_mm: tuple[float, float, float]
+    yaw_deg: float = 0.0
+
+    def cell_from_board(self) -> Pose:
+        """Face up: board z (into the board) points down, x along the yaw."""
+        c, s = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+        rotation = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+        return Pose(np.asarray(self.origin_mm, dtype=float) * MM, rotation)
+
+
 class SimBackendConfig(StrictModel):
     type: Literal["sim"]
     cell_seed: Annotated[int, Field(ge=0)] = 0  # this simulated cell's own, constant calibration errors
@@ -216,6 +228,9 @@ class SimBackendConfig(StrictModel):
     # the ChArUco board as printed and mounted in this simulated cell; `cell calibrate --board` says
     # what the user believes it is (a wrong definition then finds nothing)
     calibration_board: CharucoBoardSpec = CharucoBoardSpec()
+    # that board lying face up in the cell (for `cell calibrate --placed`): its origin corner and the
+    # direction of its x edge; unset, it is only ever on the arm
+    placed_calibration_board: PlacedBoard | None = None
     lighting: Lighting = Lighting()
     shifts: list[Shift] = Field(default_factory=list, description="changes of the world during a run")
 

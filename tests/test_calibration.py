@@ -3,6 +3,7 @@ result checked against the simulator's true cameras (which the controller never 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -90,3 +91,35 @@ def test_a_wrong_board_definition_is_refused_before_anything_moves(tmp_path: Pat
     board_file.write_text(yaml.safe_dump({"square_mm": 5.0, "marker_mm": 6.0}))
     code, output = run_cli(["calibrate", str(SIM_CELL), "--board", str(board_file)])
     assert code == 2 and str(board_file) in output and "marker_mm" in output and output.strip().count("\n") == 0, output
+
+
+def test_a_board_placed_where_the_tcp_touched_it_gives_the_cameras_poses(tmp_path: Path, write_cell: Callable[..., Path]) -> None:
+    placed = {"origin_mm": [382.5, 12.5, 20.3], "yaw_deg": 0.0}
+    cell_path = write_cell({"backend": {"placed_calibration_board": placed}})
+    spec = CharucoBoardSpec()
+    from sim.config import PlacedBoard
+
+    truth_board = PlacedBoard.model_validate(placed).cell_from_board()
+    width, height = spec.size_m
+    touch = np.random.default_rng(3)  # the operator's touches: a UR's repeatability, 0.01 mm
+
+    def touched(point: list[float]) -> list[float]:
+        return (truth_board.apply(np.array(point)) / 1e-3 + touch.normal(0.0, 0.01, 3)).tolist()
+
+    touches = tmp_path / "touched.yaml"
+    touches.write_text(yaml.safe_dump({"origin_mm": touched([0, 0, 0]), "x_edge_mm": touched([width, 0, 0]),
+                                       "y_edge_mm": touched([0, height, 0])}))
+    out = tmp_path / "placed.yaml"
+    code, output = run_cli(["calibrate", str(cell_path), "--placed", str(touches), "--out", str(out)])
+    assert code == 0, output
+    # one view, and the board's pose only as good as three touches 25-35 mm apart: looser than a held board
+    for line in output.splitlines()[:2]:
+        truth = line.split("against the simulator's truth: ")[1]
+        mm, deg = float(truth.split(" mm, ")[0]), float(truth.split(" mm, ")[1].split(" deg")[0])
+        hole_px, before_px = float(truth.split("the hole ")[1].split(" px")[0]), float(truth.split("old calibration ")[1].split(" px")[0])
+        assert mm < 0.5 and deg < 0.1 and hole_px < 3.0 and before_px > 10 * hole_px, line
+    assert load_cell_config(out).cameras[0].intrinsics == load_cell_config(cell_path).cameras[0].intrinsics, "one view: intrinsics kept"
+    skewed = tmp_path / "skewed.yaml"
+    skewed.write_text(yaml.safe_dump({"origin_mm": [380, 10, 20], "x_edge_mm": [415, 10, 20], "y_edge_mm": [414, 8, 20]}))
+    code, output = run_cli(["calibrate", str(cell_path), "--placed", str(skewed), "--out", str(tmp_path / "no.yaml")])
+    assert code == 2 and "not at right angles" in output and not (tmp_path / "no.yaml").exists()
