@@ -81,7 +81,8 @@ def test_cell_calibrate_writes_a_cell_config_that_loads_and_keeps_the_old_one(tm
 def test_a_board_not_seen_or_too_few_views_is_one_line_and_exit_2(tmp_path: Path, board: dict, views: int, message: str) -> None:
     board_file = tmp_path / "board.yaml"
     board_file.write_text(yaml.safe_dump(board))
-    code, output = run_cli(["calibrate", str(SIM_CELL), "--board", str(board_file), "--views", str(views), "--out", str(tmp_path / "c.yaml")])
+    code, output = run_cli(["calibrate", str(SIM_CELL), "--board", str(board_file), "--views", str(views), "--search-mm", "3",
+                            "--out", str(tmp_path / "c.yaml")])
     assert code == 2 and output.startswith("error:") and message in output and output.strip().count("\n") == 0, output
     assert not (tmp_path / "c.yaml").exists()
 
