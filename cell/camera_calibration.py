@@ -5,6 +5,7 @@ hand-eye calibration (cv2.calibrateRobotWorldHandEye), which also recovers the m
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -151,23 +152,33 @@ def fit_intrinsics(camera: CameraConfig, views: list[View], min_views: int = 6) 
     rms, matrix, distortion, _, _ = cv2.calibrateCamera(
         object_points, image_points, size, camera.intrinsics.matrix().copy(), np.zeros(5), flags=flags,
     )
+    return CameraIntrinsicsFit(_intrinsics(size, matrix, distortion), float(rms), len(seen))
+
+
+def _intrinsics(size: tuple[int, int], matrix: Any, distortion: Any) -> Intrinsics:
     d = [float(v) for v in np.asarray(distortion).reshape(-1)[:5]]
-    intrinsics = Intrinsics(width=size[0], height=size[1], fx=float(matrix[0, 0]), fy=float(matrix[1, 1]),
-                            cx=float(matrix[0, 2]), cy=float(matrix[1, 2]), distortion=(d[0], d[1], d[2], d[3], d[4]))
-    return CameraIntrinsicsFit(intrinsics, float(rms), len(seen))
+    return Intrinsics(width=size[0], height=size[1], fx=float(matrix[0, 0]), fy=float(matrix[1, 1]),
+                      cx=float(matrix[0, 2]), cy=float(matrix[1, 2]), distortion=(d[0], d[1], d[2], d[3], d[4]))
+
+
+def _corners_in_cell(name: str, views: list[View], mount: Pose) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
+    """Per view that found the board in camera `name`: its corners in the cell frame (through the
+    reported TCP and the mount) and in the image."""
+    world, image = [], []
+    for view in views:
+        found = view.detections.get(name)
+        if found is not None:
+            cell_from_board = view.tcp @ mount
+            world.append(np.array([cell_from_board.apply(p) for p in found.object_points]))
+            image.append(found.image_points)
+    return world, image
 
 
 def fit_joint(camera: CameraConfig, views: list[View], mount: Pose, distortion_model: str = "k1") -> tuple[CameraIntrinsicsFit, Pose]:
     """Intrinsics and cell_from_camera at once from every view's corners placed in the cell frame
     through the reported TCP and the known mount: one non-planar target the arm has built, whose
     depths the arm knows (a narrow lens's focal length and distance are then no longer confused)."""
-    world, image = [], []
-    for view in views:
-        found = view.detections.get(camera.name)
-        if found is not None:
-            cell_from_board = view.tcp @ mount
-            world.append(np.array([cell_from_board.apply(p) for p in found.object_points]))
-            image.append(found.image_points)
+    world, image = _corners_in_cell(camera.name, views, mount)
     if len(world) < MIN_VIEWS:
         raise CellError(f"camera {camera.name}: the board was found in {len(world)} views, {MIN_VIEWS} needed; "
                         "is it in view, and is the board definition the one printed?")
@@ -202,10 +213,8 @@ def _fit_points(
     rms, matrix, distortion, rvecs, tvecs = cv2.calibrateCamera(
         [points], [pixels], size, camera.intrinsics.matrix().copy(), np.zeros(5), flags=flags,
     )
-    d = [float(v) for v in np.asarray(distortion).reshape(-1)[:5]]
-    intrinsics = Intrinsics(width=size[0], height=size[1], fx=float(matrix[0, 0]), fy=float(matrix[1, 1]),
-                            cx=float(matrix[0, 2]), cy=float(matrix[1, 2]), distortion=(d[0], d[1], d[2], d[3], d[4]))
-    return CameraIntrinsicsFit(intrinsics, float(rms), len(world)), _pose_from_vectors(rvecs[0], tvecs[0]).inverse()
+    fit = CameraIntrinsicsFit(_intrinsics(size, matrix, distortion), float(rms), len(world))
+    return fit, _pose_from_vectors(rvecs[0], tvecs[0]).inverse()
 
 
 def _pose_from_vectors(rvec: Any, tvec: Any) -> Pose:
@@ -216,23 +225,19 @@ def _pose_from_vectors(rvec: Any, tvec: Any) -> Pose:
 def extrinsics_direct(name: str, intrinsics: Intrinsics, views: list[View], mount: Pose) -> tuple[Pose, float]:
     """cell_from_camera from one PnP over every view's corners placed in the base frame through the
     reported TCP and the known mount; and its reprojection RMS (px)."""
-    world, image = [], []
-    for view in views:
-        found = view.detections.get(name)
-        if found is None:
-            continue
-        cell_from_board = view.tcp @ mount
-        world.append(np.array([cell_from_board.apply(p) for p in found.object_points]))
-        image.append(found.image_points)
-    points, pixels = np.concatenate(world), np.concatenate(image)
+    world, image = _corners_in_cell(name, views, mount)
+    return _pnp(name, np.concatenate(world), np.concatenate(image), intrinsics)
+
+
+def _pnp(name: str, points: NDArray[np.float64], pixels: NDArray[np.float64], intrinsics: Intrinsics) -> tuple[Pose, float]:
+    """cell_from_camera from cell-frame points and their pixels, and the reprojection RMS (px)."""
     matrix, distortion = intrinsics.matrix(), np.asarray(intrinsics.distortion, dtype=float)
     ok, rvec, tvec = cv2.solvePnP(points, pixels, matrix, distortion, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         raise CellError(f"camera {name}: PnP over the board's corners failed")
     rvec, tvec = cv2.solvePnPRefineLM(points, pixels, matrix, distortion, rvec, tvec)
-    projected, _ = cv2.projectPoints(points, rvec, tvec, matrix, distortion)
-    rms = float(np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - pixels) ** 2, axis=1))))
-    return _pose_from_vectors(rvec, tvec).inverse(), rms
+    cell_from_camera = _pose_from_vectors(rvec, tvec).inverse()
+    return cell_from_camera, _rms(points, pixels, intrinsics, cell_from_camera)
 
 
 def extrinsics_hand_eye(name: str, intrinsics: Intrinsics, views: list[View]) -> tuple[Pose, Pose]:
@@ -296,35 +301,40 @@ def calibrate(
 ) -> list[CameraResult]:
     """Every camera's intrinsics and pose from views of the board the arm holds (joint fit, the
     lens's k1 free); CellError where a camera did not see the board often enough or fits badly."""
-    # the readout window: where the nominal calibration puts the board, `search_mm` around it
-    margin_px = max(int(math.ceil(search_mm * MM * camera.intrinsics.fx / _depth_to_board(camera, cell))) for camera in cell.cameras)
+    margin_px = max(_margin_px(camera, cell, search_mm) for camera in cell.cameras)
     views = collect_views(backend, cell, spec, mount, views_per_camera, margin_px, check_target=check_target, progress=progress)
     truth = backend.true_camera_poses() if isinstance(backend, KnowsCameraPoses) else None
-    hole = np.asarray(cell.board.position_mm) * MM
     results = []
     for camera in cell.cameras:
         fit, cell_from_camera = fit_joint(camera, views, mount, "k1")
         if fit.rms_px > MAX_RMS_PX:
             raise CellError(f"camera {camera.name}: the board's corners fit with {fit.rms_px:.2f} px RMS (at most "
                             f"{MAX_RMS_PX} px): is the board flat, mounted rigidly, and the definition the one printed?")
-        calibrated = camera.model_copy(update={"intrinsics": fit.intrinsics, "extrinsics": extrinsics_of(cell_from_camera)})
-        new_uv, depth = project(calibrated, hole)
-        old_uv, _ = project(camera, hole)
-        px_per_mm = fit.intrinsics.fx * MM / depth
-        result = CameraResult(camera.name, fit.intrinsics, cell_from_camera, fit.rms_px, fit.views,
-                              float(np.linalg.norm(new_uv - old_uv)), fit.rms_px / px_per_mm)
-        if truth is not None:
-            true_camera = camera.model_copy(update={"extrinsics": extrinsics_of(truth[camera.name])})
-            true_uv, _ = project(true_camera, hole)
-            result = CameraResult(**{**result.__dict__, "truth_error": pose_error(cell_from_camera, truth[camera.name]),
-                                     "truth_hole_px": float(np.linalg.norm(new_uv - true_uv)),
-                                     "nominal_truth_hole_px": float(np.linalg.norm(old_uv - true_uv))})
-        results.append(result)
+        results.append(_result(camera, cell, fit.intrinsics, cell_from_camera, fit.rms_px, fit.views, truth))
     return results
 
 
-def _depth_to_board(camera: CameraConfig, cell: CellConfig) -> float:
-    return float(np.linalg.norm(np.asarray(cell.board.position_mm) * MM - camera.extrinsics.cell_from_camera().position))
+def _margin_px(camera: CameraConfig, cell: CellConfig, search_mm: float) -> int:
+    """The readout window's margin: `search_mm` around where the nominal calibration puts the board."""
+    depth = float(np.linalg.norm(np.asarray(cell.board.position_mm) * MM - camera.extrinsics.cell_from_camera().position))
+    return int(math.ceil(search_mm * MM * camera.intrinsics.fx / depth))
+
+
+def _result(camera: CameraConfig, cell: CellConfig, intrinsics: Intrinsics, cell_from_camera: Pose, rms_px: float, views: int,
+            truth: dict[str, Pose] | None) -> CameraResult:
+    """What a calibration means for the nominal hole in this camera (and, where known, against the truth)."""
+    hole = np.asarray(cell.board.position_mm) * MM
+    calibrated = camera.model_copy(update={"intrinsics": intrinsics, "extrinsics": extrinsics_of(cell_from_camera)})
+    new_uv, depth = project(calibrated, hole)
+    old_uv, _ = project(camera, hole)
+    result = CameraResult(camera.name, intrinsics, cell_from_camera, rms_px, views, float(np.linalg.norm(new_uv - old_uv)),
+                          rms_px / (intrinsics.fx * MM / depth))
+    if truth is None:
+        return result
+    true_uv, _ = project(camera.model_copy(update={"extrinsics": extrinsics_of(truth[camera.name])}), hole)
+    return dataclasses.replace(result, truth_error=pose_error(cell_from_camera, truth[camera.name]),
+                               truth_hole_px=float(np.linalg.norm(new_uv - true_uv)),
+                               nominal_truth_hole_px=float(np.linalg.norm(old_uv - true_uv)))
 
 
 def extrinsics_of(cell_from_camera: Pose) -> Extrinsics:
@@ -396,13 +406,9 @@ def calibrate_placed(backend: CellBackend, cell: CellConfig, spec: CharucoBoardS
     """Each camera's pose from one view of a board lying where the TCP touched it (for a cell whose
     arm cannot hold one); the intrinsics are the cell config's (one view does not give them)."""
     cell_from_board = touched.cell_from_board()
-    windows = {}
-    for camera in cell.cameras:
-        margin = int(math.ceil(search_mm * MM * camera.intrinsics.fx / _depth_to_board(camera, cell)))
-        windows[camera.name] = board_window(camera, spec, cell_from_board, margin)
-    frames = backend.capture(windows)
+    frames = backend.capture({camera.name: board_window(camera, spec, cell_from_board, _margin_px(camera, cell, search_mm))
+                              for camera in cell.cameras})
     truth = backend.true_camera_poses() if isinstance(backend, KnowsCameraPoses) else None
-    hole = np.asarray(cell.board.position_mm) * MM
     results = []
     for camera in cell.cameras:
         frame = frames[camera.name]
@@ -412,19 +418,8 @@ def calibrate_placed(backend: CellBackend, cell: CellConfig, spec: CharucoBoardS
                             f"{MIN_PLACED_CORNERS} needed); is it where the touched points say, and is the definition the one printed?")
         image_points = found.image_points + np.array([frame.window.x0, frame.window.y0], dtype=float)
         points = np.array([cell_from_board.apply(p) for p in found.object_points])
-        view = View(Pose(np.zeros(3), np.eye(3)), {camera.name: BoardDetection(found.ids, points, image_points)})
-        cell_from_camera, rms = extrinsics_direct(camera.name, camera.intrinsics, [view], Pose(np.zeros(3), np.eye(3)))
+        cell_from_camera, rms = _pnp(camera.name, points, image_points, camera.intrinsics)
         if rms > MAX_RMS_PX:
             raise CellError(f"camera {camera.name}: the placed board's corners fit with {rms:.2f} px RMS (at most {MAX_RMS_PX} px)")
-        calibrated = camera.model_copy(update={"extrinsics": extrinsics_of(cell_from_camera)})
-        new_uv, depth = project(calibrated, hole)
-        old_uv, _ = project(camera, hole)
-        result = CameraResult(camera.name, camera.intrinsics, cell_from_camera, rms, 1, float(np.linalg.norm(new_uv - old_uv)),
-                              rms / (camera.intrinsics.fx * MM / depth))
-        if truth is not None:
-            true_uv, _ = project(camera.model_copy(update={"extrinsics": extrinsics_of(truth[camera.name])}), hole)
-            result = CameraResult(**{**result.__dict__, "truth_error": pose_error(cell_from_camera, truth[camera.name]),
-                                     "truth_hole_px": float(np.linalg.norm(new_uv - true_uv)),
-                                     "nominal_truth_hole_px": float(np.linalg.norm(old_uv - true_uv))})
-        results.append(result)
+        results.append(_result(camera, cell, camera.intrinsics, cell_from_camera, rms, 1, truth))
     return results

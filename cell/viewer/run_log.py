@@ -128,7 +128,8 @@ class RunLog:
                     "servo_used": None if record is None else record.get("servo_used"),
                     "failed_at": self._failed_tick(first, last) if record is not None and not record.get("success") else None,
                 })
-            events = [{"event": e.get("event"), "tick_index": self._tick_of(e), "detail": _event_detail(e)}
+            started = next((e for e in self.events if e.get("event") == "run_started"), None)
+            events = [{"event": e.get("event"), "tick_index": self._tick_of(e, started), "detail": _event_detail(e)}
                       for e in self.events if e.get("event") != "cycle_finished"]
             return {
                 "structure": self.structure if since == 0 else None,
@@ -184,10 +185,9 @@ class RunLog:
                 return i
         return last
 
-    def _tick_of(self, event: dict[str, Any]) -> int | None:
+    def _tick_of(self, event: dict[str, Any], started: dict[str, Any] | None) -> int | None:
         """The first tick at or after the event (events carry wall-clock time, ticks the time since
-        the run started, which `run_started` marks)."""
-        started = next((e for e in self.events if e.get("event") == "run_started"), None)
+        the run started, which `started`, the `run_started` event, marks)."""
         if started is None or not self._tick_wall or "wall_time" not in event:
             return None
         since_start = float(event["wall_time"]) - float(started["wall_time"])
