@@ -22,6 +22,7 @@ from core.dataset import CropParameters, Dataset
 from core.predictor import ModelLoader, Predictor
 from core.recipe import Recipe
 from core.servo_state import FINAL, GateDecision, ServoState, disable_for_drift, withdraw_provisional
+from core.tracking import Tracker
 from core.training import Trainer
 from core.training_queue import TrainingQueue
 from core.workspace import EventLog
@@ -46,6 +47,7 @@ class ServoContext:
     predictor: Predictor | None = None
     collection_enabled: bool = True
     crop_log: CropLog | None = None  # keeps what each servo iteration saw, for the run's viewer
+    tracker: Tracker | None = None  # MLflow, where the cell config names a tracking URI
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -91,6 +93,17 @@ class ServoContext:
         """A finished training's verdict (from `core.servo_state.judge_training`)."""
         if decision.outcome in ("enabled", "provisional"):
             self.predictor = decision.predictor
+
+    def take_registrations(self) -> None:
+        """The registry's numbers for models switched on, kept where they name the model in use."""
+        if self.tracker is None:
+            return
+        for registration in self.tracker.registrations(self.recipe.name):
+            in_use = self.state.model is not None and (self.component_dir / self.state.model).parent == registration.model_dir
+            self.event("model_registered", in_use=in_use, **registration.as_dict())
+            if in_use:
+                self.state.registered = registration.as_dict()
+                self.state.save(self.component_dir)
 
     def disable_for_drift(self, verdict: dict[str, Any]) -> None:
         """Servoing off, more data and a model validated on it (the state is saved)."""

@@ -7,7 +7,7 @@ import logging
 from py_trees.common import Status
 
 from behaviors.context import LearningLeaf
-from core.servo_state import judge_training, next_training_at, training_config
+from core.servo_state import judge_training, next_training_at, training_config, training_reason
 from core.training import TrainingOutcome
 
 logger = logging.getLogger(__name__)
@@ -23,6 +23,7 @@ class TrainingGate(LearningLeaf):
     def update(self) -> Status:
         context = self.context
         state = context.state
+        context.take_registrations()
         outcome = context.trainer.poll()
         if outcome is not None:
             context.training_queue.finished(context.recipe.name)
@@ -66,11 +67,16 @@ class TrainingGate(LearningLeaf):
 
     def _judge(self, outcome: TrainingOutcome) -> None:
         context, name = self.context, self.context.recipe.name
+        reason = training_reason(context.state)
+        if outcome.ok and context.tracker is not None:
+            context.tracker.training_finished(name, outcome.model_dir, context.trainer.started_on_insertions)
         decision = judge_training(
             context.state, context.component_dir, context.recipe, context.trainer.started_on_insertions, outcome,
             context.load_model,
         )
         context.apply(decision)
+        if decision.outcome in ("enabled", "provisional") and context.tracker is not None:
+            context.tracker.switched_on(name, outcome.model_dir, str(context.state.stage), reason, decision.figures)
         if decision.outcome == "failed":
             logger.error("%s: %s; the cell keeps inserting with spiral search", name, decision.message)
             context.event("training_failed", insertions=decision.insertions, message=decision.message)

@@ -22,6 +22,8 @@ from rich.text import Text
 from core.errors import CellError
 
 if TYPE_CHECKING:
+    from cell.evaluation import TrialExecutor
+    from core.cell_config import CellConfig
     from core.recipe import Recipe
 
 DEFAULT_CELL = Path("configs/cells/sim.yaml")
@@ -832,6 +834,18 @@ class _EvaluationProgress:
         self._progress.update(self._task, advance=trials, last=f"{component} {mode}: {trials} trials from an earlier run")
 
 
+def _trial_executor(name: str, address: str | None, cell: CellConfig, cell_path: Path) -> TrialExecutor | None:
+    if name == "local":
+        return None
+    ray = cell.training.ray
+    address = address or (ray.address if ray is not None else None)
+    if address is None:
+        _fail(f"--executor ray needs --ray-address, or training.ray.address in {cell_path}")
+    from cell.fleet.ray_evaluation import RayTrialExecutor
+
+    return RayTrialExecutor(str(address), ray.connect_timeout_s if ray is not None else 30.0)
+
+
 @app.command()
 def evaluate(
     recipes: Annotated[list[Path] | None, typer.Argument(help="recipes, or one board job (default: PH, LED, C1, DSUB, C2)", show_default=False)] = None,
@@ -842,12 +856,17 @@ def evaluate(
     workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
     out_dir: Annotated[Path, typer.Option("--out", help="where the evaluation is written (rerun to continue it)")] = Path("evaluation"),
     snapshots: Annotated[bool, typer.Option(help="record a tree snapshot every tick")] = True,
+    executor: Annotated[str, typer.Option(help="local: every trial here, one after another; ray: each mode's trials "
+                                          "as a task on a Ray cluster, in parallel (the fleet extra)")] = "local",
+    ray_address: Annotated[str | None, typer.Option(help="the cluster (default: the cell config's training.ray.address)")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """The paper's protocol: each component with and without servoing on the same sampled errors.
 
     Configures a component through the cell first when it has no servoing model; writes
     OUT/evaluation.json, OUT/evaluation.md (Table I) and OUT/error_vs_time.png (Fig. 7)."""
+    if executor not in ("local", "ray"):
+        _fail(f"--executor {executor}: choose local or ray")
     _configure_logging(verbose)
     from cell.evaluation import Component, Evaluation, EvaluationOptions, modes_for
     from cell.evaluation_report import write_reports
@@ -880,7 +899,7 @@ def evaluate(
         with progress:
             task = progress.add_task("trials", total=sum(len(modes_for(c.recipe)) for c in components) * trials, last="")
             evaluation = Evaluation(components, loaded_cell, cell, Workspace(workspace), out_dir, options,
-                                    _EvaluationProgress(progress, task))
+                                    _EvaluationProgress(progress, task), _trial_executor(executor, ray_address, loaded_cell, cell))
             report = evaluation.run()
         write_reports(report, out_dir)
     except CellError as exc:

@@ -16,10 +16,11 @@ import json
 import logging
 import os
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import IO, Any, Protocol
 
 from cell.evaluation_summary import configuration_report, summarize
 from cell.runner import CycleRunner, RunOptions
@@ -66,6 +67,27 @@ class EvaluationError(CellError):
 
 
 @dataclass(frozen=True)
+class TrialWork:
+    """The trials of one mode still to run, as they are to run."""
+
+    component: Component
+    mode: str
+    recipe: Recipe
+    cell: CellConfig
+    options: RunOptions
+    records: list[dict[str, Any]]  # those already done (appended to as more finish)
+    path: Path
+
+
+class TrialExecutor(Protocol):
+    """Runs modes' trials elsewhere (each on its own simulated cell) and hands back each mode's
+    records, in trial order, as it finishes; raises CellError when it cannot go on."""
+
+    def run(self, work: list[TrialWork], cell_path: Path, workspace: Workspace,
+            finished: Callable[[TrialWork, list[dict[str, Any]]], None]) -> None: ...
+
+
+@dataclass(frozen=True)
 class Component:
     recipe: Recipe
     path: Path
@@ -80,6 +102,7 @@ class Evaluation:
     out_dir: Path
     options: EvaluationOptions
     progress: EvaluationProgress | None = None
+    executor: TrialExecutor | None = None  # None: every trial in this process, one after another
 
     def run(self) -> dict[str, Any]:
         self._check_options()
@@ -90,7 +113,9 @@ class Evaluation:
 
     def _run_all(self) -> dict[str, Any]:
         results: dict[str, Any] = {}
-        for component in self.components:
+        if self.executor is not None:
+            results = self._run_elsewhere(self.executor)
+        for component in self.components if self.executor is None else ():
             name = component.recipe.name
             configuration = self._configure(component)
             trials = {mode: self._run_mode(component, mode) for mode in modes_for(component.recipe)}
@@ -183,50 +208,96 @@ class Evaluation:
             records.append(record)
         return records[: self.options.trials]
 
-    def _run_mode(self, component: Component, mode: str) -> list[dict[str, Any]]:
+    def _resume(self, component: Component, mode: str) -> tuple[list[dict[str, Any]], Path]:
+        """The trials of `mode` already on disk (a torn last line dropped) and the file they are in."""
         name = component.recipe.name
         path = self._trial_file(name, mode)
         records = self._load_trials(path)
         _rewrite(path, records)  # drops a torn last line before appending
         if records and self.progress is not None:
             self.progress.resumed(name, mode, len(records))
+        return records, path
+
+    def _missing(self, component: Component, mode: str) -> tuple[list[dict[str, Any]], TrialWork | None]:
+        """The trials of `mode` done so far, and what is left of them (None when all are done)."""
+        records, path = self._resume(component, mode)
         missing = self.options.trials - len(records)
+        name = component.recipe.name
         if missing <= 0:
             self._stage(name, f"{mode}: {len(records)} trials already done")
-            return records
+            return records, None
         self._stage(name, f"{mode}: trials {len(records) + 1}-{self.options.trials}")
-        recipe, cell = component.recipe, self.cell
-        if mode == "paper_vs":
-            recipe, cell = paper_algorithm(recipe, cell)
-        if mode in SERVO_MODE_OF:
-            recipe = recipe.model_copy(update={"servo": recipe.servo.model_copy(update={"mode": SERVO_MODE_OF[mode]})})
-        options = RunOptions(
-            insertions=missing,
-            seed=self.options.seed,
-            initial_error_mm=self.options.error_radius_mm,
-            record_snapshots=self.options.record_snapshots,
-            learning=mode in SERVOED_MODES,
-            collect=False,
-            replay_seeded_cycles=True,
-            first_cycle=len(records),
-        )
-        with path.open("a", encoding="utf-8") as stream:
+        recipe, cell, options = mode_run(component.recipe, self.cell, mode, self.options, len(records), missing)
+        return records, TrialWork(component, mode, recipe, cell, options, records, path)
+
+    def _run_mode(self, component: Component, mode: str) -> list[dict[str, Any]]:
+        records, work = self._missing(component, mode)
+        if work is None:
+            return records
+        with work.path.open("a", encoding="utf-8") as stream:
 
             def on_cycle(record: dict[str, Any], _snapshot: str | None) -> None:
-                stream.write(json.dumps(record) + "\n")
-                stream.flush()
-                os.fsync(stream.fileno())
-                records.append(record)
-                if self.progress is not None:
-                    self.progress.trial(name, mode, record)
+                self._append(stream, work, [record])
 
-            CycleRunner(recipe, component.path, cell, self.cell_path, self.workspace, options, on_cycle).run()
-        return records
+            CycleRunner(work.recipe, component.path, work.cell, self.cell_path, self.workspace, work.options, on_cycle).run()
+        return work.records
+
+    def _append(self, stream: IO[str], work: TrialWork, records: list[dict[str, Any]]) -> None:
+        """Finished trials on disk at once (the file is what a rerun continues from), then counted."""
+        stream.write("".join(json.dumps(record) + "\n" for record in records))
+        stream.flush()
+        os.fsync(stream.fileno())
+        for record in records:
+            work.records.append(record)
+            if self.progress is not None:
+                self.progress.trial(work.component.recipe.name, work.mode, record)
+
+    def _run_elsewhere(self, executor: TrialExecutor) -> dict[str, Any]:
+        """Every component configured here first (its training on the cell's own executor), then all
+        their remaining trials at once on `executor`."""
+        configurations = {c.recipe.name: self._configure(c) for c in self.components}
+        trials = {(c.recipe.name, mode): self._missing(c, mode) for c in self.components for mode in modes_for(c.recipe)}
+        work = [left for _, left in trials.values() if left is not None]
+
+        def finished(done: TrialWork, records: list[dict[str, Any]]) -> None:
+            with done.path.open("a", encoding="utf-8") as stream:
+                self._append(stream, done, records)
+
+        executor.run(work, self.cell_path, self.workspace, finished)
+        results: dict[str, Any] = {}
+        for component in self.components:
+            name = component.recipe.name
+            results[name] = {"configuration": configurations[name],
+                             "trials": {mode: trials[name, mode][0] for mode in modes_for(component.recipe)},
+                             "servo_mode": component.recipe.servo.mode}
+        return results
 
     def _stage(self, component: str, text: str) -> None:
         logger.debug("%s: %s", component, text)
         if self.progress is not None:
             self.progress.stage(component, text)
+
+
+def mode_run(
+    recipe: Recipe, cell: CellConfig, mode: str, evaluation: EvaluationOptions, first: int, count: int,
+) -> tuple[Recipe, CellConfig, RunOptions]:
+    """The recipe, cell and run options of trials `first` to `first + count - 1` of one mode (the
+    same wherever they run: each trial's world and approach come from the seed and its index)."""
+    if mode == "paper_vs":
+        recipe, cell = paper_algorithm(recipe, cell)
+    if mode in SERVO_MODE_OF:
+        recipe = recipe.model_copy(update={"servo": recipe.servo.model_copy(update={"mode": SERVO_MODE_OF[mode]})})
+    options = RunOptions(
+        insertions=count,
+        seed=evaluation.seed,
+        initial_error_mm=evaluation.error_radius_mm,
+        record_snapshots=evaluation.record_snapshots,
+        learning=mode in SERVOED_MODES,
+        collect=False,
+        replay_seeded_cycles=True,
+        first_cycle=first,
+    )
+    return recipe, cell, options
 
 
 def paper_algorithm(recipe: Recipe, cell: CellConfig) -> tuple[Recipe, CellConfig]:

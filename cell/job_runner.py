@@ -22,11 +22,13 @@ from cell.backends import check_job_feasible, create_backend
 from cell.board_records import JobProgress, board_aggregate, board_record, component_entry, latest_job_run
 from cell.component_slot import ComponentSlot
 from cell.configuration_cost import configuration_costs
+from cell.fleet.mlflow_tracking import open_tracker
 from cell.learning import open_servo_context
 from cell.records import aggregate
 from cell.runner import (
     CONNECT_TIMEOUT_S,
     IDLE_TICK_S,
+    TRACKER_CLOSE_S,
     RunInterrupted,
     TrainingPacer,
     disconnect_and_close,
@@ -108,9 +110,11 @@ class JobRunner:
         return run.result
 
 
-def _training_slots(cell: CellConfig) -> int:
+def _training_slots(cell: CellConfig, components: int) -> int:
     if cell.training_slots != "auto":
         return cell.training_slots
+    if cell.training.executor != "local":
+        return components  # the cluster schedules them: none waits for the controller's cores
     import torch
 
     return auto_training_slots(os.cpu_count() or 1, bool(torch.cuda.is_available()))
@@ -138,13 +142,14 @@ class _JobRun:
         run_dir = self.result.run_dir
         self.events = EventLog(run_dir / "events.jsonl")
         self.crop_log = CropLog(run_dir) if self.options.record_snapshots else None
-        self.queue = TrainingQueue(_training_slots(self.cell))
+        self.queue = TrainingQueue(_training_slots(self.cell, len(self.slots)))
+        self.tracker = open_tracker(self.cell.tracking, self.cell.name) if self.options.learning else None
         try:
             if self.options.learning:
                 for slot in self.slots.values():
                     slot.context = open_servo_context(slot.recipe, slot.views, runner.workspace, self.events,
                                                       np.random.default_rng([seed, 2, self.first_board, len(slot.name)]),
-                                                      self.crop_log)
+                                                      self.crop_log, self.cell.training, self.tracker)
                     slot.context.training_queue = self.queue
         except BaseException:
             self.events.close()
@@ -329,4 +334,9 @@ class _JobRun:
                 logger.warning("%s: the job ended during training; training restarts on the next run", slot.name)
                 context.event("training_stopped", reason="job ended")
                 context.trainer.stop()
+        if self.tracker is not None:
+            self.tracker.close(TRACKER_CLOSE_S)
+            for slot in self.slots.values():
+                if slot.context is not None:
+                    slot.context.take_registrations()
         disconnect_and_close(self.worker, self.events, self.snapshot_stream, self.crop_log)

@@ -8,12 +8,14 @@ import numpy as np
 
 from behaviors.context import ServoContext
 from cell.training import TrainingSupervisor
+from core.cell_config import TrainingExecution
 from core.crop_log import CropLog
 from core.crops import ServoViews
 from core.dataset import Dataset, DatasetError
 from core.errors import CellError, ModelError
 from core.recipe import Recipe
 from core.servo_state import ServoState
+from core.tracking import Tracker
 from core.workspace import EventLog, Workspace
 from models.inference import load_for_recipe
 
@@ -22,7 +24,7 @@ logger = logging.getLogger(__name__)
 
 def open_servo_context(
     recipe: Recipe, views: ServoViews, workspace: Workspace, events: EventLog, sample_rng: np.random.Generator,
-    crop_log: CropLog | None = None,
+    crop_log: CropLog | None = None, execution: TrainingExecution | None = None, tracker: Tracker | None = None,
 ) -> ServoContext:
     """The component's ServoContext: a dataset that does not fit the recipe turns collection off, a
     model in use that cannot be loaded turns servoing off; both say why in the run's notes."""
@@ -33,8 +35,8 @@ def open_servo_context(
         raise CellError(str(exc)) from None
     context = ServoContext(
         recipe=recipe, cameras=views.cameras, crops=views.crops, windows=views.windows, component_dir=component_dir,
-        dataset=Dataset(component_dir / "dataset").open(), state=state, trainer=TrainingSupervisor(component_dir),
-        load_model=load_for_recipe, sample_rng=sample_rng, events=events, crop_log=crop_log,
+        dataset=Dataset(component_dir / "dataset").open(), state=state, trainer=TrainingSupervisor(component_dir, execution),
+        load_model=load_for_recipe, sample_rng=sample_rng, events=events, crop_log=crop_log, tracker=tracker,
     )
     if crop_log is not None:
         crop_log.describe(recipe.name, views)

@@ -20,6 +20,7 @@ from behaviors.tree import build_cycle_tree
 from cell.backends import check_feasible, create_backend
 from cell.component_slot import ComponentSlot
 from cell.configuration_cost import configuration_costs
+from cell.fleet.mlflow_tracking import open_tracker
 from cell.learning import open_servo_context
 from cell.records import aggregate
 from core.backend import FaultReporting, RecoversFaults, ReplayableWorld
@@ -38,6 +39,7 @@ logger = logging.getLogger(__name__)
 
 CONNECT_TIMEOUT_S = 120.0
 CLOSE_TIMEOUT_S = 5.0
+TRACKER_CLOSE_S = 30.0  # the registry's last answers, before the run's logs close
 RECOVERY_TIMEOUT_S = 120.0
 IDLE_TICK_S = 0.05
 
@@ -127,10 +129,11 @@ class _Run:
         run_dir = self.result.run_dir
         self.events = EventLog(run_dir / "events.jsonl")
         self.crop_log = CropLog(run_dir) if self.options.record_snapshots else None
+        self.tracker = open_tracker(runner.cell.tracking, runner.cell.name) if self.options.learning else None
         if self.options.learning:
             try:
                 self.slot.context = open_servo_context(recipe, views, runner.workspace, self.events, np.random.default_rng([seed, 2]),
-                                                       self.crop_log)
+                                                       self.crop_log, runner.cell.training, self.tracker)
             except BaseException:
                 self.events.close()
                 raise
@@ -269,6 +272,10 @@ class _Run:
             logger.warning("%s: the run ended during training; training restarts on the next run", self.runner.recipe.name)
             self.events.write("training_stopped", reason="run ended")
             self.context.trainer.stop()
+        if self.tracker is not None:
+            self.tracker.close(TRACKER_CLOSE_S)
+            if self.context is not None:
+                self.context.take_registrations()
         disconnect_and_close(self.worker, self.events, self.snapshot_stream, self.crop_log)
 
 

@@ -102,6 +102,37 @@ class CellVolume(StrictModel):
         return None
 
 
+class RayExecutor(StrictModel):
+    """Where the cell's heavy jobs run when they run on a Ray cluster."""
+
+    address: str = Field(description="the cluster: 'host:6379' on one of its nodes, 'ray://host:10001' from outside it")
+    gpus: Literal["auto"] | Annotated[int, Field(ge=0)] = Field(
+        default="auto", description="GPUs per training: auto is one when the cluster has any, else none"
+    )
+    connect_timeout_s: Positive = 30.0
+    retry_after_s: Positive = Field(default=300.0, description="after the cluster was unreachable, the next training waits this long")
+
+
+class TrainingExecution(StrictModel):
+    executor: Literal["local", "ray"] = Field(default="local", description="local: a process on the controller; ray: a task on `ray.address`")
+    ray: RayExecutor | None = None
+
+    @model_validator(mode="after")
+    def _ray_has_address(self) -> TrainingExecution:
+        if self.executor == "ray" and self.ray is None:
+            raise ValueError("executor is 'ray' but training.ray (with its address) is missing")
+        return self
+
+
+class Tracking(StrictModel):
+    """MLflow: every training logged as a run, every model switched on registered as a version."""
+
+    uri: str = Field(description="an MLflow tracking URI: http://server:5000, sqlite:///path.db, ...")
+    registry_uri: str | None = Field(default=None, description="the model registry, if not the tracking URI")
+    experiment: str = "servocell"
+    alias: str = Field(default="servo", pattern=r"^[A-Za-z0-9_-]+$", description="the alias of the version a cell servoes with")
+
+
 class CellConfig(StrictModel):
     """A cell as the controller knows it. The file may build on others (`extends`: a path or a list,
     merged in order under its own keys), as the simulated cells build on a hardware profile."""
@@ -121,6 +152,8 @@ class CellConfig(StrictModel):
     training_slots: int | Literal["auto"] = Field(
         "auto", description="trainings at once on the controller: auto is one on a small CPU machine, more with cores or a GPU"
     )
+    training: TrainingExecution = TrainingExecution()
+    tracking: Tracking | None = Field(default=None, description="MLflow tracking and registry; none: nothing is tracked")
     backend: dict[str, Any] = Field(description="type: the backend's registered name, plus its own settings")
 
     @model_validator(mode="after")

@@ -36,6 +36,7 @@ class ServoState:
     validation_from: int | None = None  # after drift: validate on insertions from this id on (the new ones)
     monitor: list[dict[str, Any]] = field(default_factory=list)  # the drift monitor's recent observations
     monitor_verdict: dict[str, Any] | None = None
+    registered: dict[str, Any] | None = None  # the registry's version of the model in use (name, version, alias)
     history: list[dict[str, Any]] = field(default_factory=list)
 
     @classmethod
@@ -100,6 +101,17 @@ def training_config(state: ServoState, recipe: Recipe, component_dir: Path, inse
     return config.model_copy(update={"init_from": str(component_dir / model), "max_epochs": min(epochs, recipe.training.max_epochs)})
 
 
+def training_reason(state: ServoState) -> str:
+    """Why the training now ending was run, as the registry records it (read before the verdict)."""
+    if state.validation_from is not None:
+        drift: dict[str, Any] = next((entry for entry in reversed(state.history) if entry.get("event") == "drift_detected"), {})
+        why = "; ".join(f"{key} {value}" for key, value in drift.items() if key in ("reason", "first_point_rate", "mean_offset_mm"))
+        return f"retrained after drift (insertions from {state.validation_from} on{': ' + why if why else ''})"
+    if state.enabled:
+        return f"retrained on more data (replacing the {state.stage} model trained on {state.model_insertions} insertions)"
+    return "first model of the component" if state.model is None else "retrained (servoing was off)"
+
+
 def _apply_training_result(
     state: ServoState, component_dir: Path, insertions: int, val_rmse_mm: float, recipe: Recipe, checkpoint: Path,
 ) -> str:
@@ -142,6 +154,7 @@ def _use(state: ServoState, component_dir: Path, checkpoint: Path, val_rmse_mm: 
     state.enabled, state.stage = True, stage
     state.val_rmse_mm, state.model_insertions = val_rmse_mm, insertions
     state.model = str(checkpoint.relative_to(component_dir))
+    state.registered = None  # until the registry numbers this one
     state.validation_from = None
     state.monitor, state.monitor_verdict = [], None
 

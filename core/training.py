@@ -12,6 +12,9 @@ from core.recipe import Recipe
 
 CHECKPOINT = "model.pt"
 METRICS = "metrics.json"
+TRAINING_FAILED = 2  # a training process's exit code when its data or warm start was at fault
+EXECUTOR_UNAVAILABLE = 4  # ... when the machines it was to run on could not be reached or went away
+DRIVER_ERROR = "driver_error.json"  # where a training run elsewhere says why it failed
 
 
 class TrainConfig(BaseModel):
@@ -66,6 +69,7 @@ class TrainingOutcome:
     model_dir: Path
     metrics: dict[str, Any] | None
     message: str
+    executor_unavailable: bool = False  # nothing wrong with the data: the training had nowhere to run
 
 
 class Trainer(Protocol):
@@ -83,6 +87,10 @@ class Trainer(Protocol):
 
     def poll(self) -> TrainingOutcome | None:
         """None while training runs (or none was started); the outcome once, when it has ended."""
+        ...
+
+    def unavailable(self) -> str | None:
+        """Why no training can start now (its executor was lost a moment ago), or None."""
         ...
 
     def stop(self) -> None: ...

@@ -80,7 +80,11 @@ def _warm_start(model: nn.Module, checkpoint: Path, config: TrainConfig) -> None
     model.load_state_dict(state)
 
 
-def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+def train(
+    dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callable[[dict[str, Any]], None] | None = None,
+    init_checkpoint: Path | None = None,
+) -> dict[str, Any]:
+    """`init_checkpoint`: where `config.init_from` is on this machine, when it was copied here."""
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
@@ -93,7 +97,7 @@ def train(dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callabl
     device = compute_device()
     model = build_regressor(config.architecture, config.weights)  # type: ignore[arg-type]
     if config.init_from is not None:
-        _warm_start(model, Path(config.init_from), config)
+        _warm_start(model, init_checkpoint or Path(config.init_from), config)
     model = model.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     # From scratch, Adam at 1e-3 learns fast but its validation error jumps by 3x between epochs;

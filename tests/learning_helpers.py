@@ -42,6 +42,9 @@ class ScriptedSupervisor:
     def stop(self) -> None:
         self.running = False
 
+    def unavailable(self) -> str | None:
+        return None
+
 
 def refuse_every_model(checkpoint: Path, recipe: Any) -> Any:
     raise AssertionError(f"no model should be loaded in this test ({checkpoint})")

@@ -1,0 +1,107 @@
+"""One training on a Ray cluster, run as `python -m cell.fleet.ray_training` beside the cell.
+
+This process is the Ray driver: it packs the dataset (no shared file system is assumed), submits
+`models.remote_train.train_packed` with the resources a training needs (a GPU where the cluster
+has one), waits, unpacks the model into the model directory and exports it to ONNX here, as a
+local training does. The cell's process never imports Ray: it polls this one like the local
+trainer's, and ending this process (the run ends, the cell stops) ends the task on the cluster,
+which Ray cancels with its driver. Exit codes: 0 done, 2 the training itself failed (its data or
+its warm start), 4 the cluster was unreachable or went away (`core.training.EXECUTOR_UNAVAILABLE`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from cell.fleet.ray_cluster import TRAINING_CODE, ClusterUnavailable, connect, training_resources, watch_cluster
+from core.dataset import DatasetError
+from core.errors import ModelError
+from core.packing import pack_directory, unpack_directory
+from core.process import die_with_parent
+from core.training import CHECKPOINT, DRIVER_ERROR, EXECUTOR_UNAVAILABLE, TRAINING_FAILED, TrainConfig
+from core.workspace import write_json_atomic
+
+POLL_S = 5.0
+QUEUE_ALLOWANCE_S = 600.0  # beyond twice the training's own budget: waiting for a free node, transfers
+
+
+def _say(**fields: object) -> None:
+    print(json.dumps(fields), flush=True)
+
+
+def _fail(out_dir: Path, message: str) -> None:
+    """Why this training failed, where the cell reads it (Ray's own threads also write to the log)."""
+    write_json_atomic(out_dir / DRIVER_ERROR, {"error": message})
+    print(f"error: {message}", file=sys.stderr, flush=True)
+
+
+def _lost(out_dir: Path, reason: str) -> None:
+    """The cluster went away under a running training: say so and end now (Ray's own threads would
+    keep this process waiting for a minute)."""
+    _fail(out_dir, f"Ray cluster went away during the training ({reason})")
+    os._exit(EXECUTOR_UNAVAILABLE)
+
+
+def run(address: str, dataset_dir: Path, out_dir: Path, config: TrainConfig, gpus: str | int, connect_timeout_s: float) -> int:
+    dataset = pack_directory(dataset_dir)
+    init_checkpoint = Path(config.init_from).read_bytes() if config.init_from is not None else None
+    ray = connect(address, connect_timeout_s, TRAINING_CODE, log_to_driver=True)
+    watch_cluster(address, lambda reason: _lost(out_dir, reason))
+    from models.remote_train import train_packed
+
+    resources = training_resources(ray, config.threads, gpus)
+    _say(executor="ray", address=address, resources=resources, dataset_bytes=len(dataset))
+    task = ray.remote(train_packed).options(**resources)
+    ref = task.remote(ray.put(dataset), config.model_dump_json(), init_checkpoint)
+    deadline = time.monotonic() + 2 * config.max_minutes * 60 + QUEUE_ALLOWANCE_S
+    try:
+        while not ray.wait([ref], timeout=POLL_S)[0]:
+            if time.monotonic() > deadline:
+                ray.cancel(ref, force=True)
+                raise ClusterUnavailable(f"Ray cluster at {address} returned no model within {deadline:.0f} s")
+        result = ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        cause = exc.cause if isinstance(exc.cause, DatasetError | ModelError) else None
+        if cause is None:
+            raise
+        _fail(out_dir, str(cause))
+        return TRAINING_FAILED
+    except ray.exceptions.RayError as exc:  # a node, the raylet or the object store went away
+        raise ClusterUnavailable(f"Ray cluster at {address} went away during the training ({type(exc).__name__}: {exc})") from None
+    unpack_directory(result["model"], out_dir)
+    from models.export import export_beside
+
+    exported = export_beside(out_dir / CHECKPOINT)
+    metrics = json.loads((out_dir / "metrics.json").read_text(encoding="utf-8"))
+    _say(done=True, val_rmse_mm=metrics["val_rmse_mm"], onnx=exported, host=result["host"], device=result["device"])
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Train a servoing regressor on a Ray cluster.")
+    parser.add_argument("--address", required=True)
+    parser.add_argument("--dataset", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--config", required=True, help="TrainConfig as JSON")
+    parser.add_argument("--gpus", default="auto")
+    parser.add_argument("--connect-timeout-s", type=float, default=30.0)
+    parser.add_argument("--parent-pid", type=int, default=None, help="end when this process ends")
+    args = parser.parse_args(argv)
+    if args.parent_pid is not None and not die_with_parent(args.parent_pid):
+        print("error: the process that started this training has already ended", file=sys.stderr, flush=True)
+        return 3
+    config = TrainConfig.model_validate_json(args.config)
+    gpus = args.gpus if args.gpus == "auto" else int(args.gpus)
+    try:
+        return run(args.address, args.dataset, args.out, config, gpus, args.connect_timeout_s)
+    except ClusterUnavailable as exc:
+        _fail(args.out, str(exc))
+        return EXECUTOR_UNAVAILABLE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
