@@ -100,7 +100,8 @@ class ServoContext:
             return
         for registration in self.tracker.registrations(self.recipe.name):
             in_use = self.state.model is not None and (self.component_dir / self.state.model).parent == registration.model_dir
-            self.event("model_registered", in_use=in_use, **registration.as_dict())
+            self.event("model_registered", registered_model=registration.name, version=registration.version,
+                       alias=registration.alias, model_dir=str(registration.model_dir), in_use=in_use)
             if in_use:
                 self.state.registered = registration.as_dict()
                 self.state.save(self.component_dir)

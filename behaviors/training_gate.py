@@ -18,7 +18,15 @@ class TrainingGate(LearningLeaf):
     trains when the context's training queue admits it (one training at a time on a small machine).
 
     The trainer, not this leaf, owns the training process: it must outlive the cycle in which it
-    started, so terminate() leaves it running and the runner stops it at shutdown."""
+    started, so terminate() leaves it running and the runner stops it at shutdown.
+
+    A training whose executor went away (a Ray cluster shut down or unreachable) changes nothing
+    about servoing: the cell goes on as it was, says so once, and trains again when the trainer
+    allows (the data was never at fault)."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self._executor_lost = False
 
     def update(self) -> Status:
         context = self.context
@@ -27,7 +35,11 @@ class TrainingGate(LearningLeaf):
         outcome = context.trainer.poll()
         if outcome is not None:
             context.training_queue.finished(context.recipe.name)
-            self._judge(outcome)
+            if outcome.executor_unavailable:
+                self._lost(outcome)
+            else:
+                self._executor_lost = False
+                self._judge(outcome)
         if context.final:
             self.feedback_message = f"servoing on (validation RMSE {state.val_rmse_mm:.4f} mm)"
         elif context.trainer.running:
@@ -35,9 +47,26 @@ class TrainingGate(LearningLeaf):
         elif not context.collection_enabled:
             context.training_queue.withdraw(context.recipe.name)
             self.feedback_message = "dataset unusable: spiral search only"
+        elif (why := context.trainer.unavailable()) is not None:
+            context.training_queue.withdraw(context.recipe.name)
+            self.feedback_message = f"{self._going_on()}: {why}"
         else:
             self._train_when_ready()
         return Status.RUNNING
+
+    def _going_on(self) -> str:
+        return "servoing provisionally" if self.context.servoing else "spiral search"
+
+    def _lost(self, outcome: TrainingOutcome) -> None:
+        context, name = self.context, self.context.recipe.name
+        insertions = context.trainer.started_on_insertions
+        context.event("training_executor_lost", insertions=insertions, message=outcome.message)
+        if self._executor_lost:
+            logger.info("%s: training on %d insertions could not run either: %s", name, insertions, outcome.message)
+            return
+        self._executor_lost = True
+        logger.warning("%s: training on %d insertions was lost: %s; the cell goes on by %s and trains again when the "
+                       "executor is back", name, insertions, outcome.message, self._going_on())
 
     def _train_when_ready(self) -> None:
         context, name = self.context, self.context.recipe.name

@@ -584,7 +584,7 @@ def status(
     if not rows:
         _fail(f"{workspace}: no components here yet (run `cell run RECIPE --workspace {workspace}`)")
     table = Table(Column("component", no_wrap=True, min_width=max(len(row.name) for row in rows)),
-                  "servoing", "data", "model", "val RMSE", "monitor", "last decision", "writing now")
+                  "servoing", "data", "model", "registry", "val RMSE", "monitor", "last decision", "writing now")
     for row in rows:
         table.add_row(*row.cells())
     out.print(table)
@@ -841,9 +841,12 @@ def _trial_executor(name: str, address: str | None, cell: CellConfig, cell_path:
     address = address or (ray.address if ray is not None else None)
     if address is None:
         _fail(f"--executor ray needs --ray-address, or training.ray.address in {cell_path}")
+    from cell.fleet.ray_cluster import check_reachable
     from cell.fleet.ray_evaluation import RayTrialExecutor
 
-    return RayTrialExecutor(str(address), ray.connect_timeout_s if ray is not None else 30.0)
+    timeout_s = ray.connect_timeout_s if ray is not None else 30.0
+    check_reachable(str(address), timeout_s)  # before any component is configured
+    return RayTrialExecutor(str(address), timeout_s)
 
 
 @app.command()
@@ -896,10 +899,11 @@ def evaluate(
             TextColumn("[bold]evaluate[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
             TextColumn("{task.fields[last]}"), console=console,
         )
+        elsewhere = _trial_executor(executor, ray_address, loaded_cell, cell)
         with progress:
             task = progress.add_task("trials", total=sum(len(modes_for(c.recipe)) for c in components) * trials, last="")
             evaluation = Evaluation(components, loaded_cell, cell, Workspace(workspace), out_dir, options,
-                                    _EvaluationProgress(progress, task), _trial_executor(executor, ray_address, loaded_cell, cell))
+                                    _EvaluationProgress(progress, task), elsewhere)
             report = evaluation.run()
         write_reports(report, out_dir)
     except CellError as exc:

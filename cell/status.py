@@ -21,6 +21,15 @@ class ComponentStatus:
     monitor: dict[str, Any] | None
     last_event: dict[str, Any] | None
     writer: str | None = None
+    registered: dict[str, Any] | None = None
+
+    @property
+    def registry(self) -> str:
+        """The model in use as the registry numbers it: `<name> v<N> @<alias>`."""
+        if not self.registered:
+            return "-"
+        text = f"{self.registered['name']} v{self.registered['version']}"
+        return f"{text} @{self.registered['alias']}" if self.servoing.startswith("on") else f"{text} (not in use)"
 
     def cells(self) -> list[str]:
         monitor = "-"
@@ -37,7 +46,7 @@ class ComponentStatus:
             last = f"{self.last_event.get('event')} at {self.last_event.get('insertions')} insertions"
         return [
             self.name, self.servoing, f"{self.insertions}/{self.required}", Path(self.model).parent.name if self.model else "-",
-            "-" if self.val_rmse_mm is None else f"{self.val_rmse_mm:.4f} mm", monitor, last, self.writer or "-",
+            self.registry, "-" if self.val_rmse_mm is None else f"{self.val_rmse_mm:.4f} mm", monitor, last, self.writer or "-",
         ]
 
 
@@ -65,7 +74,7 @@ def component_status(component_dir: Path) -> ComponentStatus:
     return ComponentStatus(
         name=component_dir.name, servoing=servoing, insertions=count, required=int(state.get("required_insertions", 0) or 0),
         model=state.get("model"), val_rmse_mm=state.get("val_rmse_mm"), monitor=state.get("monitor_verdict"),
-        last_event=history[-1] if history else None, writer=current_writer(component_dir),
+        last_event=history[-1] if history else None, writer=current_writer(component_dir), registered=state.get("registered"),
     )
 
 

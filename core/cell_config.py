@@ -130,6 +130,10 @@ class Tracking(StrictModel):
     uri: str = Field(description="an MLflow tracking URI: http://server:5000, sqlite:///path.db, ...")
     registry_uri: str | None = Field(default=None, description="the model registry, if not the tracking URI")
     experiment: str = "servocell"
+    artifact_location: str | None = Field(
+        default=None, description="where a new experiment keeps its runs' models (default: the tracking server's; "
+        "for a sqlite: URI, MLflow's ./mlruns)"
+    )
     alias: str = Field(default="servo", pattern=r"^[A-Za-z0-9_-]+$", description="the alias of the version a cell servoes with")
 
 

@@ -107,7 +107,9 @@ class MlflowTracker:
     def _experiment_id(self) -> str:
         client = self._mlflow()
         experiment = client.get_experiment_by_name(self._settings.experiment)
-        return experiment.experiment_id if experiment is not None else client.create_experiment(self._settings.experiment)
+        if experiment is not None:
+            return str(experiment.experiment_id)
+        return str(client.create_experiment(self._settings.experiment, artifact_location=self._settings.artifact_location))
 
     def _log_run(self, component: str, model_dir: Path, insertions: int) -> str:
         from mlflow.entities import Metric, Param

@@ -14,6 +14,7 @@ import argparse
 import json
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -39,11 +40,25 @@ def _fail(out_dir: Path, message: str) -> None:
     print(f"error: {message}", file=sys.stderr, flush=True)
 
 
+_ending = threading.Lock()  # held by whichever ends this process: the result, or the watch on the cluster
+
+
 def _lost(out_dir: Path, reason: str) -> None:
     """The cluster went away under a running training: say so and end now (Ray's own threads would
     keep this process waiting for a minute)."""
+    if not _ending.acquire(blocking=False):
+        return
     _fail(out_dir, f"Ray cluster went away during the training ({reason})")
     os._exit(EXECUTOR_UNAVAILABLE)
+
+
+def _end(code: int) -> None:
+    """End without Ray's shutdown, which waits on a cluster that may be gone by now."""
+    if not _ending.acquire(blocking=False):
+        threading.Event().wait()  # the watch is ending this process already
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def run(address: str, dataset_dir: Path, out_dir: Path, config: TrainConfig, gpus: str | int, connect_timeout_s: float) -> int:
@@ -97,10 +112,12 @@ def main(argv: list[str] | None = None) -> int:
     config = TrainConfig.model_validate_json(args.config)
     gpus = args.gpus if args.gpus == "auto" else int(args.gpus)
     try:
-        return run(args.address, args.dataset, args.out, config, gpus, args.connect_timeout_s)
+        code = run(args.address, args.dataset, args.out, config, gpus, args.connect_timeout_s)
     except ClusterUnavailable as exc:
         _fail(args.out, str(exc))
-        return EXECUTOR_UNAVAILABLE
+        code = EXECUTOR_UNAVAILABLE
+    _end(code)
+    return code
 
 
 if __name__ == "__main__":
