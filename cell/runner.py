@@ -63,7 +63,7 @@ class RunOptions:
     collect: bool = True  # with learning; off: servo with the model in use, no collection or training
     replay_seeded_cycles: bool = False  # cycle i's world and approach error from (seed, i, component) alone
     first_cycle: int = 0
-    until_servo_enabled: bool = False  # stop after the cycle in which servoing switched on with a final model
+    until_servo_enabled: bool = False  # stop after a cycle in which servoing switched on with a final model
     world_changes: tuple[str, ...] = ()  # a simulated world's scripted changes, KIND@N (`--shift`)
 
 
@@ -98,11 +98,13 @@ class CycleRunner:
         try:
             run.connect()
             first = self.options.first_cycle
+            was_final = run.final
             for index in range(first, first + self.options.insertions):
                 run.cycle(index)
-                if self.options.until_servo_enabled and run.context is not None and run.context.final:
+                if self.options.until_servo_enabled and run.final and not was_final:
                     run.events.write("servo_enabled_stop", cycles=len(run.result.records))
                     break
+                was_final = run.final
             run.complete()
         except KeyboardInterrupt:
             run.mark_interrupted()
@@ -163,6 +165,10 @@ class _Run:
     @property
     def context(self) -> ServoContext | None:
         return self.slot.context
+
+    @property
+    def final(self) -> bool:
+        return self.context is not None and self.context.final
 
     def connect(self) -> None:
         cell_path, backend_type = self.runner.cell_path, self.runner.cell.backend_type

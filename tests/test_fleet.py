@@ -132,7 +132,8 @@ def test_a_training_through_ray_switches_servoing_on_is_registered_and_a_drift_r
     drift_recipe = tmp_path / "led-drift.yaml"
     drift_recipe.write_text(yaml.safe_dump(deep_update(yaml.safe_load(recipe.read_text()), DRIFT), sort_keys=False))
     run_dir, records = run_cell(drift_recipe, cell, workspace, RunOptions(
-        insertions=20, seed=11, initial_error_mm=0.3, record_snapshots=False, world_changes=("camera_moved@3",)))
+        insertions=20, seed=11, initial_error_mm=0.3, record_snapshots=False, world_changes=("camera_moved@3",),
+        until_servo_enabled=True))
     names = [event["event"] for event in events_of(run_dir)]
     assert "drift_detected" in names and "model_registered" in names[names.index("drift_detected"):], names
     assert all(record["success"] for record in records)
