@@ -24,12 +24,13 @@ from typer.testing import CliRunner
 
 from cell.cli import app
 from cell.evaluation import modes_for
+from cell.fleet.ray_cluster import ClusterUnavailable, training_resources
 from cell.runner import CycleRunner, RunOptions
 from core.cell_config import load_cell_config
 from core.errors import ConfigError
 from core.recipe import load_recipe
 from core.workspace import Workspace
-from tests.conftest import deep_update
+from tests.conftest import deep_update, wait_for
 from tests.test_continuous_learning import DRIFT
 
 if importlib.util.find_spec("ray") is None or importlib.util.find_spec("mlflow") is None:  # not imported here: the
@@ -174,6 +175,53 @@ def test_a_cluster_killed_mid_training_leaves_the_cell_inserting_by_spiral_searc
     assert names.count("training_executor_lost") == 1 and "training_stopped" not in names, "lost, not ended with the run"
     state = json.loads((workspace / "led" / "servo.json").read_text()) if (workspace / "led" / "servo.json").exists() else {}
     assert not state.get("enabled") and state.get("last_training_failed_at") is None, "the data was never at fault"
+
+
+def available_cpus(address: str) -> float:
+    """What the cluster has free, asked by a driver of its own (as another cell would)."""
+    script = ("from cell.fleet.ray_cluster import connect\n"
+              f"ray = connect({address!r}, 30.0, ())\n"
+              "print(ray.available_resources().get('CPU', 0.0))\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return float(done.stdout.strip().splitlines()[-1])
+
+
+def test_a_run_that_ends_during_a_training_on_the_cluster_ends_the_task_there(
+    cluster: str, trained_led: tuple[Path, Path], tmp_path: Path, write_cell: Callable[..., Path],
+) -> None:
+    small, trained = trained_led
+    recipe = tmp_path / "led-long-training.yaml"
+    recipe.write_text(yaml.safe_dump(deep_update(yaml.safe_load(small.read_text()), LONG_TRAINING), sort_keys=False))
+    workspace, cell = untrained_copy(trained, tmp_path), fleet_cell(write_cell, tmp_path, cluster)
+    seen_busy: list[float] = []
+
+    def look_while_training(record: dict[str, Any], _snapshot: str | None) -> None:
+        logs = list((workspace / "led" / "models").glob("*/training.log"))
+        if not seen_busy and logs and '"epoch"' in logs[0].read_text():
+            seen_busy.append(available_cpus(cluster))
+
+    run_dir, records = run_cell(recipe, cell, workspace, RunOptions(insertions=4, seed=11, initial_error_mm=0.3,
+                                                                    record_snapshots=False), look_while_training)
+    assert seen_busy == [0.0], "the training held the worker node's two CPUs while the run went on"
+    assert [e["event"] for e in events_of(run_dir)].count("training_stopped") == 1
+    assert wait_for(lambda: available_cpus(cluster) == 2.0, timeout_s=60), "Ray ended the task with its driver"
+
+
+def test_a_training_asks_the_cluster_for_a_gpu_where_it_has_one_and_never_for_more_cpus_than_a_node_has() -> None:
+    class Cluster:
+        def __init__(self, *nodes: dict[str, float]) -> None:
+            self._nodes = [{"Alive": True, "Resources": resources} for resources in nodes]
+
+        def nodes(self) -> list[dict[str, Any]]:
+            return self._nodes
+
+    cpus_only, with_gpu = Cluster({"CPU": 1.0}, {"CPU": 2.0}), Cluster({"CPU": 8.0}, {"CPU": 4.0, "GPU": 1.0})
+    assert training_resources(cpus_only, threads=4, gpus="auto") == {"num_cpus": 2.0}
+    assert training_resources(with_gpu, threads=2, gpus="auto") == {"num_gpus": 1.0, "num_cpus": 1.0}
+    assert training_resources(with_gpu, threads=2, gpus=0) == {"num_cpus": 2.0}
+    with pytest.raises(ClusterUnavailable, match="no node with a CPU"):
+        training_resources(Cluster({"CPU": 0.0}), threads=2, gpus="auto")
 
 
 def _without(value: Any, keys: tuple[str, ...]) -> Any:
