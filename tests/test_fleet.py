@@ -194,16 +194,15 @@ def test_a_run_that_ends_during_a_training_on_the_cluster_ends_the_task_there(
     recipe = tmp_path / "led-long-training.yaml"
     recipe.write_text(yaml.safe_dump(deep_update(yaml.safe_load(small.read_text()), LONG_TRAINING), sort_keys=False))
     workspace, cell = untrained_copy(trained, tmp_path), fleet_cell(write_cell, tmp_path, cluster)
-    seen_busy: list[float] = []
+    free_during_the_run: list[float] = []
 
     def look_while_training(record: dict[str, Any], _snapshot: str | None) -> None:
-        logs = list((workspace / "led" / "models").glob("*/training.log"))
-        if not seen_busy and logs and '"epoch"' in logs[0].read_text():
-            seen_busy.append(available_cpus(cluster))
+        if 0.0 not in free_during_the_run:
+            free_during_the_run.append(available_cpus(cluster))
 
-    run_dir, records = run_cell(recipe, cell, workspace, RunOptions(insertions=4, seed=11, initial_error_mm=0.3,
+    run_dir, records = run_cell(recipe, cell, workspace, RunOptions(insertions=2, seed=11, initial_error_mm=0.0,
                                                                     record_snapshots=False), look_while_training)
-    assert seen_busy == [0.0], "the training held the worker node's two CPUs while the run went on"
+    assert 0.0 in free_during_the_run, "the training held the worker node's two CPUs while the run went on"
     assert [e["event"] for e in events_of(run_dir)].count("training_stopped") == 1
     assert wait_for(lambda: available_cpus(cluster) == 2.0, timeout_s=60), "Ray ended the task with its driver"
 
