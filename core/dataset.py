@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from core.packing import pack_files
 from core.workspace import write_json_atomic
 
 if TYPE_CHECKING:
@@ -146,6 +147,20 @@ class Dataset:
 
     def forget_listing(self) -> None:
         self._ids = None
+
+    def packed(self) -> bytes:
+        """What a training reads (the index, each committed insertion's labels and crops) as one
+        tar, while a collection may go on: the index is read first, then the insertions listed (a
+        commit renames before it re-indexes, so every insertion the index names is there); an
+        insertion in progress is left out, and so is anything beside the labels (a simulator's truth)."""
+        index = self.root / "index.json"
+        contents = {"index.json": index.read_bytes()} if index.is_file() else {}
+        self.forget_listing()
+        files = []
+        for insertion in self.insertion_ids():
+            directory = Path("insertions") / f"{insertion:06d}"
+            files += [directory / "labels.json", *(directory / str(e["image"]) for e in self.labels(insertion)["samples"])]
+        return pack_files(self.root, files, contents)
 
     def next_insertion_id(self) -> int:
         ids = self.insertion_ids()

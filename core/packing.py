@@ -33,10 +33,15 @@ def unpack_directory(data: bytes, directory: Path) -> list[Path]:
     return written
 
 
-def pack_files(root: Path, relative: list[Path]) -> bytes:
-    """The named files under `root` (paths relative to it, kept as they are) as one tar."""
+def pack_files(root: Path, relative: list[Path], contents: dict[str, bytes] | None = None) -> bytes:
+    """The named files under `root` (paths relative to it, kept as they are) as one tar, and
+    `contents` (name: bytes) as files read earlier."""
     buffer = io.BytesIO()
     with tarfile.open(fileobj=buffer, mode="w") as archive:
+        for name, data in (contents or {}).items():
+            info = tarfile.TarInfo(name)
+            info.size = len(data)
+            archive.addfile(info, io.BytesIO(data))
         for path in relative:
             archive.add(root / path, arcname=str(path))
     return buffer.getvalue()

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 from pydantic import BaseModel, ConfigDict
 
+from core.process import die_with_parent
 from core.recipe import Recipe
 
 CHECKPOINT = "model.pt"
@@ -70,6 +73,23 @@ class TrainingOutcome:
     metrics: dict[str, Any] | None
     message: str
     executor_unavailable: bool = False  # nothing wrong with the data: the training had nowhere to run
+
+
+def add_training_job_arguments(parser: argparse.ArgumentParser) -> None:
+    """What every training process is started with (`cell.training.TrainingSupervisor` passes them)."""
+    parser.add_argument("--dataset", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--config", type=str, required=True, help="TrainConfig as JSON")
+    parser.add_argument("--parent-pid", type=int, default=None, help="end when this process ends")
+
+
+def training_job_config(args: argparse.Namespace) -> TrainConfig | None:
+    """The job's configuration, once this process is tied to the one that started it (None, said on
+    stderr, when that one has already ended)."""
+    if args.parent_pid is not None and not die_with_parent(args.parent_pid):
+        print("error: the process that started this training has already ended", file=sys.stderr, flush=True)
+        return None
+    return TrainConfig.model_validate_json(args.config)
 
 
 class Trainer(Protocol):

@@ -19,8 +19,7 @@ from torch.nn import functional
 
 from core.dataset import CropParameters, Dataset, DatasetError
 from core.errors import ModelError
-from core.process import die_with_parent
-from core.training import CHECKPOINT, METRICS, TrainConfig
+from core.training import CHECKPOINT, METRICS, TrainConfig, add_training_job_arguments, training_job_config
 from models.data import TensorSet, load_tensors, split_by_insertion
 from models.regressor import Y_SCALE, build_regressor, compute_device, to_input
 
@@ -199,15 +198,11 @@ def train(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Train a servoing regressor from a collected dataset.")
-    parser.add_argument("--dataset", type=Path, required=True)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--config", type=str, required=True, help="TrainConfig as JSON")
-    parser.add_argument("--parent-pid", type=int, default=None, help="end when this process ends")
+    add_training_job_arguments(parser)
     args = parser.parse_args(argv)
-    if args.parent_pid is not None and not die_with_parent(args.parent_pid):
-        print("error: the process that started this training has already ended", file=sys.stderr, flush=True)
+    config = training_job_config(args)
+    if config is None:
         return 3
-    config = TrainConfig.model_validate_json(args.config)
     try:
         metadata = train(args.dataset, args.out, config, report=lambda entry: print(json.dumps(entry), flush=True))
     except (DatasetError, ModelError) as exc:

@@ -57,3 +57,19 @@ def test_inconsistent_datasets_are_refused_with_the_file_named(tmp_path: Path) -
     labels.write_text("{ not json")
     with pytest.raises(DatasetError, match=str(labels)):
         dataset.samples()
+
+
+def test_a_packed_dataset_holds_what_training_reads_and_nothing_in_progress(tmp_path: Path) -> None:
+    from core.packing import unpack_directory
+
+    dataset = Dataset(tmp_path / "dataset").open()
+    add_insertion(dataset)
+    add_insertion(dataset)
+    (dataset.insertions_dir / "000001" / "truth.json").write_text("{}")  # a simulator's, beside the labels
+    add_insertion(dataset, commit=False)  # being collected while the training is sent off
+    written = unpack_directory(dataset.packed(), tmp_path / "elsewhere")
+    copy = Dataset(tmp_path / "elsewhere")
+    assert copy.insertion_ids() == [0, 1] and copy.indexed_insertions() == [0, 1]
+    assert copy.samples(CropParameters(**CROP)) == dataset.samples(CropParameters(**CROP))
+    assert all((copy.root / s.image).read_bytes() == (dataset.root / s.image).read_bytes() for s in dataset.samples())
+    assert not any(path.name == "truth.json" or ".pending" in str(path) for path in written)

@@ -19,11 +19,18 @@ import time
 from pathlib import Path
 
 from cell.fleet.ray_cluster import TRAINING_CODE, ClusterUnavailable, connect, training_resources, watch_cluster
-from core.dataset import DatasetError
+from core.dataset import Dataset, DatasetError
 from core.errors import ModelError
-from core.packing import pack_directory, unpack_directory
-from core.process import die_with_parent
-from core.training import CHECKPOINT, DRIVER_ERROR, EXECUTOR_UNAVAILABLE, TRAINING_FAILED, TrainConfig
+from core.packing import unpack_directory
+from core.training import (
+    CHECKPOINT,
+    DRIVER_ERROR,
+    EXECUTOR_UNAVAILABLE,
+    TRAINING_FAILED,
+    TrainConfig,
+    add_training_job_arguments,
+    training_job_config,
+)
 from core.workspace import write_json_atomic
 
 POLL_S = 5.0
@@ -62,7 +69,7 @@ def _end(code: int) -> None:
 
 
 def run(address: str, dataset_dir: Path, out_dir: Path, config: TrainConfig, gpus: str | int, connect_timeout_s: float) -> int:
-    dataset = pack_directory(dataset_dir)
+    dataset = Dataset(dataset_dir).packed()
     init_checkpoint = Path(config.init_from).read_bytes() if config.init_from is not None else None
     ray = connect(address, connect_timeout_s, TRAINING_CODE, log_to_driver=True)
     watch_cluster(address, lambda reason: _lost(out_dir, reason))
@@ -98,18 +105,14 @@ def run(address: str, dataset_dir: Path, out_dir: Path, config: TrainConfig, gpu
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Train a servoing regressor on a Ray cluster.")
+    add_training_job_arguments(parser)
     parser.add_argument("--address", required=True)
-    parser.add_argument("--dataset", type=Path, required=True)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--config", required=True, help="TrainConfig as JSON")
     parser.add_argument("--gpus", default="auto")
     parser.add_argument("--connect-timeout-s", type=float, default=30.0)
-    parser.add_argument("--parent-pid", type=int, default=None, help="end when this process ends")
     args = parser.parse_args(argv)
-    if args.parent_pid is not None and not die_with_parent(args.parent_pid):
-        print("error: the process that started this training has already ended", file=sys.stderr, flush=True)
+    config = training_job_config(args)
+    if config is None:
         return 3
-    config = TrainConfig.model_validate_json(args.config)
     gpus = args.gpus if args.gpus == "auto" else int(args.gpus)
     try:
         code = run(args.address, args.dataset, args.out, config, gpus, args.connect_timeout_s)
