@@ -13,6 +13,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -286,3 +287,36 @@ def test_without_ray_or_a_tracking_uri_neither_ray_nor_mlflow_is_imported(traine
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_a_tracking_server_that_does_not_answer_costs_one_warning_and_never_holds_the_cell(tmp_path: Path) -> None:
+    """Against a port nothing listens on (MLflow retries for minutes): the calls return at once, the
+    run's end waits only its limit, warns once, and the process exits without waiting for MLflow."""
+    model_dir = tmp_path / "models" / "m1"
+    model_dir.mkdir(parents=True)
+    (model_dir / "metrics.json").write_text(json.dumps({"val_rmse_mm": 0.1, "config": {}, "history": []}))
+    script = f"""
+import logging, sys, time
+from pathlib import Path
+from cell.fleet.mlflow_tracking import MlflowTracker
+from core.cell_config import Tracking
+logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
+tracker = MlflowTracker(Tracking(uri="http://127.0.0.1:9"), "line-cell")
+started = time.monotonic()
+tracker.training_finished("led", Path({str(model_dir)!r}), 6)
+tracker.switched_on("led", Path({str(model_dir)!r}), "final", "first model of the component", {{}})
+print("calls", round(time.monotonic() - started, 3), tracker.registrations("led"), flush=True)
+started = time.monotonic()
+tracker.close(timeout_s=2.0)
+print("close", round(time.monotonic() - started, 1), flush=True)
+"""
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    elapsed = time.monotonic() - started
+    assert done.returncode == 0, done.stderr[-2000:]
+    calls, close = done.stdout.splitlines()
+    assert float(calls.split()[1]) < 0.05 and calls.endswith("[]"), calls
+    assert 1.9 <= float(close.split()[1]) < 3.0, close
+    warnings = [line for line in done.stderr.splitlines() if line.startswith("WARNING")]
+    assert len(warnings) == 1 and "did not answer within 2 s" in warnings[0], done.stderr[-2000:]
+    assert elapsed < 30, "the process ended without waiting for MLflow's retries"

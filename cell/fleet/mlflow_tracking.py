@@ -12,16 +12,20 @@ from __future__ import annotations
 import importlib.util
 import json
 import logging
+import queue
 import threading
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Future
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from core.cell_config import Tracking
 from core.errors import CellError
 from core.tracking import Registration
 
 logger = logging.getLogger(__name__)
+
+T = TypeVar("T")
 
 
 def registered_name(cell: str, component: str) -> str:
@@ -37,12 +41,51 @@ def _flat(prefix: str, value: Any, into: dict[str, str]) -> dict[str, str]:
     return into
 
 
+TRACKER_THREAD = "mlflow"
+
+
+def _not_from_the_tracker(record: logging.LogRecord) -> bool:
+    """urllib3 warns on each retry of a tracking server that does not answer; the tracker says it once."""
+    return record.threadName != TRACKER_THREAD
+
+
+class _DaemonWorker:
+    """One daemon thread that runs submitted calls in order (a thread pool's threads are joined at
+    exit: a tracking server that does not answer would then hold the cell's process for minutes)."""
+
+    def __init__(self, name: str) -> None:
+        self._jobs: queue.SimpleQueue[tuple[Future[Any], Callable[[], Any]] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._work, name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, call: Callable[..., T], *args: Any) -> Future[T]:
+        future: Future[T] = Future()
+        self._jobs.put((future, lambda: call(*args)))
+        return future
+
+    def shutdown(self) -> None:
+        self._jobs.put(None)
+
+    def _work(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            future, call = job
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                future.set_result(call())
+            except BaseException as exc:  # handed to whoever reads the future
+                future.set_exception(exc)
+
+
 class MlflowTracker:
     """A `core.tracking.Tracker`; `mlflow` is imported on its thread, at its first job."""
 
     def __init__(self, settings: Tracking, cell_name: str) -> None:
         self._settings, self._cell = settings, cell_name
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mlflow")
+        self._pool = _DaemonWorker(TRACKER_THREAD)
+        retries = logging.getLogger("urllib3.connectionpool")
+        if _not_from_the_tracker not in retries.filters:
+            retries.addFilter(_not_from_the_tracker)
         self._runs: dict[Path, Future[str]] = {}
         self._pending: list[tuple[str, Future[Registration]]] = []
         self._lock = threading.Lock()
@@ -51,7 +94,9 @@ class MlflowTracker:
 
     # -- called from the tick ----------------------------------------------------------------
     def training_finished(self, component: str, model_dir: Path, insertions: int) -> None:
-        self._runs[model_dir] = self._pool.submit(self._log_run, component, model_dir, insertions)
+        future = self._pool.submit(self._log_run, component, model_dir, insertions)
+        future.add_done_callback(lambda done: self._report(done, f"{component}: the training in {model_dir.name} was not logged"))
+        self._runs[model_dir] = future
 
     def switched_on(self, component: str, model_dir: Path, stage: str, reason: str, figures: dict[str, Any]) -> None:
         run = self._runs.get(model_dir)
@@ -84,11 +129,16 @@ class MlflowTracker:
                 self._warn(f"MLflow at {self._settings.uri} did not answer within {timeout_s:.0f} s; "
                            "what was not logged by then is not tracked")
                 break
-            except Exception:  # noqa: BLE001  (reported by registrations() or already warned)
+            except Exception:  # noqa: BLE001  (each failure is reported by _report or registrations())
                 continue
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool.shutdown()
 
     # -- on the tracker's thread ---------------------------------------------------------------
+    def _report(self, future: Future[Any], what: str) -> None:
+        error = None if future.cancelled() else future.exception()
+        if error is not None:
+            self._warn(f"{what} ({type(error).__name__}: {error})")
+
     def _warn(self, message: str) -> None:
         if not self._warned:
             logger.warning("%s; the cell goes on untracked until MLflow answers again", message)
