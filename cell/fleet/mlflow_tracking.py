@@ -14,6 +14,7 @@ import json
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Future
 from pathlib import Path
@@ -122,9 +123,10 @@ class MlflowTracker:
 
     def close(self, timeout_s: float) -> None:
         waiting = [future for _, future in self._pending] + list(self._runs.values())
+        deadline = time.monotonic() + timeout_s
         for future in waiting:
             try:
-                future.result(timeout=timeout_s)
+                future.result(timeout=max(0.0, deadline - time.monotonic()))
             except TimeoutError:
                 self._warn(f"MLflow at {self._settings.uri} did not answer within {timeout_s:.0f} s; "
                            "what was not logged by then is not tracked")
