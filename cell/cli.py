@@ -1,82 +1,38 @@
-"""The `cell` command: run, check, tree, snapshots, train, evaluate and benchmarks."""
+"""The `cell` command: run, check, tree, view, calibrate, commission, snapshots, train, status, model-report;
+evaluate (cell/cli_evaluate.py) and the benchmarks (cell/cli_benchmarks.py)."""
 
 from __future__ import annotations
 
 import json
-import logging
 import os
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import py_trees
 import typer
-from rich.console import Console
-from rich.logging import RichHandler
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.text import Text
 
+from cell.cli_shared import (
+    DEFAULT_CELL,
+    DEFAULT_WORKSPACE,
+    PAPER_RECIPES,
+    CellOpt,
+    RecipeArg,
+    RecipeOrJobArg,
+    app,
+    configure_logging,
+    console,
+    fail,
+    out,
+    writer_of,
+)
 from core.errors import CellError
 
 if TYPE_CHECKING:
-    from cell.evaluation import TrialExecutor
-    from core.cell_config import CellConfig
-    from core.recipe import Recipe
-
-DEFAULT_CELL = Path("configs/cells/sim.yaml")
-DEFAULT_WORKSPACE = Path("workspace")
-PAPER_RECIPES = [Path(f"configs/components/{name}.yaml") for name in ("ph", "led", "c1", "dsub", "c2")]
-EXIT_BAD_INPUT = 2
-
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="servocell: a self-configuring PCB insertion cell.")
-console = Console(stderr=True, soft_wrap=True)
-out = Console(soft_wrap=True)
-
-
-def _configure_logging(verbose: bool) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        format="%(message)s",
-        handlers=[RichHandler(console=console, show_path=False, rich_tracebacks=False)],
-        force=True,
-    )
-    logging.getLogger("py_trees").setLevel(logging.WARNING)
-    logging.getLogger("matplotlib").setLevel(logging.WARNING)
-
-
-def _fail(message: str) -> None:
-    """One line per problem, each `error: ...`, then exit 2."""
-    for line in message.splitlines() or [""]:
-        console.print(Text.assemble(("error:", "bold red"), " ", line), highlight=False)
-    raise typer.Exit(EXIT_BAD_INPUT)
-
-
-@contextmanager
-def _writer_of(recipe: Path, workspace: Path, purpose: str) -> Iterator[Recipe]:
-    """Load the recipe and hold its component's writer lock (yields the recipe), or fail with one
-    line naming what is wrong or who holds the lock."""
-    from core.board_job import is_board_job
-    from core.recipe import load_recipe
-    from core.workspace import Workspace, component_writer
-
-    if is_board_job(recipe):
-        _fail(f"{recipe}: a board job; `cell {purpose}` takes one component's recipe (`cell run` takes a board job too)")
-
-    with ExitStack() as stack:
-        try:
-            loaded = load_recipe(recipe)
-            stack.enter_context(component_writer(Workspace(workspace).component_dir(loaded.name), purpose))
-        except CellError as exc:
-            _fail(str(exc))
-        yield loaded
-
-
-RecipeArg = Annotated[Path, typer.Argument(help="component recipe YAML", show_default=False)]
-RecipeOrJobArg = Annotated[Path, typer.Argument(help="component recipe YAML, or a board job (configs/boards/)", show_default=False)]
-CellOpt = Annotated[Path, typer.Option("--cell", help="cell config YAML")]
+    pass
 
 
 @app.command()
@@ -99,21 +55,21 @@ def run(
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Run N cell cycles of one component, or a board job's boards, and write RUN_DIR/summary.json."""
-    _configure_logging(verbose)
+    configure_logging(verbose)
     from core.board_job import is_board_job
 
     if is_board_job(recipe):
         from cell.job_runner import JobOptions
 
         if view:
-            _fail(f"{recipe}: --view follows one component's run; for a board job run `cell view {workspace}` beside it")
+            fail(f"{recipe}: --view follows one component's run; for a board job run `cell view {workspace}` beside it")
         if frames:
-            _fail(f"{recipe}: --frames records one component's camera frames; run that component alone with `cell run RECIPE --frames`")
+            fail(f"{recipe}: --frames records one component's camera frames; run that component alone with `cell run RECIPE --frames`")
 
         _run_board_job(recipe, cell, workspace, JobOptions(boards, seed, initial_error_mm, record_snapshots=snapshots,
                                                            learning=learning, restart=restart, world_changes=tuple(shift or ())))
         return
-    with _writer_of(recipe, workspace, "run") as loaded_recipe:  # first: a second writer is refused at once
+    with writer_of(recipe, workspace, "run") as loaded_recipe:  # first: a second writer is refused at once
         from cell.runner import CycleRunner, RunInterrupted, RunOptions
         from core.cell_config import load_cell_config
         from core.workspace import Workspace
@@ -146,7 +102,7 @@ def run(
                 runner = CycleRunner(loaded_recipe, recipe, loaded_cell, cell, Workspace(workspace), options, on_cycle)
                 result = runner.run()
         except CellError as exc:
-            _fail(str(exc))
+            fail(str(exc))
             return
         except RunInterrupted as exc:
             console.print(str(exc), highlight=False)
@@ -191,7 +147,7 @@ def _run_board_job(job_path: Path, cell: Path, workspace: Path, options: Any) ->
 
             result = JobRunner(job, job_path, recipes, loaded_cell, cell, Workspace(workspace), options, on_component, on_board).run()
     except CellError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     except RunInterrupted as exc:
         console.print(f"{exc}; `cell run {job_path}` resumes the job", highlight=False)
@@ -233,7 +189,7 @@ def check(
                 highlight=False,
             )
     except CellError as exc:
-        _fail(str(exc))
+        fail(str(exc))
 
 
 @app.command()
@@ -258,7 +214,7 @@ def tree(recipe: RecipeOrJobArg, cell: CellOpt = DEFAULT_CELL) -> None:
             loaded_recipe = load_recipe(recipe)
             root = build_cycle_tree(loaded_recipe, plan_for(loaded_recipe, loaded_cell), loaded_cell.safe_height_mm * MM, learning=True)
     except CellError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     out.print(py_trees.display.unicode_tree(root), highlight=False, markup=False)
 
@@ -270,7 +226,7 @@ def _print_pytrees_js(run_dir: Path, tick: int | None, failures: bool, cycle: in
     log = RunLog(run_dir)
     log.refresh()
     if log.structure is None:
-        _fail(f"{run_dir}: the snapshots hold no tree structure")
+        fail(f"{run_dir}: the snapshots hold no tree structure")
     assert log.structure is not None
     for index, compact in enumerate(log.ticks):
         if cycle is not None and compact["cycle"] != cycle:
@@ -289,7 +245,7 @@ def _viewer_server(path: Path, host: str, port: int, live_component: str | None)
     try:
         from cell.viewer.app import ViewerState
     except ImportError as exc:
-        _fail(f"the viewer needs starlette and uvicorn ({exc.name} is missing): pip install -e '.[view]'")
+        fail(f"the viewer needs starlette and uvicorn ({exc.name} is missing): pip install -e '.[view]'")
     from cell.viewer.server import LOCALHOST, ViewerServer
     from cell.viewer.workspace_index import ViewerInputError, ViewTarget, classify
 
@@ -297,12 +253,12 @@ def _viewer_server(path: Path, host: str, port: int, live_component: str | None)
         # a live run's workspace may hold nothing yet
         target = ViewTarget("workspace", path.resolve(), path.resolve()) if live_component else classify(path)
     except ViewerInputError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     server = ViewerServer(ViewerState(target, live_component), host, port)
     try:
         server.bind()
     except OSError as exc:
-        _fail(f"viewer: {exc.strerror or exc}")
+        fail(f"viewer: {exc.strerror or exc}")
     if host not in (LOCALHOST, "localhost", "::1"):
         console.print(f"warning: the viewer listens on {host}: anyone who can reach it can read {target.root}", highlight=False)
     return server
@@ -333,7 +289,7 @@ def view(
 ) -> None:
     """Serve a web page of a run (the tree over its ticks, the cameras' crops, the plots), a
     workspace (components, models, datasets, runs) or an evaluation (Fig. 7 and Table I)."""
-    _configure_logging(verbose)
+    configure_logging(verbose)
     if socket_fd is not None:
         from cell.viewer.app import ViewerState
         from cell.viewer.server import ViewerServer
@@ -370,7 +326,7 @@ def calibrate(
 ) -> None:
     """Calibrate every camera (intrinsics and pose in the robot base frame) from a ChArUco board the
     arm holds, driven to poses the command chooses; write a cell config with the result."""
-    _configure_logging(verbose)
+    configure_logging(verbose)
     import numpy as np
 
     from cell.backends import create_backend
@@ -403,7 +359,7 @@ def calibrate(
         finally:
             backend.disconnect()
     except CellError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     target = output or cell.with_name(cell.stem + ".calibrated.yaml")
     for result in results:
@@ -433,7 +389,7 @@ def commission(
     """A checked first run of a new cell: config, controller, gripper, camera frames, each recipe's
     hole in each camera's window (images to look at), the workspace drawn, and one dry cycle of
     each recipe at a quarter of the speed. Each step one line, OK or why not; exit 1 if any failed."""
-    _configure_logging(verbose)
+    configure_logging(verbose)
     import numpy as np
 
     from cell.backends import check_feasible, create_backend
@@ -447,13 +403,13 @@ def commission(
         loaded_recipes = {path: load_recipe(path) for path in paths}
         check_feasible(loaded, cell, loaded_recipes)
     except CellError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     out.print(f"OK   config: {cell} and {len(loaded_recipes)} recipe(s) load and fit the cell", highlight=False)
     try:
         backend = create_backend(loaded, cell, loaded_recipes, np.random.default_rng([seed, 0]))
     except CellError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     steps = run_commissioning(backend, loaded, cell, loaded_recipes, out_dir, seed,
                               lambda step: out.print(step.line(), highlight=False, markup=False))
@@ -473,7 +429,7 @@ def snapshots_command(
     from behaviors.snapshots import SNAPSHOT_FILE, is_failure, load_snapshots, render_snapshot
 
     if not (run_dir / SNAPSHOT_FILE).is_file():
-        _fail(f"{run_dir}: no {SNAPSHOT_FILE} here (was the run started with --no-snapshots?)")
+        fail(f"{run_dir}: no {SNAPSHOT_FILE} here (was the run started with --no-snapshots?)")
     if py_trees_js:
         _print_pytrees_js(run_dir, tick, failures, cycle)
         return
@@ -494,7 +450,7 @@ def snapshots_command(
                 shown += 1
             previous = snapshot
     except ValueError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     if shown == 0:
         what = f"tick {tick}" if tick is not None else ("failure" if failures else "finished cycle")
         last = f" (last recorded tick: {previous['tick']})" if previous else ""
@@ -509,8 +465,8 @@ def train(
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Train the servoing model from the collected data (no robot) and apply the servo gate."""
-    _configure_logging(verbose)
-    with _writer_of(recipe, workspace, "train") as loaded:  # before torch loads: a second writer is refused at once
+    configure_logging(verbose)
+    with writer_of(recipe, workspace, "train") as loaded:  # before torch loads: a second writer is refused at once
         from cell.model_report import evaluate_checkpoint
         from core.dataset import Dataset, DatasetError
         from core.errors import ModelError
@@ -561,7 +517,7 @@ def train(
                 )
             (model_dir / "report.json").write_text(json.dumps(report_data, indent=2) + "\n", encoding="utf-8")
         except (CellError, DatasetError, ModelError, ValueError) as exc:
-            _fail(str(exc))
+            fail(str(exc))
 
 
 @app.command()
@@ -576,13 +532,13 @@ def status(
     from core.workspace import JOBS_DIR, WRITER_LOCK
 
     if not workspace.is_dir():
-        _fail(f"{workspace}: no such workspace")
+        fail(f"{workspace}: no such workspace")
     rows = [
         component_status(path) for path in sorted(workspace.iterdir())
         if any((path / name).exists() for name in ("servo.json", "dataset", "runs", WRITER_LOCK))
     ]
     if not rows:
-        _fail(f"{workspace}: no components here yet (run `cell run RECIPE --workspace {workspace}`)")
+        fail(f"{workspace}: no components here yet (run `cell run RECIPE --workspace {workspace}`)")
     table = Table(Column("component", no_wrap=True, min_width=max(len(row.name) for row in rows)),
                   "servoing", "data", "model", "registry", "val RMSE", "monitor", "last decision", "writing now")
     for row in rows:
@@ -618,312 +574,16 @@ def model_report(
         if checkpoint is None:
             state = ServoState.load(component_dir, loaded.collection.insertions)
             if state.model is None:
-                _fail(f"{component_dir}: no model in use yet; pass --checkpoint")
+                fail(f"{component_dir}: no model in use yet; pass --checkpoint")
                 return
             checkpoint = component_dir / state.model
         out.print(json.dumps(evaluate_checkpoint(component_dir, checkpoint, loaded), indent=2), highlight=False)
     except (CellError, DatasetError, ModelError, ValueError) as exc:
-        _fail(str(exc))
+        fail(str(exc))
 
 
-@app.command(name="benchmark-kills")
-def benchmark_kills(
-    recipe: Annotated[Path, typer.Argument(help="a recipe (its learning is cut down so that every phase comes quickly)")] = Path("configs/components/led.yaml"),
-    cell: CellOpt = DEFAULT_CELL,
-    kills: Annotated[int, typer.Option(min=1, help="SIGKILLs, spread over the phases in turn")] = 200,
-    workspace: Annotated[Path, typer.Option(help="a fresh workspace for the harness")] = Path("workspace-kills"),
-    seed: Annotated[int, typer.Option(min=0)] = 0,
-    report_file: Annotated[Path | None, typer.Option("--out", help="write the report (JSON) here")] = None,
-) -> None:
-    """Kill `cell run` at many moments (spiral, collection, dataset commit, training, servo.json
-    update, summary rewrite, random) and check the workspace's invariants after each restart."""
-    _configure_logging(False)
-    from cell.kill_harness import quick_recipe, run_kill_harness
-
-    if workspace.exists() and any(workspace.iterdir()):
-        _fail(f"{workspace}: not empty; the harness needs a fresh workspace")
-    workspace.mkdir(parents=True, exist_ok=True)
-    quick = quick_recipe(recipe, workspace / f"quick-{recipe.name}")
-    started = time.monotonic()
-
-    def progress(k: int, phase: str, seen: bool) -> None:
-        console.print(f"kill {k + 1}/{kills}: {phase}{'' if seen else ' (not reached in time; killed anyway)'}", highlight=False)
-
-    report = run_kill_harness(quick, cell, workspace, kills, seed, on_kill=progress).as_dict()
-    report["wall_time_s"] = round(time.monotonic() - started, 1)
-    if report_file is not None:
-        report_file.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
-    out_text = f"{report['kills']} kills by phase {report['by_phase']}, not reached {report['phase_not_reached']}; "
-    out_text += f"{len(report['violations'])} violations; final run {'ok' if report['final_run_ok'] else 'FAILED'}"
-    out.print(out_text, highlight=False)
-    for violation in report["violations"]:
-        console.print(f"violation: {violation}", highlight=False, markup=False)
-    if report["violations"] or not report["final_run_ok"]:
-        raise typer.Exit(1)
-
-
-@app.command(name="benchmark-servo")
-def benchmark_servo(
-    recipe: RecipeArg,
-    cell: CellOpt = DEFAULT_CELL,
-    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
-    iterations: Annotated[int, typer.Option(min=1)] = 50,
-) -> None:
-    """Servo-iteration latency: render, crops, one batched forward pass for all cameras, solve."""
-    from cell.benchmarks import servo_latency
-    from core.cell_config import load_cell_config
-    from core.errors import ModelError
-    from core.recipe import load_recipe
-    from core.servo_state import ServoState
-    from core.workspace import Workspace
-    from models.inference import load_for_recipe
-
-    try:
-        loaded, loaded_cell = load_recipe(recipe), load_cell_config(cell)
-        component_dir = Workspace(workspace).component_dir(loaded.name)
-        state = ServoState.load(component_dir, loaded.collection.insertions)
-        model = load_for_recipe(component_dir / state.model, loaded) if state.model else None
-        result = servo_latency(loaded, recipe, loaded_cell, cell, model, iterations)
-    except (CellError, ModelError, ValueError) as exc:
-        _fail(str(exc))
-        return
-    out.print(json.dumps(result, indent=2), highlight=False)
-
-
-@app.command(name="benchmark-inference")
-def benchmark_inference(
-    recipe: RecipeArg,
-    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
-    pairs: Annotated[int, typer.Option(min=2, help="batches of two crops (both cameras) to time")] = 100,
-) -> None:
-    """The component's model in torch against the same model exported to ONNX Runtime, on its own
-    crops: latency and the largest difference in y (needs the onnx extra)."""
-    from cell.benchmarks import inference_runtimes
-    from core.dataset import CropParameters, Dataset, DatasetError
-    from core.errors import ModelError
-    from core.recipe import load_recipe
-    from core.servo_state import ServoState
-    from core.workspace import Workspace
-    from models.inference import load_torch_for_recipe
-
-    try:
-        loaded = load_recipe(recipe)
-        component_dir = Workspace(workspace).component_dir(loaded.name)
-        state = ServoState.load(component_dir, loaded.collection.insertions)
-        if not state.model:
-            _fail(f"{component_dir}: no model in use for {loaded.name}; configure it first (`cell run`)")
-            return
-        model = load_torch_for_recipe(component_dir / state.model, loaded)
-        result = inference_runtimes(model, Dataset(component_dir / "dataset"), CropParameters.of(loaded),
-                                    component_dir / "benchmarks" / "inference" / "model.onnx", pairs)
-    except (CellError, DatasetError, ModelError) as exc:
-        _fail(str(exc))
-        return
-    out.print(json.dumps(result, indent=2), highlight=False)
-
-
-@app.command(name="benchmark-training")
-def benchmark_training_command(
-    recipe: RecipeArg,
-    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
-    option: Annotated[list[str] | None, typer.Option(help="an option by name (repeat; default: all)")] = None,
-    warm_start_from: Annotated[list[Path] | None, typer.Option(help="instead: warm start from a model of these recipes' data (repeat)")] = None,
-) -> None:
-    """Held-out accuracy against training time for the training options, on the component's dataset
-    (or, with --warm-start-from, from scratch against a warm start on fewer insertions)."""
-    from cell.training_benchmark import OPTIONS, benchmark_training, benchmark_warm_start
-    from core.dataset import DatasetError
-    from core.errors import ModelError
-    from core.recipe import load_recipe
-
-    unknown = [name for name in option or [] if name not in OPTIONS]
-    if unknown:
-        _fail(f"unknown option(s) {unknown}; known: {', '.join(OPTIONS)}")
-    with _writer_of(recipe, workspace, "benchmark-training") as loaded:
-        from core.workspace import Workspace
-
-        if warm_start_from:
-            try:
-                others = [load_recipe(path) for path in warm_start_from]
-                rows = benchmark_warm_start(loaded, others, workspace, (option or ["smallcnn 64px 14ep"])[0], [3, 6],
-                                            lambda row: out.print(json.dumps(row), highlight=False))
-            except (CellError, DatasetError, ModelError) as exc:
-                _fail(str(exc))
-                return
-            path = Workspace(workspace).component_dir(loaded.name) / "benchmarks" / "warm-start" / "table.json"
-            path.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
-            out.print(f"written to {path}", highlight=False)
-            return
-
-        def report(row: dict[str, Any]) -> None:
-            truth = "-" if row["rmse_vs_truth_mm"] is None else f"{row['rmse_vs_truth_mm']:.4f}"
-            near = row["rmse_vs_truth_within_0.3mm_mm"]
-            near_text = "-" if near is None else f"{near:.4f}"
-            out.print(f"| {row['option']} | {row['epochs']} | {row['train_s']:.0f} | {row['s_per_epoch']:.1f} | "
-                      f"{row['val_rmse_vs_labels_mm']:.4f} | {truth} | {near_text} |", highlight=False)
-
-        out.print("| option | epochs | training (s) | s/epoch | held-out RMSE vs labels (mm) | vs sim truth (mm) | "
-                  "vs sim truth within 0.3 mm (mm) |\n|---|---:|---:|---:|---:|---:|---:|", highlight=False)
-        try:
-            rows = benchmark_training(loaded, Workspace(workspace).component_dir(loaded.name), option or list(OPTIONS), report)
-        except (CellError, DatasetError, ModelError) as exc:
-            _fail(str(exc))
-            return
-        path = Workspace(workspace).component_dir(loaded.name) / "benchmarks" / "training" / "table.json"
-        path.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
-        out.print(f"written to {path}", highlight=False)
-
-
-@app.command(name="fit-time-model")
-def fit_time_model_command(
-    run_dir: Annotated[Path, typer.Argument(help="a run directory (on a real cell, or the loopback controller)", show_default=False)],
-    cell: Annotated[Path, typer.Option("--cell", help="the simulated cell to fit (its motion limits, windows and cameras)")] = DEFAULT_CELL,
-    out_file: Annotated[Path | None, typer.Option("--out", help="write the fitted profile here (a file a cell config can extend)")] = None,
-) -> None:
-    """Fit the simulated cell's latencies to a run's recorded servo timings."""
-    import yaml
-
-    from cell.backends import backend_settings
-    from core.cell_config import load_cell_config
-    from sim.config import SimBackendConfig
-    from sim.time_fit import fit_time_model
-
-    summary_path = run_dir / "summary.json"
-    try:
-        summary = json.loads(summary_path.read_text(encoding="utf-8"))
-        loaded = load_cell_config(cell)
-        settings = backend_settings(loaded, cell)
-        if not isinstance(settings, SimBackendConfig):
-            raise CellError(f"{cell}: backend.type: fit a simulated cell (type: sim), not '{loaded.backend_type}'")
-        fit = fit_time_model(summary.get("records", []), loaded, settings.time_model)
-    except OSError as exc:
-        _fail(f"{summary_path}: cannot read it ({exc.strerror or exc})")
-        return
-    except json.JSONDecodeError as exc:
-        _fail(f"{summary_path}: not valid JSON ({exc})")
-        return
-    except CellError as exc:
-        _fail(f"{summary_path}: {exc}")
-        return
-    profile = fit.as_profile(settings.time_model, run_dir.name)
-    text = f"# fitted by `cell fit-time-model` to {fit.iterations} servo iterations of {run_dir}\n" + yaml.safe_dump(profile, sort_keys=False)
-    out.print(text, highlight=False, markup=False)
-    out.print(f"unexplained (rms): {json.dumps({k: round(v, 5) for k, v in fit.residuals.items()})}", highlight=False)
-    if fit.kept:
-        out.print(f"not in these records (the --cell profile's values kept): {', '.join(fit.kept)}; "
-                  "record a run with servo.mode: stop_and_go to fit them", highlight=False)
-    if out_file is not None:
-        out_file.write_text(text, encoding="utf-8")
-        console.print(f"written to {out_file}; a cell config uses it with `extends: [..., {out_file.name}]`", highlight=False)
-
-
-class _EvaluationProgress:
-    def __init__(self, progress: Progress, task: Any) -> None:
-        self._progress, self._task = progress, task
-
-    def stage(self, component: str, text: str) -> None:
-        self._progress.update(self._task, last=f"{component}: {text}")
-
-    def trial(self, component: str, mode: str, record: dict[str, Any]) -> None:
-        outcome = f"{record['time_s']:.2f} s, {record['attempts']} attempts" if record["success"] else f"FAILED: {record['failure_reason']}"
-        line = f"{component} {mode} trial {record['index'] + 1}: {outcome}"
-        self._progress.console.print(line, highlight=False, markup=False)
-        self._progress.update(self._task, advance=1, last=line)
-
-    def resumed(self, component: str, mode: str, trials: int) -> None:
-        self._progress.update(self._task, advance=trials, last=f"{component} {mode}: {trials} trials from an earlier run")
-
-
-def _trial_executor(name: str, address: str | None, cell: CellConfig, cell_path: Path) -> TrialExecutor | None:
-    if name == "local":
-        return None
-    ray = cell.training.ray
-    address = address or (ray.address if ray is not None else None)
-    if address is None:
-        _fail(f"--executor ray needs --ray-address, or training.ray.address in {cell_path}")
-    from cell.fleet.ray_cluster import check_reachable
-    from cell.fleet.ray_evaluation import RayTrialExecutor
-
-    timeout_s = ray.connect_timeout_s if ray is not None else 30.0
-    check_reachable(str(address), timeout_s)  # before any component is configured
-    return RayTrialExecutor(str(address), timeout_s)
-
-
-@app.command()
-def evaluate(
-    recipes: Annotated[list[Path] | None, typer.Argument(help="recipes, or one board job (default: PH, LED, C1, DSUB, C2)", show_default=False)] = None,
-    cell: CellOpt = DEFAULT_CELL,
-    trials: Annotated[int, typer.Option(min=1, help="trials per component and mode")] = 10,
-    error_radius_mm: Annotated[float, typer.Option(min=0.0, help="sampled in-plane approach error, uniform in a disc")] = 1.0,
-    seed: Annotated[int, typer.Option(min=0)] = 0,
-    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
-    out_dir: Annotated[Path, typer.Option("--out", help="where the evaluation is written (rerun to continue it)")] = Path("evaluation"),
-    snapshots: Annotated[bool, typer.Option(help="record a tree snapshot every tick")] = True,
-    executor: Annotated[str, typer.Option(help="local: every trial here, one after another; ray: each mode's trials "
-                                          "as a task on a Ray cluster, in parallel (the fleet extra)")] = "local",
-    ray_address: Annotated[str | None, typer.Option(help="the cluster (default: the cell config's training.ray.address)")] = None,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
-) -> None:
-    """The paper's protocol: each component with and without servoing on the same sampled errors.
-
-    Configures a component through the cell first when it has no servoing model; writes
-    OUT/evaluation.json, OUT/evaluation.md (Table I) and OUT/error_vs_time.png (Fig. 7)."""
-    if executor not in ("local", "ray"):
-        _fail(f"--executor {executor}: choose local or ray")
-    _configure_logging(verbose)
-    from cell.evaluation import Component, Evaluation, EvaluationOptions, modes_for
-    from cell.evaluation_report import write_reports
-    from cell.runner import RunInterrupted
-    from core.board_job import is_board_job, load_board_job
-    from core.cell_config import load_cell_config
-    from core.recipe import load_recipe
-    from core.workspace import Workspace
-
-    paths = recipes or PAPER_RECIPES
-    try:
-        loaded_cell = load_cell_config(cell)
-        jobs = [path for path in paths if is_board_job(path)]
-        if jobs and len(paths) > 1:
-            _fail(f"{jobs[0]}: a board job is evaluated on its own (its components on its board); give it alone")
-        if jobs:
-            job, job_recipes = load_board_job(jobs[0])
-            loaded_cell = loaded_cell.model_copy(update={"board": job.board})
-            paths = list(job_recipes)
-        components = [Component(load_recipe(path), path) for path in paths]
-        names = [c.recipe.name for c in components]
-        if len(set(names)) != len(names):
-            _fail(f"the same component was given twice: {', '.join(names)}")
-        out_dir.mkdir(parents=True, exist_ok=True)
-        options = EvaluationOptions(trials=trials, error_radius_mm=error_radius_mm, seed=seed, record_snapshots=snapshots)
-        progress = Progress(
-            TextColumn("[bold]evaluate[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-            TextColumn("{task.fields[last]}"), console=console,
-        )
-        elsewhere = _trial_executor(executor, ray_address, loaded_cell, cell)
-        with progress:
-            task = progress.add_task("trials", total=sum(len(modes_for(c.recipe)) for c in components) * trials, last="")
-            evaluation = Evaluation(components, loaded_cell, cell, Workspace(workspace), out_dir, options,
-                                    _EvaluationProgress(progress, task), elsewhere)
-            report = evaluation.run()
-        write_reports(report, out_dir)
-    except CellError as exc:
-        _fail(str(exc))
-        return
-    except RunInterrupted as exc:
-        console.print(f"{exc}; rerun the same command to continue the evaluation in {out_dir}", highlight=False)
-        raise typer.Exit(130) from None
-    overall = report["overall"]
-    vs, no_vs = overall["vs"], overall["no_vs"]
-    out.print((out_dir / "evaluation.md").read_text(encoding="utf-8"), highlight=False, markup=False)
-    out.print(
-        f"vs: {vs['successes']}/{vs['insertions']} inserted, {vs['center_hits']} at the first point, mean "
-        f"{vs['mean_time_s'] or float('nan'):.2f} s; no vs: {no_vs['successes']}/{no_vs['insertions']}, mean "
-        f"{no_vs['mean_time_s'] or float('nan'):.2f} s; ratio {overall['ratio_no_vs_to_vs'] or float('nan'):.1f}; "
-        f"written to {out_dir}",
-        highlight=False,
-    )
-    if not overall["pairs_identical"]:
-        console.print(f"[bold red]warning:[/] some trials differ between the modes: see pair_mismatches in {out_dir / 'evaluation.json'}")
+# their commands join the app after these, in the order `cell --help` lists them
+from cell import cli_benchmarks, cli_evaluate  # noqa: E402, F401
 
 
 def main() -> None:  # pragma: no cover

@@ -1,0 +1,215 @@
+"""`cell benchmark-*` and `cell fit-time-model`: the measurements behind the README's figures."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from cell.cli_shared import (
+    DEFAULT_CELL,
+    DEFAULT_WORKSPACE,
+    CellOpt,
+    RecipeArg,
+    app,
+    configure_logging,
+    console,
+    fail,
+    out,
+    writer_of,
+)
+from core.errors import CellError
+
+
+@app.command(name="benchmark-kills")
+def benchmark_kills(
+    recipe: Annotated[Path, typer.Argument(help="a recipe (its learning is cut down so that every phase comes quickly)")] = Path("configs/components/led.yaml"),
+    cell: CellOpt = DEFAULT_CELL,
+    kills: Annotated[int, typer.Option(min=1, help="SIGKILLs, spread over the phases in turn")] = 200,
+    workspace: Annotated[Path, typer.Option(help="a fresh workspace for the harness")] = Path("workspace-kills"),
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    report_file: Annotated[Path | None, typer.Option("--out", help="write the report (JSON) here")] = None,
+) -> None:
+    """Kill `cell run` at many moments (spiral, collection, dataset commit, training, servo.json
+    update, summary rewrite, random) and check the workspace's invariants after each restart."""
+    configure_logging(False)
+    from cell.kill_harness import quick_recipe, run_kill_harness
+
+    if workspace.exists() and any(workspace.iterdir()):
+        fail(f"{workspace}: not empty; the harness needs a fresh workspace")
+    workspace.mkdir(parents=True, exist_ok=True)
+    quick = quick_recipe(recipe, workspace / f"quick-{recipe.name}")
+    started = time.monotonic()
+
+    def progress(k: int, phase: str, seen: bool) -> None:
+        console.print(f"kill {k + 1}/{kills}: {phase}{'' if seen else ' (not reached in time; killed anyway)'}", highlight=False)
+
+    report = run_kill_harness(quick, cell, workspace, kills, seed, on_kill=progress).as_dict()
+    report["wall_time_s"] = round(time.monotonic() - started, 1)
+    if report_file is not None:
+        report_file.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    out_text = f"{report['kills']} kills by phase {report['by_phase']}, not reached {report['phase_not_reached']}; "
+    out_text += f"{len(report['violations'])} violations; final run {'ok' if report['final_run_ok'] else 'FAILED'}"
+    out.print(out_text, highlight=False)
+    for violation in report["violations"]:
+        console.print(f"violation: {violation}", highlight=False, markup=False)
+    if report["violations"] or not report["final_run_ok"]:
+        raise typer.Exit(1)
+
+
+@app.command(name="benchmark-servo")
+def benchmark_servo(
+    recipe: RecipeArg,
+    cell: CellOpt = DEFAULT_CELL,
+    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+    iterations: Annotated[int, typer.Option(min=1)] = 50,
+) -> None:
+    """Servo-iteration latency: render, crops, one batched forward pass for all cameras, solve."""
+    from cell.benchmarks import servo_latency
+    from core.cell_config import load_cell_config
+    from core.errors import ModelError
+    from core.recipe import load_recipe
+    from core.servo_state import ServoState
+    from core.workspace import Workspace
+    from models.inference import load_for_recipe
+
+    try:
+        loaded, loaded_cell = load_recipe(recipe), load_cell_config(cell)
+        component_dir = Workspace(workspace).component_dir(loaded.name)
+        state = ServoState.load(component_dir, loaded.collection.insertions)
+        model = load_for_recipe(component_dir / state.model, loaded) if state.model else None
+        result = servo_latency(loaded, recipe, loaded_cell, cell, model, iterations)
+    except (CellError, ModelError, ValueError) as exc:
+        fail(str(exc))
+        return
+    out.print(json.dumps(result, indent=2), highlight=False)
+
+
+@app.command(name="benchmark-inference")
+def benchmark_inference(
+    recipe: RecipeArg,
+    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+    pairs: Annotated[int, typer.Option(min=2, help="batches of two crops (both cameras) to time")] = 100,
+) -> None:
+    """The component's model in torch against the same model exported to ONNX Runtime, on its own
+    crops: latency and the largest difference in y (needs the onnx extra)."""
+    from cell.benchmarks import inference_runtimes
+    from core.dataset import CropParameters, Dataset, DatasetError
+    from core.errors import ModelError
+    from core.recipe import load_recipe
+    from core.servo_state import ServoState
+    from core.workspace import Workspace
+    from models.inference import load_torch_for_recipe
+
+    try:
+        loaded = load_recipe(recipe)
+        component_dir = Workspace(workspace).component_dir(loaded.name)
+        state = ServoState.load(component_dir, loaded.collection.insertions)
+        if not state.model:
+            fail(f"{component_dir}: no model in use for {loaded.name}; configure it first (`cell run`)")
+            return
+        model = load_torch_for_recipe(component_dir / state.model, loaded)
+        result = inference_runtimes(model, Dataset(component_dir / "dataset"), CropParameters.of(loaded),
+                                    component_dir / "benchmarks" / "inference" / "model.onnx", pairs)
+    except (CellError, DatasetError, ModelError) as exc:
+        fail(str(exc))
+        return
+    out.print(json.dumps(result, indent=2), highlight=False)
+
+
+@app.command(name="benchmark-training")
+def benchmark_training_command(
+    recipe: RecipeArg,
+    workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
+    option: Annotated[list[str] | None, typer.Option(help="an option by name (repeat; default: all)")] = None,
+    warm_start_from: Annotated[list[Path] | None, typer.Option(help="instead: warm start from a model of these recipes' data (repeat)")] = None,
+) -> None:
+    """Held-out accuracy against training time for the training options, on the component's dataset
+    (or, with --warm-start-from, from scratch against a warm start on fewer insertions)."""
+    from cell.training_benchmark import OPTIONS, benchmark_training, benchmark_warm_start
+    from core.dataset import DatasetError
+    from core.errors import ModelError
+    from core.recipe import load_recipe
+
+    unknown = [name for name in option or [] if name not in OPTIONS]
+    if unknown:
+        fail(f"unknown option(s) {unknown}; known: {', '.join(OPTIONS)}")
+    with writer_of(recipe, workspace, "benchmark-training") as loaded:
+        from core.workspace import Workspace
+
+        if warm_start_from:
+            try:
+                others = [load_recipe(path) for path in warm_start_from]
+                rows = benchmark_warm_start(loaded, others, workspace, (option or ["smallcnn 64px 14ep"])[0], [3, 6],
+                                            lambda row: out.print(json.dumps(row), highlight=False))
+            except (CellError, DatasetError, ModelError) as exc:
+                fail(str(exc))
+                return
+            path = Workspace(workspace).component_dir(loaded.name) / "benchmarks" / "warm-start" / "table.json"
+            path.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+            out.print(f"written to {path}", highlight=False)
+            return
+
+        def report(row: dict[str, Any]) -> None:
+            truth = "-" if row["rmse_vs_truth_mm"] is None else f"{row['rmse_vs_truth_mm']:.4f}"
+            near = row["rmse_vs_truth_within_0.3mm_mm"]
+            near_text = "-" if near is None else f"{near:.4f}"
+            out.print(f"| {row['option']} | {row['epochs']} | {row['train_s']:.0f} | {row['s_per_epoch']:.1f} | "
+                      f"{row['val_rmse_vs_labels_mm']:.4f} | {truth} | {near_text} |", highlight=False)
+
+        out.print("| option | epochs | training (s) | s/epoch | held-out RMSE vs labels (mm) | vs sim truth (mm) | "
+                  "vs sim truth within 0.3 mm (mm) |\n|---|---:|---:|---:|---:|---:|---:|", highlight=False)
+        try:
+            rows = benchmark_training(loaded, Workspace(workspace).component_dir(loaded.name), option or list(OPTIONS), report)
+        except (CellError, DatasetError, ModelError) as exc:
+            fail(str(exc))
+            return
+        path = Workspace(workspace).component_dir(loaded.name) / "benchmarks" / "training" / "table.json"
+        path.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+        out.print(f"written to {path}", highlight=False)
+
+
+@app.command(name="fit-time-model")
+def fit_time_model_command(
+    run_dir: Annotated[Path, typer.Argument(help="a run directory (on a real cell, or the loopback controller)", show_default=False)],
+    cell: Annotated[Path, typer.Option("--cell", help="the simulated cell to fit (its motion limits, windows and cameras)")] = DEFAULT_CELL,
+    out_file: Annotated[Path | None, typer.Option("--out", help="write the fitted profile here (a file a cell config can extend)")] = None,
+) -> None:
+    """Fit the simulated cell's latencies to a run's recorded servo timings."""
+    import yaml
+
+    from cell.backends import backend_settings
+    from core.cell_config import load_cell_config
+    from sim.config import SimBackendConfig
+    from sim.time_fit import fit_time_model
+
+    summary_path = run_dir / "summary.json"
+    try:
+        summary = json.loads(summary_path.read_text(encoding="utf-8"))
+        loaded = load_cell_config(cell)
+        settings = backend_settings(loaded, cell)
+        if not isinstance(settings, SimBackendConfig):
+            raise CellError(f"{cell}: backend.type: fit a simulated cell (type: sim), not '{loaded.backend_type}'")
+        fit = fit_time_model(summary.get("records", []), loaded, settings.time_model)
+    except OSError as exc:
+        fail(f"{summary_path}: cannot read it ({exc.strerror or exc})")
+        return
+    except json.JSONDecodeError as exc:
+        fail(f"{summary_path}: not valid JSON ({exc})")
+        return
+    except CellError as exc:
+        fail(f"{summary_path}: {exc}")
+        return
+    profile = fit.as_profile(settings.time_model, run_dir.name)
+    text = f"# fitted by `cell fit-time-model` to {fit.iterations} servo iterations of {run_dir}\n" + yaml.safe_dump(profile, sort_keys=False)
+    out.print(text, highlight=False, markup=False)
+    out.print(f"unexplained (rms): {json.dumps({k: round(v, 5) for k, v in fit.residuals.items()})}", highlight=False)
+    if fit.kept:
+        out.print(f"not in these records (the --cell profile's values kept): {', '.join(fit.kept)}; "
+                  "record a run with servo.mode: stop_and_go to fit them", highlight=False)
+    if out_file is not None:
+        out_file.write_text(text, encoding="utf-8")
+        console.print(f"written to {out_file}; a cell config uses it with `extends: [..., {out_file.name}]`", highlight=False)
