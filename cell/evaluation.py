@@ -115,11 +115,12 @@ class Evaluation:
         results: dict[str, Any] = {}
         if self.executor is not None:
             results = self._run_elsewhere(self.executor)
-        for component in self.components if self.executor is None else ():
-            name = component.recipe.name
-            configuration = self._configure(component)
-            trials = {mode: self._run_mode(component, mode) for mode in modes_for(component.recipe)}
-            results[name] = {"configuration": configuration, "trials": trials, "servo_mode": component.recipe.servo.mode}
+        else:
+            for component in self.components:
+                configuration = self._configure(component)
+                trials = {mode: self._run_mode(component, mode) for mode in modes_for(component.recipe)}
+                results[component.recipe.name] = {"configuration": configuration, "trials": trials,
+                                                  "servo_mode": component.recipe.servo.mode}
         report = summarize(results, self.options, self.cell_path, [c.recipe.name for c in self.components], self.cell.profile)
         write_json_atomic(self.out_dir / "evaluation.json", report)
         return report

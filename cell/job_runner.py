@@ -28,10 +28,10 @@ from cell.records import aggregate
 from cell.runner import (
     CONNECT_TIMEOUT_S,
     IDLE_TICK_S,
-    TRACKER_CLOSE_S,
     RunInterrupted,
     TrainingPacer,
     disconnect_and_close,
+    finish_tracking,
     recover_after_fault,
 )
 from core.backend import ChangesBoards
@@ -334,9 +334,5 @@ class _JobRun:
                 logger.warning("%s: the job ended during training; training restarts on the next run", slot.name)
                 context.event("training_stopped", reason="job ended")
                 context.trainer.stop()
-        if self.tracker is not None:
-            self.tracker.close(TRACKER_CLOSE_S)
-            for slot in self.slots.values():
-                if slot.context is not None:
-                    slot.context.take_registrations()
+        finish_tracking(self.tracker, [slot.context for slot in self.slots.values()])
         disconnect_and_close(self.worker, self.events, self.snapshot_stream, self.crop_log)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import time
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -32,6 +32,7 @@ from core.errors import BackendError
 from core.geometry import MM
 from core.plan import plan_for
 from core.recipe import Recipe
+from core.tracking import Tracker
 from core.truth import ProvidesTruth
 from core.workspace import EventLog, Workspace, component_writer, read_event_log, write_json_atomic
 
@@ -278,11 +279,19 @@ class _Run:
             logger.warning("%s: the run ended during training; training restarts on the next run", self.runner.recipe.name)
             self.events.write("training_stopped", reason="run ended")
             self.context.trainer.stop()
-        if self.tracker is not None:
-            self.tracker.close(TRACKER_CLOSE_S)
-            if self.context is not None:
-                self.context.take_registrations()
+        finish_tracking(self.tracker, [self.context])
         disconnect_and_close(self.worker, self.events, self.snapshot_stream, self.crop_log)
+
+
+def finish_tracking(tracker: Tracker | None, contexts: Iterable[ServoContext | None]) -> None:
+    """The end of a run's tracking: what is queued gets TRACKER_CLOSE_S, and the registrations that
+    came back are kept in each component's state."""
+    if tracker is None:
+        return
+    tracker.close(TRACKER_CLOSE_S)
+    for context in contexts:
+        if context is not None:
+            context.take_registrations()
 
 
 def disconnect_and_close(

@@ -36,10 +36,8 @@ def _board_files(cell: CellConfig, cell_path: Path) -> list[tuple[str, str]]:
     return [(path.name, path.read_text(encoding="utf-8")) for path in (loaded() if loaded else {})]
 
 
-def _component_files(workspace: Workspace, work: TrialWork) -> bytes | None:
+def _component_files(workspace: Workspace, work: TrialWork) -> bytes:
     """servo.json and the model directory in use, for a mode that servoes."""
-    if not work.options.learning:
-        return None
     component_dir = workspace.component_dir(work.recipe.name)
     state = ServoState.load(component_dir, work.recipe.collection.insertions)
     files = [Path(STATE_FILE)]
@@ -49,8 +47,9 @@ def _component_files(workspace: Workspace, work: TrialWork) -> bytes | None:
     return pack_files(component_dir, files)
 
 
-def run_trials(job: dict[str, Any]) -> dict[str, Any]:
-    """A Ray task's body: one mode's trials on a fresh simulated cell in a scratch directory."""
+def run_trials(job: dict[str, Any], component: bytes | None) -> dict[str, Any]:
+    """A Ray task's body: one mode's trials on a fresh simulated cell in a scratch directory
+    (`component`: the packed servo state and model, for a mode that servoes)."""
     import torch
 
     from cell.runner import CycleRunner
@@ -69,8 +68,8 @@ def run_trials(job: dict[str, Any]) -> dict[str, Any]:
         cell = cell.model_copy(update={"backend": backend, "training": TrainingExecution(), "tracking": None})
         workspace = Workspace(root / "workspace")
         component_dir = workspace.component_dir(job["recipe"].name)
-        if job["component"] is not None:
-            unpack_directory(job["component"], component_dir)
+        if component is not None:
+            unpack_directory(component, component_dir)
         records: list[dict[str, Any]] = []
         result = CycleRunner(job["recipe"], Path(job["recipe_path"]), cell, Path(job["cell_path"]), workspace,
                              job["options"], lambda record, _snapshot: records.append(record)).run()
@@ -101,10 +100,14 @@ class RayTrialExecutor:
         task = ray.remote(run_trials).options(num_cpus=1)
         board = _board_files(work[0].cell, cell_path)
         pending = {}
+        models: dict[str, Any] = {}  # each component's servo state and model, in the object store once
         for item in work:
             job = {"recipe": item.recipe, "recipe_path": str(item.component.path), "cell": item.cell, "cell_path": str(cell_path),
-                   "options": item.options, "board_recipes": board, "component": _component_files(workspace, item)}
-            pending[task.remote(job)] = item
+                   "options": item.options, "board_recipes": board}
+            name = item.recipe.name
+            if item.options.learning and name not in models:
+                models[name] = ray.put(_component_files(workspace, item))
+            pending[task.remote(job, models[name] if item.options.learning else None)] = item
         logger.info("%d modes' trials submitted to the Ray cluster at %s", len(pending), self.address)
         started = time.monotonic()
         while pending:
