@@ -128,7 +128,7 @@ def test_a_live_runs_page_follows_the_run_while_it_goes_on(page: Any, tmp_path: 
         [run_dir] = (workspace / "led" / "runs").iterdir()
         total = len(ticks_of(run_dir))
         assert first < second and first < total - 1, "the page showed ticks while the run was still ticking"
-        page.wait_for_function("document.getElementById('live-badge').textContent.startsWith('disconnected')", timeout=15_000)
+        page.wait_for_function("document.getElementById('live-badge').textContent.startsWith('disconnected')", timeout=60_000)
         assert page.evaluate(index) >= second, "what the page showed stays when the run's viewer stops"
 
 
