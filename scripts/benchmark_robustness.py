@@ -31,6 +31,7 @@ from core.config_loading import read_yaml_with_extends
 from core.recipe import load_recipe
 from core.workspace import Workspace, write_json_atomic
 from sim.config import SimBackendConfig
+from sim.optics import Optics
 from sim.tolerances import FACTORS, Uncertainty, Vibration, scaled_tolerances
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,8 +53,9 @@ def world_cell(cell: CellConfig, cell_path: Path, factor: str, level: float) -> 
     ideal = (Uncertainty.model_validate(ideal_backend["uncertainty"]), Vibration.model_validate(ideal_backend["vibration"]))
     scales = {} if factor == "none" else (dict.fromkeys(FACTORS, level) if factor == "all" else {factor: level})
     uncertainty, vibration = scaled_tolerances((settings.uncertainty, settings.vibration), ideal, scales)
+    optics = settings.optics.scaled(scales["optics"]) if "optics" in scales else Optics()
     backend = {**cell.backend, "uncertainty": uncertainty.model_dump(mode="json"), "vibration": vibration.model_dump(mode="json"),
-               "tolerance_scale": 1.0}
+               "optics": optics.model_dump(mode="json"), "tolerance_scale": 1.0}
     label = "ideal" if factor == "none" else f"{factor} x{level:g}"
     return cell.model_copy(update={"backend": backend, "tolerances": f"sweep: {label}"})
 

@@ -17,10 +17,12 @@ from core.errors import BackendError, CellError, ConfigError
 from core.geometry import MM, Pose, Vector, inplane_basis, rotation_from_axis_angle
 from core.plan import CyclePlan, board_from_component
 from core.recipe import Recipe, check_board_layout
+from sim.board_print import board_print
 from sim.config import Shift, SimBackendConfig, parse_shift
 from sim.contact import LeadGeometry, centering_correction, euler_load_n, hole_centres, probe, success_region
 from sim.motion import LinearMove, trapezoid_time
 from sim.noise import add_sensor_noise, reached_position, reported_position
+from sim.optics import LensMap, lens_map, through_lens
 from sim.recording import SimTruthRecorder
 from sim.scene import FixtureScene
 from sim.truth import (
@@ -63,7 +65,7 @@ class SimBackend:
         self._recipes = list(recipes)
         # Separate streams: capturing frames (render noise) and the arm's scatter (which depends on how
         # many moves a cycle makes) must not change the world's draws.
-        self._rng, self._render_rng, self._motion_rng = rng.spawn(3)
+        self._rng, self._render_rng, self._motion_rng, self._print_rng = rng.spawn(4)
         # How the cameras really sit is a property of the cell, not of a run: drawn from the cell's seed.
         self._cell_rng = np.random.default_rng([settings.cell_seed, 0]).spawn(2)[0]
         self._time_s = 0.0
@@ -78,6 +80,8 @@ class SimBackend:
         self._lighting: LightingTruth | None = None
         self._cameras: dict[str, Pose] = {}
         self._scene: FixtureScene | None = None
+        self._focus_m: dict[str, float] = {}  # where each lens was focused, along its axis
+        self._lens_maps: dict[tuple[str, PixelWindow], LensMap] = {}
         self._last_centered_tcp: Vector | None = None
         self._last_grasp_insertable: bool | None = None
         self._grasp_centered_tcp: Vector | None = None  # as grasped, before any slip in the fingers
@@ -106,7 +110,8 @@ class SimBackend:
         self._cameras = {
             cam.name: sample_camera(built.get(cam.name, cam.extrinsics).cell_from_camera(), u, self._cell_rng) for cam in self._cell.cameras
         }
-        self._scene = FixtureScene(self._settings, self._recipes, self._cell.board.size_mm)
+        self._focus_m = {name: _focus_on_board(pose, self._cell) for name, pose in self._cameras.items()}
+        self._scene = FixtureScene(self._settings, self._recipes, self._cell.board.size_mm, self._cell.board.cell_from_board().position)
         if self._settings.placed_calibration_board is not None:
             self._show_printed_board()
         self._new_board()
@@ -370,15 +375,20 @@ class SimBackend:
 
     def _render_exposure(self, camera: str, intrinsics: Intrinsics, window: PixelWindow, start_s: float, end_s: float) -> NDArray[np.uint8]:
         """What the sensor integrates from `start_s` to `end_s`: one render at rest, the average of
-        renders along the path while the TCP moves (the board and the cameras stay where they are)."""
+        renders along the path while the TCP moves (the board and the cameras stay where they are),
+        then through the lens (`backend.optics`)."""
         assert self._scene is not None
         cell_from_camera = self._cameras[camera]
+        optics = self._settings.optics
+        lens = self._lens_map(camera, intrinsics, window) if optics.distorts else None
+        rendered = window if lens is None else lens.source
         first, last = self._seen_pose_at(start_s), self._seen_pose_at(end_s)
         depth = max(float(np.linalg.norm(last.position - cell_from_camera.position)), 1e-6)
         motion_px = max(intrinsics.fx, intrinsics.fy) * float(np.linalg.norm(last.position - first.position)) / depth
         samples = self._settings.motion_blur.samples(motion_px)
         instants = [start_s + (end_s - start_s) * (k + 0.5) / samples for k in range(samples)] if samples > 1 else [end_s]
         total: NDArray[np.float64] | None = None
+        depth_m: NDArray[np.float64] | None = None
         for instant in instants:
             tcp = self._seen_pose_at(instant)
             parts = dict(self._inserted)
@@ -388,12 +398,21 @@ class SimBackend:
             board = tcp @ self._calibration_mount if self._calibration_mount is not None else (
                 None if placed is None else placed.cell_from_board())
             self._scene.place(self._gripper_tool, tcp, parts, board)
-            image = self._scene.render(camera, cell_from_camera, intrinsics, window)
-            if samples == 1:
-                return image
+            image, depth_m = self._scene.render_with_depth(camera, cell_from_camera, intrinsics, rendered, depth=optics.f_number is not None)
             total = image.astype(np.float64) if total is None else total + image
         assert total is not None
-        return np.clip(np.rint(total / samples), 0, 255).astype(np.uint8)
+        if lens is None and optics.f_number is None:
+            return total.astype(np.uint8) if samples == 1 else np.clip(np.rint(total / samples), 0, 255).astype(np.uint8)
+        seen = through_lens((total / samples).astype(np.float32), depth_m, optics, intrinsics, self._focus_m[camera], lens)
+        return np.clip(np.rint(seen), 0, 255).astype(np.uint8)
+
+    def _lens_map(self, camera: str, intrinsics: Intrinsics, window: PixelWindow) -> LensMap:
+        key = (camera, window)
+        if key not in self._lens_maps:
+            if len(self._lens_maps) > 256:
+                self._lens_maps.clear()
+            self._lens_maps[key] = lens_map(intrinsics, window, self._settings.optics.distortion)
+        return self._lens_maps[key]
 
     # -- world changes the controller is not told about --------------------------------------
     def _apply_due_shifts(self) -> None:
@@ -483,7 +502,28 @@ class SimBackend:
         self._lighting = sample_lighting(self._settings.lighting, self._rng, self._settings.uncertainty)
         self._inserted.clear()
         if self._scene is not None:
-            self._scene.rebuild_board(self._board.cell_from_board, self._board.hole_errors)
+            self._scene.rebuild_board(self._board.cell_from_board, self._board.hole_errors, self._printed_board())
+
+    def _printed_board(self) -> NDArray[np.uint8] | None:
+        optics = self._settings.optics
+        if not optics.board_print:
+            return None
+        registration = self._print_rng.normal(0.0, optics.silkscreen_registration_std_mm, size=2) \
+            if optics.silkscreen_registration_std_mm > 0 else np.zeros(2)
+        size = (self._cell.board.size_mm[0], self._cell.board.size_mm[1])
+        return board_print(self._recipes, size, self._settings.board.color, registration, optics.silkscreen_line_mm, self._print_rng)
+
+
+def _focus_on_board(cell_from_camera: Pose, cell: CellConfig) -> float:
+    """How far along its axis a camera was focused: where the axis meets the board's top face as drawn
+    (an integrator focuses on the board), else on the board's centre."""
+    axis, origin = cell_from_camera.rotation[:, 2], cell_from_camera.position
+    top = cell.board.cell_from_board().position
+    if abs(float(axis[2])) > 1e-6:
+        along = (float(top[2]) - float(origin[2])) / float(axis[2])
+        if along > 0:
+            return along
+    return float(np.linalg.norm(top - origin))
 
 
 def _seated(recipe: Recipe, board: BoardTruth) -> Pose:

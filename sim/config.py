@@ -14,6 +14,7 @@ from core.charuco import CharucoBoardSpec
 from core.config_loading import StrictModel
 from core.geometry import MM, Pose
 from core.recipe import Recipe, check_board_layout, load_recipe
+from sim.optics import Optics
 from sim.tolerances import FACTORS, Contact, Uncertainty, Vibration, scaled_tolerances
 
 NonNegative = Annotated[float, Field(ge=0)]
@@ -209,9 +210,10 @@ class SimBackendConfig(StrictModel):
     uncertainty: Uncertainty = Uncertainty()
     vibration: Vibration = Vibration()
     contact: Contact = Contact()
+    optics: Optics = Optics()
     tolerance_scale: Annotated[float, Field(ge=0)] = Field(
-        default=1.0, description="every figure of `uncertainty` (but the cameras' calibration and misfeeds) and the "
-        "vibration's participation times this (the 2x tolerance set)"
+        default=1.0, description="every figure of `uncertainty` (but the cameras' calibration and misfeeds), the "
+        "vibration's participation and the lenses' distortion and aperture times this (the 2x tolerance set)"
     )
     # Where the simulated cameras were built to sit (by name); each really sits there give or take
     # the hidden `uncertainty`. Unset: the cell's `cameras` poses. Set in the shipped cells, so that
@@ -249,7 +251,8 @@ class SimBackendConfig(StrictModel):
             return self
         world = (self.uncertainty, self.vibration)
         uncertainty, vibration = scaled_tolerances(world, world, dict.fromkeys(FACTORS, self.tolerance_scale))
-        return self.model_copy(update={"uncertainty": uncertainty, "vibration": vibration, "tolerance_scale": 1.0})
+        return self.model_copy(update={"uncertainty": uncertainty, "vibration": vibration, "optics": self.optics.scaled(self.tolerance_scale),
+                                       "tolerance_scale": 1.0})
 
     def loaded_board_recipes(self) -> dict[Path, Recipe]:
         return dict(self._board)

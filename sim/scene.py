@@ -51,7 +51,8 @@ def _x_along(direction: Vector) -> Vector:
 class FixtureScene:
     """Owns the SAPIEN scene. Created in the backend's connect(), never at import or init."""
 
-    def __init__(self, settings: SimBackendConfig, recipes: Sequence[Recipe], board_size_mm: Sequence[float]) -> None:
+    def __init__(self, settings: SimBackendConfig, recipes: Sequence[Recipe], board_size_mm: Sequence[float],
+                 board_centre_m: Vector | None = None) -> None:
         try:
             import sapien
         except ImportError as exc:  # pragma: no cover - depends on the installation
@@ -67,8 +68,9 @@ class FixtureScene:
                 f"sim backend: SAPIEN found no Vulkan rendering device ({exc}). Install Mesa's "
                 "Vulkan driver >= 24.3 (scripts/install.sh does it; on Debian 12 from bookworm-backports)."
             ) from None
+        self._board_centre_m = np.zeros(3) if board_centre_m is None else np.asarray(board_centre_m, dtype=float)
         self._key_direction: tuple[float, ...] = (0.3, 0.5, -1.0)
-        self._key_light = self.scene.add_directional_light(list(self._key_direction), [1.0, 1.0, 1.0])
+        self._key_light = self._add_key_light(self._key_direction, [1.0, 1.0, 1.0])
         self._fill_light = self.scene.add_directional_light([-0.6, -0.2, -1.0], [0.4, 0.4, 0.4])
         self.scene.set_ambient_light([0.35, 0.35, 0.35])
         self._recipes = {recipe.name: recipe for recipe in recipes}
@@ -80,12 +82,40 @@ class FixtureScene:
         )
         table.build_kinematic(name="table")
         self._board: Any = None
+        self._board_print: Any = None
         self._appearance = dict(self._recipes)  # what each part looks like now (a supplier may change it)
         self._bent: set[str] = set()
         self._parts = {name: self._build_part(recipe) for name, recipe in self._recipes.items()}
         self._grippers = {name: self._build_gripper(recipe) for name, recipe in self._recipes.items()}
         self._cameras: dict[tuple[str, int, int], Any] = {}
         self._calibration_board: Any = None
+
+    def _add_key_light(self, direction: Sequence[float], rgb: Sequence[float]) -> Any:
+        if not self._settings.optics.shadows:
+            return self.scene.add_directional_light(list(direction), list(rgb))
+        # a shadow map over the board alone (~60 um a texel, finer than a lamp's penumbra), not the 10 m SAPIEN assumes
+        half = 0.6 * math.hypot(self._board_size_m[0], self._board_size_m[1])
+        return self.scene.add_directional_light(list(direction), list(rgb), shadow=True, position=self._board_centre_m.tolist(),
+                                                shadow_scale=half, shadow_near=-0.3, shadow_far=0.3, shadow_map_size=2048)
+
+    def _textured_quad(self, image: NDArray[np.uint8], corners: NDArray[np.float32], roughness: float) -> Any:
+        """An entity showing `image` (RGBA, row 0 at the first corner's edge) on the quad `corners`
+        (4 x 3, counter-clockwise seen from the side it faces), seen from both sides."""
+        sapien = self._sapien
+        texture = sapien.render.RenderTexture2D(image, "R8G8B8A8Unorm", mipmap_levels=6, filter_mode="linear",
+                                                address_mode="edge", srgb=False)
+        material = sapien.render.RenderMaterial(base_color=[1.0, 1.0, 1.0, 1.0], roughness=roughness)
+        material.base_color_texture = texture
+        uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float32)
+        normal = np.cross(corners[1] - corners[0], corners[3] - corners[0])
+        normals = np.tile((normal / np.linalg.norm(normal)).astype(np.float32), (4, 1))
+        triangles = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 2], [0, 2, 3]], dtype=np.uint32)
+        body = sapien.render.RenderBodyComponent()
+        body.attach(sapien.render.RenderShapeTriangleMesh(corners.astype(np.float32), triangles, normals, uvs, material))
+        entity = sapien.Entity()
+        entity.add_component(body)
+        self.scene.add_entity(entity)
+        return entity
 
     def show_calibration_board(self, image: NDArray[np.uint8] | None, size_m: tuple[float, float] = (0.0, 0.0)) -> None:
         """A printed board (`image`, grey levels, edge to edge) of `size_m` in OpenCV's board frame,
@@ -95,23 +125,11 @@ class FixtureScene:
             self._calibration_board = None
         if image is None:
             return
-        sapien = self._sapien
         rgba = np.dstack([image, image, image, np.full_like(image, 255)])
-        texture = sapien.render.RenderTexture2D(rgba, "R8G8B8A8Unorm", mipmap_levels=6, filter_mode="linear",
-                                                address_mode="edge", srgb=False)
-        material = sapien.render.RenderMaterial(base_color=[1.0, 1.0, 1.0, 1.0], roughness=0.9)
-        material.base_color_texture = texture
         width, height = size_m
         vertices = np.array([[0, 0, 0], [width, 0, 0], [width, height, 0], [0, height, 0]], dtype=np.float32)
-        uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float32)
-        normals = np.tile(np.array([[0.0, 0.0, -1.0]], dtype=np.float32), (4, 1))
-        triangles = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 2], [0, 2, 3]], dtype=np.uint32)  # seen from both sides
-        body = sapien.render.RenderBodyComponent()
-        body.attach(sapien.render.RenderShapeTriangleMesh(vertices, triangles, normals, uvs, material))
-        entity = sapien.Entity()
-        entity.add_component(body)
+        entity = self._textured_quad(rgba, vertices, roughness=0.9)
         entity.set_pose(_sapien_pose(PARKED))
-        self.scene.add_entity(entity)
         self._calibration_board = entity
 
     def _material(self, rgb: Sequence[float], roughness: float = 0.6, metallic: float = 0.0) -> Any:
@@ -129,10 +147,15 @@ class FixtureScene:
             _sapien_pose(Pose(centre)), half_size=[s / 2 for s in size], material=self._material(rgb, **kw)
         )
 
-    def rebuild_board(self, cell_from_board: Pose, hole_errors: dict[str, NDArray[np.float64]]) -> None:
-        """A new PCB in the fixture: pads and holes drawn where they truly are."""
+    def rebuild_board(self, cell_from_board: Pose, hole_errors: dict[str, NDArray[np.float64]],
+                      printed: NDArray[np.uint8] | None = None) -> None:
+        """A new PCB in the fixture: pads and holes drawn where they truly are, on its print (an RGBA
+        texture of the top face, `sim.board_print`) where given."""
         if self._board is not None:
             self.scene.remove_actor(self._board)
+        if self._board_print is not None:
+            self.scene.remove_entity(self._board_print)
+            self._board_print = None
         board = self._settings.board
         builder = self.scene.create_actor_builder()
         sx, sy, thickness = self._board_size_m
@@ -151,6 +174,11 @@ class FixtureScene:
                                    PAD_THICKNESS * 1.3, HOLE, roughness=1.0)
         self._board = builder.build_kinematic(name="pcb")
         self._board.set_pose(_sapien_pose(cell_from_board))
+        if printed is not None:
+            lift = 0.002 * MM  # on the mask, under the pads' copper
+            corners = np.array([[-sx / 2, -sy / 2, lift], [sx / 2, -sy / 2, lift], [sx / 2, sy / 2, lift], [-sx / 2, sy / 2, lift]])
+            self._board_print = self._textured_quad(printed, corners.astype(np.float32), roughness=0.35)
+            self._board_print.set_pose(_sapien_pose(cell_from_board))
 
     def replace_part_appearance(self, recipe: Recipe, color: Sequence[float] | None, scale: float) -> None:
         """Another supplier's part: same pins, another body colour or size."""
@@ -248,9 +276,15 @@ class FixtureScene:
         if key_direction is not None and tuple(key_direction) != self._key_direction:
             self._key_direction = tuple(float(v) for v in key_direction)
             self.scene.remove_entity(self._key_light.entity)
-            self._key_light = self.scene.add_directional_light(list(key_direction), [key * t for t in tint])
+            self._key_light = self._add_key_light(key_direction, [key * t for t in tint])
 
     def render(self, camera: str, cell_from_camera: Pose, intrinsics: Intrinsics, window: PixelWindow) -> NDArray[np.uint8]:
+        return self.render_with_depth(camera, cell_from_camera, intrinsics, window, depth=False)[0]
+
+    def render_with_depth(self, camera: str, cell_from_camera: Pose, intrinsics: Intrinsics, window: PixelWindow,
+                          depth: bool = True) -> tuple[NDArray[np.uint8], NDArray[np.float64] | None]:
+        """The picture and, where asked, each pixel's depth along the optical axis in metres (the
+        shader keeps whole millimetres: the middle of that millimetre)."""
         key = (camera, window.width, window.height)
         if key not in self._cameras:
             self._cameras[key] = self.scene.add_camera(f"{camera}-{window.width}x{window.height}", window.width, window.height, 0.5, 0.02, 5.0)
@@ -264,4 +298,8 @@ class FixtureScene:
         self.scene.update_render()
         cam.take_picture()
         rgba = cam.get_picture("Color")
-        return np.ascontiguousarray((np.clip(rgba[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8))
+        image = np.ascontiguousarray((np.clip(rgba[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8))
+        if not depth:
+            return image, None
+        millimetres = -cam.get_picture("PositionSegmentation")[..., 2].astype(np.float64)
+        return image, np.where(millimetres > 0, (millimetres + 0.5) * MM, 0.0)

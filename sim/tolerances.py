@@ -74,7 +74,7 @@ class Contact(StrictModel):
         return self.lead_modulus_gpa.get(component, self.lead_modulus_gpa.get("default", 200.0)) * 1000.0
 
 
-Factor = Literal["lead_tips", "grasp", "slip", "holes", "board_placement", "vibration", "timestamps", "lighting"]
+Factor = Literal["lead_tips", "grasp", "slip", "holes", "board_placement", "vibration", "timestamps", "lighting", "optics"]
 FACTORS: dict[str, tuple[str, ...]] = {
     "lead_tips": ("lead_tip_std_mm", "lead_length_std_mm"),
     "grasp": ("in_hand_offset_std_mm", "in_hand_yaw_std_deg", "grasp_tilt_std_deg", "grasp_height_std_mm"),
@@ -84,6 +84,7 @@ FACTORS: dict[str, tuple[str, ...]] = {
     "vibration": (),  # Vibration.participation
     "timestamps": ("exposure_stamp_std_s", "triggered_stamp_std_s", "pose_clock_offset_std_s"),
     "lighting": ("lamp_direction_std_deg",),
+    "optics": (),  # the lenses and the print, `sim.optics.Optics.scaled`
 }
 
 

@@ -24,3 +24,4 @@ backend:
     pose_clock_offset_std_s: 0.0
   vibration: {frequency_hz: 10.0, damping_ratio: 0.05, participation: 0.0}
   contact: {chamfer_mm: 0.0, buckling: false}
+  optics: {distortion: [0.0, 0.0, 0.0, 0.0, 0.0], shadows: false, board_print: false}  # a pinhole, a plain board

@@ -72,3 +72,17 @@ backend:
       default: 200.0
     stiffness_n_per_mm: 20.0         # estimate: fingertip pads, part and fixture in series at a stubbed lead
     buckling: true
+  optics:
+    # The lenses: metrology-grade machine-vision lenses hold below 0.1 % distortion (Sirtec Optics,
+    # "Machine-vision lenses": "< 0.1 % (metrology)"); estimate for the general factory-automation lens
+    # of such a fixture: -0.3 % (barrel) at the sensor's corner, 1596 px from the centre at fx 8000 px:
+    # k1 = -0.003 / 0.1995^2.
+    distortion: [-0.075, 0.0, 0.0, 0.0, 0.0]
+    # estimate: stopped down to f/8 for depth of field (the leads stand millimetres above the board, and
+    # the 25 degree view puts the board itself at ranging depths); the Airy core then spans ~2 px.
+    f_number: 8.0
+    pixel_pitch_um: 3.45           # Sony IMX264 (Basler acA2440-35uc data sheet)
+    shadows: true                  # the key lamp casts the parts', leads' and gripper's shadows
+    board_print: true              # a mottled solder mask and every footprint's silkscreen outline
+    # estimate: legend-to-copper registration +-0.15 mm (a silkscreen is printed, not imaged with the copper)
+    silkscreen_registration_std_mm: 0.05
