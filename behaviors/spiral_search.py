@@ -15,7 +15,7 @@ from core.backend import CellBackend, InsertionAttempt
 from core.geometry import MM, Pose
 from core.plan import CyclePlan
 from core.recipe import SpiralSearch as SpiralParameters
-from core.spiral import servoed_offsets, spiral_offsets
+from core.spiral import pin_alias_shifts, servoed_offsets, spiral_offsets
 
 logger = logging.getLogger(__name__)
 
@@ -24,7 +24,10 @@ class SpiralSearch(BackendAction):
     """Attempts at start + offsets, nearest first; SUCCESS on insertion, FAILURE when exhausted. After
     servoing, the servo leaf may grant a budget (`SEARCH_BUDGET`): only the points that cover a success
     region centred within it are tried, and a part not found there is taken as one that cannot go in;
-    and a fine radius (`SEARCH_FINE_RADIUS`) searched first at half the tolerance.
+    and a fine radius (`SEARCH_FINE_RADIUS`) searched first at half the tolerance. Where servoing went
+    beyond the labels' reach (`SEARCH_FALLBACK_START`), the budget's pattern is tried again at the aim
+    shifted by each of the few pin-to-pin vectors (a row of like pins looks aligned one pitch off), then
+    the whole spiral from the approach.
 
     What the pattern guarantees: a success region that contains a disc of diameter `tolerance_mm`
     centred within the search radius (or the budget) contains one of its points, whatever the region's
@@ -102,13 +105,23 @@ class SpiralSearch(BackendAction):
             return Status.SUCCESS
         fallback = self.blackboard.get(keys.SEARCH_FALLBACK_START)
         if fallback is not None:
-            logger.info("no insertion within the servoed budget after servoing beyond the labels' reach: "
-                        "the whole spiral from the approach")
-            if (yield from self._search(fallback, self._offsets, len(offsets))):
+            # Beyond the labels' reach the model most often put each pin over its neighbour's hole: the
+            # budget's pattern around the aim shifted by each pin-to-pin vector, then the whole spiral.
+            tried = len(offsets)
+            coarse = servoed_offsets(self._tolerance_m, 0.0, budget)
+            aim = np.array([(start.position - fallback.position) @ axis for axis in self._plan.basis])
+            aliases = pin_alias_shifts(np.asarray(self._plan.pin_offsets), self._radius_mm * MM, centre=aim)
+            logger.info("no insertion within the servoed budget after servoing beyond the labels' reach: %d pin-to-pin "
+                        "shifts of the aim, then the whole spiral from the approach", len(aliases))
+            for shift in aliases:
+                if (yield from self._search(start, coarse + shift, tried)):
+                    return Status.SUCCESS
+                tried += len(coarse)
+            if (yield from self._search(fallback, self._offsets, tried)):
                 return Status.SUCCESS
-            self.fail(f"no insertion within the servoed budget ({len(offsets)} attempts) nor in the whole spiral from the "
-                      f"approach ({self.pattern_size} attempts within {self._radius_mm} mm): servoing had gone beyond the "
-                      "labels' reach")
+            self.fail(f"no insertion within the servoed budget ({len(offsets)} attempts), at {len(aliases)} pin-to-pin shifts "
+                      f"of the aim nor in the whole spiral from the approach ({self.pattern_size} attempts within "
+                      f"{self._radius_mm} mm): servoing had gone beyond the labels' reach")
             return Status.FAILURE
         self.fail(f"no insertion within the servoed budget: {len(offsets)} attempts within {budget / MM:.3f} mm of where "
                   "servoing put the part, which the model's error makes the whole of where it can go in: rejected as a "

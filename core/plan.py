@@ -29,6 +29,7 @@ class CyclePlan:
     hover_clearance_m: float
     probe_depth_m: float
     force_threshold_n: float
+    pin_offsets: tuple[tuple[float, float], ...] = ()  # each pin's in-plane position from the component origin, in `basis` (m)
 
     def attempt_at(self, backend: CellBackend, start: Pose) -> InsertionAttempt:
         """One guarded insertion attempt from `start` with this component's probe parameters."""
@@ -74,4 +75,10 @@ def plan_for(recipe: Recipe, cell: CellConfig) -> CyclePlan:
         hover_clearance_m=target.hover_clearance_mm * MM,
         probe_depth_m=recipe.spiral.probe_depth_mm * MM,
         force_threshold_n=recipe.spiral.force_threshold_n,
+        pin_offsets=_pin_offsets(recipe, component, inplane_basis(direction)),
     )
+
+
+def _pin_offsets(recipe: Recipe, component: Pose, basis: tuple[Vector, Vector]) -> tuple[tuple[float, float], ...]:
+    in_cell = [component.rotation @ np.array([pin.position_mm[0] * MM, pin.position_mm[1] * MM, 0.0]) for pin in recipe.pins]
+    return tuple((float(v @ basis[0]), float(v @ basis[1])) for v in in_cell)

@@ -55,3 +55,26 @@ def servoed_offsets(tolerance: float, fine_radius: float, radius: float) -> NDAr
     fine_reach = float(np.hypot(fine[:, 0], fine[:, 1]).max())
     kept = np.hypot(coarse[:, 0], coarse[:, 1]) > fine_reach + 1e-9
     return np.concatenate([fine, coarse[kept]])
+
+
+def pin_alias_shifts(pin_offsets: NDArray[np.float64], radius: float, limit: int = 4,
+                     centre: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """Where else a part can look aligned to a camera that sees a row of like pins: shifted by a
+    pin-to-pin vector, some pins stand over other pins' holes. The distinct differences between two
+    pins' in-plane positions (`pin_offsets`, n x 2) that keep `centre` + the shift within `radius`
+    (where the part can be at all), those that put the most pins over holes first, then the shorter;
+    at most `limit` of them (k x 2)."""
+    points = np.asarray(pin_offsets, dtype=float).reshape(-1, 2)
+    origin = np.zeros(2) if centre is None else np.asarray(centre, dtype=float)
+    counts: dict[tuple[int, int], int] = {}
+    shifts: dict[tuple[int, int], NDArray[np.float64]] = {}
+    for i in range(len(points)):
+        for j in range(len(points)):
+            shift = points[j] - points[i]
+            if i == j or float(np.linalg.norm(shift)) == 0.0 or float(np.linalg.norm(origin + shift)) > radius:
+                continue
+            key = (round(float(shift[0]) * 1e5), round(float(shift[1]) * 1e5))  # to 10 um
+            counts[key] = counts.get(key, 0) + 1
+            shifts.setdefault(key, shift)
+    ranked = sorted(counts, key=lambda key: (-counts[key], float(np.linalg.norm(shifts[key])), key))
+    return np.array([shifts[key] for key in ranked[:limit]], dtype=float).reshape(-1, 2)

@@ -51,3 +51,20 @@ def test_spacing_and_point_count() -> None:
     tolerance, radius = 0.1, 1.0
     expected = math.pi * (radius + tolerance / 2) ** 2 * 2 / (math.sqrt(3) * grid_spacing(tolerance) ** 2)
     assert abs(len(spiral_offsets(tolerance, radius)) - expected) / expected < 0.05
+
+
+def test_the_pin_to_pin_shifts_that_align_most_pins_come_first_then_the_shorter() -> None:
+    from core.spiral import pin_alias_shifts
+
+    row = np.array([[0.0, 0.0], [2.54, 0.0], [5.08, 0.0], [7.62, 0.0]])
+    shifts = pin_alias_shifts(row, radius=10.0)
+    assert shifts.shape == (4, 2)
+    assert sorted(map(tuple, np.round(shifts[:2], 6))) == [(-2.54, 0.0), (2.54, 0.0)], "three pins over holes"
+    assert sorted(map(tuple, np.round(shifts[2:], 6))) == [(-5.08, 0.0), (5.08, 0.0)], "two"
+    assert len(pin_alias_shifts(row, radius=3.0)) == 2, "none that leaves the search radius"
+    back = pin_alias_shifts(row, radius=1.5, centre=np.array([2.4, 0.0]))
+    assert np.allclose(back, [[-2.54, 0.0]]), "from an aim 2.4 mm off, only the shift back towards the approach"
+    staggered = np.array([[0.0, 0.0], [2.77, 0.0], [1.385, 2.84], [4.155, 2.84]])  # a D-sub's two rows
+    first = pin_alias_shifts(staggered, radius=5.0, limit=2)
+    assert np.allclose(np.abs(first), [[2.77, 0.0], [2.77, 0.0]]), "along the rows: two pins over holes each way"
+    assert len(pin_alias_shifts(np.array([[0.0, 0.0]]), radius=5.0)) == 0

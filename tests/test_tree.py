@@ -208,3 +208,21 @@ def test_a_servoed_search_that_finds_nothing_rejects_unless_servoing_went_beyond
     assert status == Status.SUCCESS, values[keys.FAILURE_REASON]
     assert within_budget < values[keys.ATTEMPTS] < within_budget + leaf.pattern_size
     assert float(np.linalg.norm(values[keys.INSERTED_AT] - plan.hover.position)) < 0.5 * MM, "found from the approach"
+
+
+def test_a_pin_header_servoed_one_pitch_off_is_found_at_the_pin_to_pin_shift_before_the_whole_spiral(
+        write_cell: Callable[..., Path]) -> None:
+    from core.spiral import pin_alias_shifts, servoed_offsets
+
+    cell = write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}})
+    sim, recipe, plan = sim_backend("ph", cell)
+    pitch = pin_alias_shifts(np.asarray(plan.pin_offsets), radius=1.0)[0]
+    assert float(np.linalg.norm(pitch)) == pytest.approx(2.54 * MM)
+    assert abs(float(pitch[0])) == pytest.approx(2.54 * MM), "the header's row runs along basis[0]"
+    tolerance = recipe.spiral.tolerance_mm * MM
+    within_budget, coarse = len(servoed_offsets(tolerance, 0.05 * MM, 0.2 * MM)), len(servoed_offsets(tolerance, 0.0, 0.2 * MM))
+    status, values, leaf = run_servoed_search(sim, recipe, plan, aimed_off_mm=2.54, fallback=True)
+    assert status == Status.SUCCESS, values[keys.FAILURE_REASON]
+    assert within_budget < values[keys.ATTEMPTS] <= within_budget + coarse, "at the first shift: the one back into reach"
+    assert values[keys.ATTEMPTS] < leaf.pattern_size / 10
+    assert float(np.linalg.norm(values[keys.INSERTED_AT] - plan.hover.position)) < 0.5 * MM, "each pin in its own hole"
