@@ -93,17 +93,24 @@ def lens_map(intrinsics: Intrinsics, window: PixelWindow, distortion: tuple[floa
 
 
 def blur_by_depth(image: NDArray[np.float32], sigma_px: NDArray[np.float64]) -> NDArray[np.float32]:
-    """Each pixel blurred by its own Gaussian, interpolated between a few blurred copies of the image."""
-    sigma = np.clip(sigma_px, 0.0, BLUR_LEVELS_PX[-1])
+    """Each pixel blurred by its own Gaussian: the blurred copies at the two levels around its sigma,
+    weighted linearly (one copy at a time in memory, beside the sum)."""
+    sigma = np.clip(sigma_px, 0.0, BLUR_LEVELS_PX[-1]).astype(np.float32)
     top = int(np.searchsorted(BLUR_LEVELS_PX, float(sigma.max()), side="left"))
-    levels = BLUR_LEVELS_PX[: max(top, 1) + 1]
-    copies = [image if level == 0.0 else cv2.GaussianBlur(image, (0, 0), level, borderType=cv2.BORDER_REFLECT) for level in levels]
-    index = np.clip(np.searchsorted(levels, sigma, side="right") - 1, 0, len(levels) - 2)
-    low, high = np.asarray(levels)[index], np.asarray(levels)[index + 1]
-    weight = ((sigma - low) / (high - low)).astype(np.float32)[..., None]
-    stacked = np.stack(copies)
-    rows, cols = np.indices(sigma.shape)
-    return (stacked[index, rows, cols] * (1.0 - weight) + stacked[index + 1, rows, cols] * weight).astype(np.float32)
+    levels = BLUR_LEVELS_PX[: top + 1]
+    if len(levels) == 1:
+        return image
+    out = np.zeros_like(image, dtype=np.float32)
+    for k, level in enumerate(levels):
+        below = levels[k] - levels[k - 1] if k > 0 else 1.0
+        above = levels[k + 1] - levels[k] if k + 1 < len(levels) else 1.0
+        weight = np.where(sigma < level, 1.0 - (level - sigma) / below, 1.0 - (sigma - level) / above)
+        weight = np.clip(weight, 0.0, 1.0).astype(np.float32)
+        if not weight.any():
+            continue
+        copy = image if level == 0.0 else cv2.GaussianBlur(image, (0, 0), level, borderType=cv2.BORDER_REFLECT)
+        out += copy * weight[..., None]
+    return out
 
 
 def through_lens(image: NDArray[np.float32], depth_m: NDArray[np.float64] | None, optics: Optics, intrinsics: Intrinsics,
