@@ -6,7 +6,7 @@ extends: [profiles/paper.yaml, tolerances/published.yaml]
 name: sim-fixture
 cameras:
   - name: cam_left
-    # 5 MP sensor with a 50 mm-class lens, 250 mm away and 25 degrees above the board (low enough
+    # 5 MP sensor (3.45 um pixels) with a 25 mm-class lens (fx 8000 px: 27.6 mm), 250 mm away and 25 degrees above the board (low enough
     # to see the pins under a part's body): ~32 px/mm. Read out as 320 px windows.
     intrinsics: {width: 2448, height: 2048, fx: 8000.0, fy: 8000.0, cx: 1224.0, cy: 1024.0}
     extrinsics:
