@@ -98,17 +98,16 @@ class FixtureScene:
         return self.scene.add_directional_light(list(direction), list(rgb), shadow=True, position=self._board_centre_m.tolist(),
                                                 shadow_scale=half, shadow_near=-0.3, shadow_far=0.3, shadow_map_size=2048)
 
-    def _textured_quad(self, image: NDArray[np.uint8], corners: NDArray[np.float32], roughness: float) -> Any:
+    def _textured_quad(self, image: NDArray[np.uint8], corners: NDArray[np.float32], normal: Sequence[float], roughness: float) -> Any:
         """An entity showing `image` (RGBA, row 0 at the first corner's edge) on the quad `corners`
-        (4 x 3, counter-clockwise seen from the side it faces), seen from both sides."""
+        (4 x 3), its face towards `normal`, seen from both sides."""
         sapien = self._sapien
         texture = sapien.render.RenderTexture2D(image, "R8G8B8A8Unorm", mipmap_levels=6, filter_mode="linear",
                                                 address_mode="edge", srgb=False)
         material = sapien.render.RenderMaterial(base_color=[1.0, 1.0, 1.0, 1.0], roughness=roughness)
         material.base_color_texture = texture
         uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float32)
-        normal = np.cross(corners[1] - corners[0], corners[3] - corners[0])
-        normals = np.tile((normal / np.linalg.norm(normal)).astype(np.float32), (4, 1))
+        normals = np.tile(np.asarray(normal, dtype=np.float32), (4, 1))
         triangles = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 2], [0, 2, 3]], dtype=np.uint32)
         body = sapien.render.RenderBodyComponent()
         body.attach(sapien.render.RenderShapeTriangleMesh(corners.astype(np.float32), triangles, normals, uvs, material))
@@ -128,7 +127,7 @@ class FixtureScene:
         rgba = np.dstack([image, image, image, np.full_like(image, 255)])
         width, height = size_m
         vertices = np.array([[0, 0, 0], [width, 0, 0], [width, height, 0], [0, height, 0]], dtype=np.float32)
-        entity = self._textured_quad(rgba, vertices, roughness=0.9)
+        entity = self._textured_quad(rgba, vertices, (0.0, 0.0, -1.0), roughness=0.9)
         entity.set_pose(_sapien_pose(PARKED))
         self._calibration_board = entity
 
@@ -177,7 +176,7 @@ class FixtureScene:
         if printed is not None:
             lift = 0.002 * MM  # on the mask, under the pads' copper
             corners = np.array([[-sx / 2, -sy / 2, lift], [sx / 2, -sy / 2, lift], [sx / 2, sy / 2, lift], [-sx / 2, sy / 2, lift]])
-            self._board_print = self._textured_quad(printed, corners.astype(np.float32), roughness=0.35)
+            self._board_print = self._textured_quad(printed, corners.astype(np.float32), (0.0, 0.0, 1.0), roughness=0.35)
             self._board_print.set_pose(_sapien_pose(cell_from_board))
 
     def replace_part_appearance(self, recipe: Recipe, color: Sequence[float] | None, scale: float) -> None:

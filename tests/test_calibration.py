@@ -50,6 +50,24 @@ def test_calibration_in_the_sim_recovers_the_true_cameras(tmp_path: Path) -> Non
         assert result.truth_hole_px < 2.0 < 10 * result.truth_hole_px < result.nominal_truth_hole_px, "the crops now centre the hole"
 
 
+def test_calibration_fits_the_lens_distortion_the_sim_renders(write_cell: Callable[..., Path]) -> None:
+    k1 = -0.3  # a strong barrel, so that the fit has something to find in the board's views
+    cell_path = write_cell({"backend": {"optics": {"distortion": [k1, 0.0, 0.0, 0.0, 0.0]}}})
+    cell = load_cell_config(cell_path)
+    assert all(camera.intrinsics.distortion == (0.0, 0.0, 0.0, 0.0, 0.0) for camera in cell.cameras), "the controller believes a pinhole"
+    backend = create_backend(cell, cell_path, {}, np.random.default_rng([0, 0]))
+    backend.connect()
+    spec = CharucoBoardSpec()
+    results = calibrate(backend, cell, spec, default_mount(spec), views_per_camera=12, search_mm=5.0)
+    for result in results:
+        assert result.intrinsics.distortion[0] == pytest.approx(k1, rel=0.3)
+        assert result.truth_error is not None
+        calibrated_mm, _ = result.truth_error  # k1 trades against the rotation: the hole's pixel is what the cell uses
+        assert calibrated_mm < 0.3, result.truth_error
+        assert result.truth_hole_px is not None and result.nominal_truth_hole_px is not None
+        assert result.truth_hole_px < 2.0 < result.nominal_truth_hole_px, (result.truth_hole_px, result.nominal_truth_hole_px)
+
+
 def test_cell_calibrate_writes_a_cell_config_that_loads_and_keeps_the_old_one(tmp_path: Path) -> None:
     out = tmp_path / "calibrated.yaml"
     out.write_text("# an older calibration\n")
