@@ -44,6 +44,18 @@ def test_the_default_cell_runs_in_the_published_world() -> None:
     assert published.contact.chamfer_mm > 0 and published.contact.buckling
 
 
+def test_the_ideal_cell_renders_a_pinhole_over_a_plain_board_and_the_published_one_its_lenses() -> None:
+    from sim.optics import Optics
+    from tests.conftest import SIM_CELL
+
+    ideal, published = sim_settings(SIM_CELL).optics, sim_settings(PUBLISHED_CELL).optics
+    assert ideal.f_number is None and not ideal.distorts and not ideal.shadows and not ideal.board_print
+    assert ideal == Optics(pixel_pitch_um=ideal.pixel_pitch_um, wavelength_um=ideal.wavelength_um, silkscreen_line_mm=ideal.silkscreen_line_mm)
+    assert published.f_number == 8.0 and published.distorts and published.shadows and published.board_print
+    doubled = published.scaled(2.0)
+    assert doubled.f_number == 4.0 and doubled.distortion[0] == pytest.approx(2 * published.distortion[0])
+
+
 def test_every_published_figure_names_its_source() -> None:
     """Each number in the published set has a comment on its line or in the comment block above it."""
     lines = (TOLERANCES / "published.yaml").read_text().splitlines()

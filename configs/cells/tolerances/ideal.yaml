@@ -24,4 +24,4 @@ backend:
     pose_clock_offset_std_s: 0.0
   vibration: {frequency_hz: 10.0, damping_ratio: 0.05, participation: 0.0}
   contact: {chamfer_mm: 0.0, buckling: false}
-  optics: {distortion: [0.0, 0.0, 0.0, 0.0, 0.0], shadows: false, board_print: false}  # a pinhole, a plain board
+  optics: {distortion: [0.0, 0.0, 0.0, 0.0, 0.0], f_number: null, shadows: false, board_print: false, silkscreen_registration_std_mm: 0.0}  # a pinhole, a plain board
