@@ -401,9 +401,9 @@ class SimBackend:
             image, depth_m = self._scene.render_with_depth(camera, cell_from_camera, intrinsics, rendered, depth=optics.f_number is not None)
             total = image.astype(np.float64) if total is None else total + image
         assert total is not None
-        if lens is None and optics.f_number is None:
-            return total.astype(np.uint8) if samples == 1 else np.clip(np.rint(total / samples), 0, 255).astype(np.uint8)
-        seen = through_lens((total / samples).astype(np.float32), depth_m, optics, intrinsics, self._focus_m[camera], lens)
+        seen: NDArray[np.floating] = total / samples
+        if lens is not None or optics.f_number is not None:
+            seen = through_lens(seen.astype(np.float32), depth_m, optics, intrinsics, self._focus_m[camera], lens)
         return np.clip(np.rint(seen), 0, 255).astype(np.uint8)
 
     def _lens_map(self, camera: str, intrinsics: Intrinsics, window: PixelWindow) -> LensMap:

@@ -52,7 +52,7 @@ class FixtureScene:
     """Owns the SAPIEN scene. Created in the backend's connect(), never at import or init."""
 
     def __init__(self, settings: SimBackendConfig, recipes: Sequence[Recipe], board_size_mm: Sequence[float],
-                 board_centre_m: Vector | None = None) -> None:
+                 board_centre_m: Vector) -> None:
         try:
             import sapien
         except ImportError as exc:  # pragma: no cover - depends on the installation
@@ -68,7 +68,7 @@ class FixtureScene:
                 f"sim backend: SAPIEN found no Vulkan rendering device ({exc}). Install Mesa's "
                 "Vulkan driver >= 24.3 (scripts/install.sh does it; on Debian 12 from bookworm-backports)."
             ) from None
-        self._board_centre_m = np.zeros(3) if board_centre_m is None else np.asarray(board_centre_m, dtype=float)
+        self._board_centre_m = np.asarray(board_centre_m, dtype=float)
         self._key_direction: tuple[float, ...] = (0.3, 0.5, -1.0)
         self._key_light = self._add_key_light(self._key_direction, [1.0, 1.0, 1.0])
         self._fill_light = self.scene.add_directional_light([-0.6, -0.2, -1.0], [0.4, 0.4, 0.4])
@@ -276,9 +276,6 @@ class FixtureScene:
             self._key_direction = tuple(float(v) for v in key_direction)
             self.scene.remove_entity(self._key_light.entity)
             self._key_light = self._add_key_light(key_direction, [key * t for t in tint])
-
-    def render(self, camera: str, cell_from_camera: Pose, intrinsics: Intrinsics, window: PixelWindow) -> NDArray[np.uint8]:
-        return self.render_with_depth(camera, cell_from_camera, intrinsics, window, depth=False)[0]
 
     def render_with_depth(self, camera: str, cell_from_camera: Pose, intrinsics: Intrinsics, window: PixelWindow,
                           depth: bool = True) -> tuple[NDArray[np.uint8], NDArray[np.float64] | None]:
