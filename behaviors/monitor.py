@@ -15,7 +15,7 @@ from core.servo_state import provisional_limit_mm
 
 class MonitorServo(LearningLeaf):
     """Never blocks: records how far the servoed position was from where the spiral inserted and, on
-    drift, turns servoing off and asks for new data (README: drift monitoring). SUCCESS unless its
+    drift, turns servoing off and asks for new data (docs/learning.md: drift monitoring). SUCCESS unless its
     state cannot be saved (FAILURE with the reason: a learning failure, not an insertion failure)."""
 
     def __init__(self, name: str, plan: CyclePlan) -> None:

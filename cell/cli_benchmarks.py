@@ -1,4 +1,4 @@
-"""`cell benchmark-*` and `cell fit-time-model`: the measurements behind the README's figures."""
+"""`cell benchmark-*` and `cell fit-time-model`: the measurements behind the figures in docs/."""
 
 from __future__ import annotations
 

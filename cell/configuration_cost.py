@@ -14,7 +14,7 @@ def configuration_costs(events: list[dict[str, Any]], component: str | None = No
     whole run's cycles if it never went final); `collection_cell_s`: what the collecting ones spent
     besides the insertion itself (grasp and transport, centre refinement, sampling, re-insertion); `training_wall_s`: each
     training from its start to the gate's verdict; `total_s` = cycles + training, the figure the
-    README compares (an upper bound: the cell inserts while it trains). A one-component run's cycle
+    docs/learning.md compares (an upper bound: the cell inserts while it trains). A one-component run's cycle
     events name no component: they are `component`'s."""
     costs: dict[str, dict[str, Any]] = {}
     started: dict[str, float] = {}

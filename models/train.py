@@ -100,7 +100,7 @@ def train(
     model = model.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     # From scratch, Adam at 1e-3 learns fast but its validation error jumps by 3x between epochs;
-    # a cosine decay to zero over the planned epochs settles it (see README, "Training defaults").
+    # a cosine decay to zero over the planned epochs settles it (docs/learning.md, "Training defaults").
     # The plan is the epochs that fit the time budget, estimated from the first epoch.
     planned_epochs = config.max_epochs
     started = time.monotonic()

@@ -10,6 +10,8 @@ from typing import Any
 import pytest
 import yaml
 
+_WORKSPACE_AT_START = pytest.StashKey[set[str]]()
+
 ROOT = Path(__file__).resolve().parents[1]
 COMPONENTS = ROOT / "configs" / "components"
 # The fixture in the ideal world: the cell for tests of what does not depend on the world's tolerances
@@ -17,6 +19,29 @@ COMPONENTS = ROOT / "configs" / "components"
 SIM_CELL = ROOT / "configs" / "cells" / "sim-ideal.yaml"
 PUBLISHED_CELL = ROOT / "configs" / "cells" / "sim.yaml"
 ALL_COMPONENTS = ("ph", "led", "c1", "dsub", "c2")
+CHECKOUT_WORKSPACE = ROOT / "workspace"
+
+
+def _checkout_workspace_files() -> set[str]:
+    if not CHECKOUT_WORKSPACE.exists():
+        return set()
+    return {str(path.relative_to(CHECKOUT_WORKSPACE)) for path in CHECKOUT_WORKSPACE.rglob("*")}
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    session.config.stash[_WORKSPACE_AT_START] = _checkout_workspace_files()
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Tests write only under their own temporary directories: a run that left anything in (or took
+    anything from) the checkout's own workspace fails, naming what."""
+    before = session.config.stash.get(_WORKSPACE_AT_START, set())
+    changed = sorted(before ^ _checkout_workspace_files())
+    if changed:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            reporter.write_line(f"error: the tests changed the checkout's workspace/: {', '.join(changed[:10])}", red=True)
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:

@@ -1,4 +1,4 @@
-"""The layers of README "For contributors": imports run one way, and the light commands stay light."""
+"""The layers of docs/architecture.md: imports run one way, and the light commands stay light."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 # A real cell: UR e-series arm (ur_rtde), Robotiq 2F gripper (URCap socket), two table-mounted
 # cameras (OpenCV). Units: mm, degrees, seconds; the cell frame is the robot's base frame.
-# Replace the camera calibration with your own (README, "Running a real cell").
+# Replace the camera calibration with your own (docs/real-cell.md).
 name: ur-cell
 cameras:
   - name: cam_left

@@ -1,0 +1,40 @@
+"""The generated references in docs/reference/ say what the models and the CLI are now."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _generator() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("generate_reference", ROOT / "scripts" / "generate_reference.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_committed_references_are_what_the_code_generates() -> None:
+    assert _generator().main(["--check"]) == 0
+
+
+def test_the_check_fails_on_a_reference_that_is_out_of_date(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    generator = _generator()
+    assert generator.main(["--out", str(tmp_path)]) == 0
+    (tmp_path / "configuration.md").write_text("stale\n", encoding="utf-8")
+    assert generator.main(["--check", "--out", str(tmp_path)]) == 1
+    assert f"{tmp_path / 'configuration.md'} is out of date" in capsys.readouterr().err
+
+
+def test_every_recipe_key_appears_in_the_reference() -> None:
+    text = (ROOT / "docs" / "reference" / "configuration.md").read_text(encoding="utf-8")
+    from core.recipe import Recipe
+
+    for name in Recipe.model_fields:
+        assert f"| `{name}` |" in text, name
+    assert "| `training.rmse_threshold_mm` | float | > 0 | `0.05` |" in text
