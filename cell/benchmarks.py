@@ -17,7 +17,7 @@ from core.plan import plan_for
 from core.predictor import Predictor
 from core.recipe import Recipe
 from core.servo_geometry import denormalize, solve_inplane_error
-from models.inference import load_for_recipe
+from models.loading import load_for_recipe
 
 
 def _stats(samples: list[float]) -> dict[str, float]:

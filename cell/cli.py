@@ -474,7 +474,7 @@ def train(
         from core.servo_state import ServoState, judge_training, training_config
         from core.training import CHECKPOINT, TrainingOutcome
         from core.workspace import Workspace
-        from models.inference import load_for_recipe
+        from models.loading import load_for_recipe
         from models.train import train as run_training
 
         try:

@@ -74,7 +74,7 @@ def benchmark_servo(
     from core.recipe import load_recipe
     from core.servo_state import ServoState
     from core.workspace import Workspace
-    from models.inference import load_for_recipe
+    from models.loading import load_for_recipe
 
     try:
         loaded, loaded_cell = load_recipe(recipe), load_cell_config(cell)
@@ -102,7 +102,7 @@ def benchmark_inference(
     from core.recipe import load_recipe
     from core.servo_state import ServoState
     from core.workspace import Workspace
-    from models.inference import load_torch_for_recipe
+    from models.loading import load_torch_for_recipe
 
     try:
         loaded = load_recipe(recipe)

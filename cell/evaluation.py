@@ -29,7 +29,7 @@ from core.errors import CellError, ModelError
 from core.recipe import Recipe
 from core.servo_state import FINAL, ServoState
 from core.workspace import Workspace, component_writer, write_json_atomic
-from models.inference import load_for_recipe
+from models.loading import load_for_recipe
 
 logger = logging.getLogger(__name__)
 

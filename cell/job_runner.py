@@ -22,7 +22,6 @@ from cell.backends import check_job_feasible, create_backend
 from cell.board_records import JobProgress, board_aggregate, board_record, component_entry, latest_job_run
 from cell.component_slot import ComponentSlot
 from cell.configuration_cost import configuration_costs
-from cell.fleet.mlflow_tracking import open_tracker
 from cell.learning import open_servo_context
 from cell.records import aggregate
 from cell.runner import (
@@ -34,6 +33,7 @@ from cell.runner import (
     finish_tracking,
     recover_after_fault,
 )
+from cell.tracking import open_tracker
 from core.backend import ChangesBoards
 from core.backend_worker import BackendWorker
 from core.board_job import BoardJob

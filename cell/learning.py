@@ -17,7 +17,7 @@ from core.recipe import Recipe
 from core.servo_state import ServoState
 from core.tracking import Tracker
 from core.workspace import EventLog, Workspace
-from models.inference import load_for_recipe
+from models.loading import load_for_recipe
 
 logger = logging.getLogger(__name__)
 

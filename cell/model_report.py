@@ -12,7 +12,7 @@ import numpy as np
 from core.dataset import CropParameters, Dataset, DatasetError
 from core.recipe import Recipe
 from models.data import load_tensors
-from models.inference import load_for_recipe
+from models.loading import load_for_recipe
 
 
 def _rmse(values: list[float]) -> float | None:

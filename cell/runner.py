@@ -20,9 +20,9 @@ from behaviors.tree import build_cycle_tree
 from cell.backends import check_feasible, create_backend
 from cell.component_slot import ComponentSlot
 from cell.configuration_cost import configuration_costs
-from cell.fleet.mlflow_tracking import open_tracker
 from cell.learning import open_servo_context
 from cell.records import aggregate
+from cell.tracking import open_tracker
 from core.backend import FaultReporting, RecoversFaults, ReplayableWorld
 from core.backend_worker import BackendWorker
 from core.cell_config import CellConfig

@@ -14,8 +14,6 @@ from numpy.typing import NDArray
 
 from core.dataset import CropParameters
 from core.errors import ModelError
-from core.predictor import Predictor
-from core.recipe import Recipe
 from models.regressor import build_regressor, compute_device, to_input
 
 logger = logging.getLogger(__name__)
@@ -86,19 +84,3 @@ def _network(path: Path, metadata: dict[str, Any], state: dict[str, Any]) -> tor
     except (KeyError, RuntimeError) as exc:
         raise ModelError(f"{path}: weights do not fit {metadata.get('architecture')} ({exc})") from None
     return model
-
-
-def load_torch_for_recipe(checkpoint: Path, recipe: Recipe) -> ServoModel:
-    """The model in torch, whatever else exists beside it (for measuring against it)."""
-    return ServoModel.load(checkpoint, CropParameters.of(recipe), recipe.appearance_hash())
-
-
-def load_for_recipe(checkpoint: Path, recipe: Recipe) -> Predictor:
-    """The one way to load a model for servoing: its crops must be the recipe's, and a model trained
-    for another version of the part is named in the log (`core.predictor.ModelLoader`). Served by
-    ONNX Runtime where its checked export exists (models/export.py), else by torch."""
-    model = load_torch_for_recipe(checkpoint, recipe)
-    from models.export import serve_with_onnx
-
-    twin = serve_with_onnx(model, np.random.default_rng(0))
-    return model if twin is None else twin

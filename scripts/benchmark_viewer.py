@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.viewer_helpers import CellProcess  # noqa: E402  (a benchmark, beside the tests' helpers)
+from benchmarks.cell_process import CellProcess  # noqa: E402
 
 
 def one_run(workspace: Path, recipe: str, cell: str, insertions: int, seed: int, view: bool, chromium: str,

@@ -3,6 +3,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh
-.venv/bin/ruff check core behaviors models sim ur cell tests scripts
+.venv/bin/ruff check core behaviors models sim ur cell tests scripts benchmarks
 .venv/bin/mypy
 exec .venv/bin/python -m pytest "$@"

@@ -16,7 +16,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.viewer_helpers import CellProcess  # noqa: E402
+from benchmarks.cell_process import CellProcess  # noqa: E402
 
 
 def main() -> None:

@@ -165,7 +165,7 @@ def test_the_cell_serves_with_the_onnx_twin_only_when_it_predicts_what_torch_pre
     from core.recipe import load_recipe
     from core.servo_state import ServoState
     from models.export import OnnxServoModel, export_beside, export_onnx
-    from models.inference import load_for_recipe
+    from models.loading import load_for_recipe
 
     recipe_path, trained = trained_led
     workspace = tmp_path / "ws"

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from benchmarks.cell_process import CellProcess, get_json
 from cell.cli import app
 from cell.viewer.pytrees_js import to_pytrees_js
 from cell.viewer.run_log import RunLog
-from tests.viewer_helpers import CellProcess, get_json
 
 
 def run_cli(args: list[str]) -> tuple[int, str]:

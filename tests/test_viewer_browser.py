@@ -11,8 +11,8 @@ from typing import Any
 
 import pytest
 
+from benchmarks.cell_process import CellProcess
 from tests.conftest import COMPONENTS, SIM_CELL
-from tests.viewer_helpers import CellProcess
 
 CHROMIUM = os.environ.get("SERVOCELL_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install -e '.[test]')")

@@ -1,4 +1,4 @@
-"""Starting the real `cell view` / `cell run --view` commands in a child process for tests."""
+"""Starting the real `cell view` / `cell run --view` commands in a child process (for the viewer's tests and benchmarks)."""
 
 from __future__ import annotations
 
