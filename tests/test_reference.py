@@ -38,3 +38,22 @@ def test_every_recipe_key_appears_in_the_reference() -> None:
     for name in Recipe.model_fields:
         assert f"| `{name}` |" in text, name
     assert "| `training.rmse_threshold_mm` | float | > 0 | `0.05` |" in text
+
+
+def test_every_relative_link_in_the_readme_and_docs_resolves() -> None:
+    import re
+
+    pages = [ROOT / "README.md", ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").rglob("*.md"))]
+    broken = []
+    for page in pages:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text(encoding="utf-8")):
+            if re.match(r"[a-z]+:", target) or target.startswith("#"):
+                continue
+            if not (page.parent / target.split("#")[0]).exists():
+                broken.append(f"{page.relative_to(ROOT)}: {target}")
+    assert len(pages) > 10
+    assert broken == []
+
+
+def test_the_readme_stays_a_short_page() -> None:
+    assert len((ROOT / "README.md").read_text(encoding="utf-8").splitlines()) <= 250
