@@ -13,6 +13,9 @@ from core.config_loading import StrictModel, load_model
 from core.errors import ConfigError
 
 PositiveMm = Annotated[float, Field(gt=0)]
+PositiveNewtons = Annotated[float, Field(gt=0)]
+PositiveMinutes = Annotated[float, Field(gt=0)]
+LearningRate = Annotated[float, Field(gt=0, lt=1)]
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
 Color = tuple[Annotated[float, Field(ge=0, le=1)], Annotated[float, Field(ge=0, le=1)], Annotated[float, Field(ge=0, le=1)]]
@@ -97,7 +100,7 @@ class SpiralSearch(StrictModel):
     tolerance_mm: PositiveMm = 0.1
     search_radius_mm: PositiveMm = 1.5
     probe_depth_mm: PositiveMm = 1.0
-    force_threshold_n: PositiveMm = 5.0
+    force_threshold_n: PositiveNewtons = 5.0
     servoed_budget_sigmas: Annotated[float | None, Field(gt=0, description=(
         "after servoing, search only out to this many of the model's in-plane held-out errors (at least one "
         "spiral tolerance) around where servoing aimed: a part that does not go in there is rejected as one "
@@ -140,12 +143,12 @@ class Training(StrictModel):
     architecture: Literal["resnet18", "resnet50", "smallcnn"] = "smallcnn"
     weights: Literal["none", "imagenet"] = "none"
     input_px: Annotated[int | None, Field(ge=32, description="the network's input size, the crops scaled to it (none: the crop size)")] = 48
-    learning_rate: PositiveMm = 1e-3
+    learning_rate: LearningRate = 1e-3
     batch_size: Annotated[int, Field(ge=1)] = 32
     max_epochs: Annotated[int, Field(ge=1)] = 30
     patience: Annotated[int | None, Field(ge=1, description="stop after this many epochs without a better held-out error, counted in the second half of the schedule (none: run the schedule out; with the cosine decay the best epochs come last)")] = None
     validation_insertions: Annotated[int, Field(ge=1)] = 2
-    max_minutes: PositiveMm = 5.0
+    max_minutes: Annotated[PositiveMinutes, Field(description="the training's budget of wall time; its cosine schedule spans the epochs that fit, measured from the first")] = 5.0
     seed: Annotated[int, Field(ge=0)] = 0
     rmse_threshold_mm: PositiveMm = 0.05
     provisional_rmse_mm: Annotated[float | None, Field(gt=0, description="servo provisionally below this held-out error (default: four spiral pitches, at most half the search radius)")] = None
