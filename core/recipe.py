@@ -143,12 +143,13 @@ class Training(StrictModel):
     architecture: Literal["resnet18", "resnet50", "smallcnn"] = "smallcnn"
     weights: Literal["none", "imagenet"] = "none"
     input_px: Annotated[int | None, Field(ge=32, description="the network's input size, the crops scaled to it (none: the crop size)")] = 48
+    ensemble_members: Annotated[int, Field(ge=1, le=8, description="networks a training on the full collection trains from different seeds, one after the other, each within max_minutes, served as the mean of their outputs; the gate judges the ensemble's held-out error (an early training trains one)")] = 1
     learning_rate: LearningRate = 1e-3
     batch_size: Annotated[int, Field(ge=1)] = 32
     max_epochs: Annotated[int, Field(ge=1)] = 30
     patience: Annotated[int | None, Field(ge=1, description="stop after this many epochs without a better held-out error, counted in the second half of the schedule (none: run the schedule out; with the cosine decay the best epochs come last)")] = None
     validation_insertions: Annotated[int, Field(ge=1)] = 2
-    max_minutes: Annotated[PositiveMinutes, Field(description="the training's budget of wall time; its cosine schedule spans the epochs that fit, measured from the first")] = 5.0
+    max_minutes: Annotated[PositiveMinutes, Field(description="each network's budget of wall time; its cosine schedule spans the epochs that fit, measured from the first")] = 5.0
     seed: Annotated[int, Field(ge=0)] = 0
     rmse_threshold_mm: PositiveMm = 0.05
     provisional_rmse_mm: Annotated[float | None, Field(gt=0, description="servo provisionally below this held-out error (default: four spiral pitches, at most half the search radius)")] = None

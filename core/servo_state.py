@@ -90,11 +90,14 @@ def next_training_at(state: ServoState, recipe: Recipe) -> int:
 
 
 def training_config(state: ServoState, recipe: Recipe, component_dir: Path, insertions: int) -> TrainConfig:
-    """The gate's next training on `insertions`: one held out for an early training, else the
-    recipe's; a training on the full collection continues the early model in use (it learnt the
-    component already) for `training.continue_epochs`, else starts from scratch."""
+    """The gate's next training on `insertions`: one held out and one network for an early training
+    (it must be quick to pay), else the recipe's; a training on the full collection continues the
+    early model in use (it learnt the component already) for `training.continue_epochs`, else starts
+    from scratch."""
     early = is_early(recipe, insertions)
     config = train_config_for(recipe, state.validation_from, 1 if early else recipe.training.validation_insertions)
+    if early:
+        config = config.model_copy(update={"ensemble_members": 1})
     epochs, model, model_insertions = recipe.training.continue_epochs, state.model, state.model_insertions
     if early or epochs is None or not state.enabled or model is None or model_insertions is None or not is_early(recipe, model_insertions):
         return config

@@ -51,7 +51,21 @@ def _small_cnn() -> nn.Module:
     )
 
 
-def build_regressor(architecture: Architecture = "resnet18", weights: Weights = "none") -> nn.Module:
+class Ensemble(nn.Module):
+    """Networks trained apart on the same data, served as one: the mean of their outputs."""
+
+    def __init__(self, members: list[nn.Module]) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.stack([member(x) for member in self.members]).mean(dim=0)
+
+
+def build_regressor(architecture: Architecture = "resnet18", weights: Weights = "none", members: int = 1) -> nn.Module:
+    """One network, or with `members` > 1 an `Ensemble` of that many."""
+    if members > 1:
+        return Ensemble([build_regressor(architecture, weights) for _ in range(members)])
     from torchvision import models
 
     if architecture == "smallcnn":

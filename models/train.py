@@ -10,6 +10,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ from core.dataset import CropParameters, Dataset, DatasetError
 from core.errors import ModelError
 from core.training import CHECKPOINT, METRICS, TrainConfig, add_training_job_arguments, training_job_config
 from models.data import TensorSet, load_tensors, split_by_insertion
-from models.regressor import Y_SCALE, build_regressor, compute_device, to_input
+from models.regressor import Y_SCALE, Ensemble, build_regressor, compute_device, to_input
 
 FORMAT_VERSION = 1
 
@@ -76,37 +77,37 @@ def _warm_start(model: nn.Module, checkpoint: Path, config: TrainConfig) -> None
     if metadata.get("architecture") != config.architecture or metadata.get("input_px") != config.input_px:
         raise ModelError(f"{checkpoint}: a {metadata.get('architecture')} at {metadata.get('input_px')} px cannot start a "
                          f"{config.architecture} at {config.input_px} px")
+    if int(metadata.get("ensemble_members", 1)) != config.ensemble_members:
+        raise ModelError(f"{checkpoint}: an ensemble of {metadata.get('ensemble_members', 1)} cannot start one of "
+                         f"{config.ensemble_members}")
     model.load_state_dict(state)
 
 
-def train(
-    dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callable[[dict[str, Any]], None] | None = None,
-    init_checkpoint: Path | None = None,
-) -> dict[str, Any]:
-    """`init_checkpoint`: where `config.init_from` is on this machine, when it was copied here."""
-    torch.set_num_threads(config.threads)
-    torch.manual_seed(config.seed)
-    generator = torch.Generator().manual_seed(config.seed)
-    crop = CropParameters(config.crop_size_px, config.crop_span_mm)
-    dataset = Dataset(dataset_dir)
-    samples = dataset.samples(crop)
-    split = split_by_insertion(dataset.insertion_ids(), config.validation_insertions, config.seed, config.validation_from)
-    train_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.train_ids], crop)
-    val_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.validation_ids], crop)
-    device = compute_device()
-    model = build_regressor(config.architecture, config.weights)  # type: ignore[arg-type]
-    if config.init_from is not None:
-        _warm_start(model, init_checkpoint or Path(config.init_from), config)
-    model = model.to(device)
+@dataclass
+class _Member:
+    state: dict[str, Any]
+    best: dict[str, Any]
+    history: list[dict[str, Any]]
+    stop_reason: str
+
+
+def _fit_member(
+    model: nn.Module, train_set: TensorSet, val_set: TensorSet, config: TrainConfig, seed: int, budget_s: float,
+    member: int, report: Callable[[dict[str, Any]], None] | None,
+) -> _Member:
+    """One network's cosine schedule over the epochs that fit `budget_s` (estimated from the first
+    epoch); the weights of its best epoch on the held-out insertions."""
+    torch.manual_seed(seed)
+    generator = torch.Generator().manual_seed(seed)
+    device = next(model.parameters()).device
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     # From scratch, Adam at 1e-3 learns fast but its validation error jumps by 3x between epochs;
     # a cosine decay to zero over the planned epochs settles it (docs/learning.md, "Training defaults").
-    # The plan is the epochs that fit the time budget, estimated from the first epoch.
     planned_epochs = config.max_epochs
     started = time.monotonic()
     best: dict[str, Any] = {"val_rmse_y": math.inf, "epoch": -1}
     best_state = copy.deepcopy(model.state_dict())
-    history = []
+    history: list[dict[str, Any]] = []
     stale = 0
     stop_reason = "max_epochs"
     n = train_set.images.shape[0]
@@ -136,9 +137,10 @@ def train(
         val_rmse_y = rmse(predict(model, val_set.images, input_px=config.input_px), val_set.y)
         if epoch == 0:
             epoch_s = time.monotonic() - started
-            planned_epochs = max(1, min(config.max_epochs, int(config.max_minutes * 60 / epoch_s)))
+            planned_epochs = max(1, min(config.max_epochs, int(budget_s / epoch_s)))
         entry = {
             "epoch": epoch,
+            "member": member,
             "train_rmse_y": math.sqrt(total / max(count, 1)) * Y_SCALE,
             "val_rmse_y": val_rmse_y,
             "val_rmse_mm": val_rmse_y * config.crop_span_mm,
@@ -160,12 +162,43 @@ def train(
         if config.patience is not None and stale >= config.patience:
             stop_reason = "early_stopping"
             break
-        if time.monotonic() - started > config.max_minutes * 60:
+        if time.monotonic() - started > budget_s:
             stop_reason = "time_budget"
             break
         if epoch + 1 == planned_epochs and planned_epochs < config.max_epochs:
             stop_reason = "time_budget"
-    model.load_state_dict(best_state)
+    return _Member(best_state, best, history, stop_reason)
+
+
+def train(
+    dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callable[[dict[str, Any]], None] | None = None,
+    init_checkpoint: Path | None = None,
+) -> dict[str, Any]:
+    """`init_checkpoint`: where `config.init_from` is on this machine, when it was copied here. With
+    `config.ensemble_members` > 1, that many networks from different seeds, one after the other, each
+    on the whole time budget, served as their mean; the held-out error is the ensemble's."""
+    torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    crop = CropParameters(config.crop_size_px, config.crop_span_mm)
+    dataset = Dataset(dataset_dir)
+    samples = dataset.samples(crop)
+    split = split_by_insertion(dataset.insertion_ids(), config.validation_insertions, config.seed, config.validation_from)
+    train_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.train_ids], crop)
+    val_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.validation_ids], crop)
+    device = compute_device()
+    model = build_regressor(config.architecture, config.weights, config.ensemble_members)  # type: ignore[arg-type]
+    if config.init_from is not None:
+        _warm_start(model, init_checkpoint or Path(config.init_from), config)
+    model = model.to(device)
+    networks = list(model.members) if isinstance(model, Ensemble) else [model]
+    started = time.monotonic()
+    fitted = []
+    for member, network in enumerate(networks):
+        fitted.append(_fit_member(network, train_set, val_set, config, config.seed + member, config.max_minutes * 60,
+                                  member, report))
+        network.load_state_dict(fitted[-1].state)
+    val_rmse_y = fitted[0].best["val_rmse_y"] if len(fitted) == 1 else rmse(
+        predict(model, val_set.images, input_px=config.input_px), val_set.y)
     model.cpu()
     out_dir.mkdir(parents=True, exist_ok=True)
     metadata = {
@@ -175,24 +208,26 @@ def train(
         "architecture": config.architecture,
         "weights": config.weights,
         "input_px": config.input_px,
+        "ensemble_members": len(fitted),
         "trained_on": device.type,
         "init_from": config.init_from,
         "crop": crop.as_dict(),
         "y_scale": Y_SCALE,
-        "val_rmse_y": best["val_rmse_y"],
-        "val_rmse_mm": best["val_rmse_y"] * config.crop_span_mm,
-        "best_epoch": best["epoch"],
-        "epochs_run": len(history),
-        "stop_reason": stop_reason,
+        "val_rmse_y": val_rmse_y,
+        "val_rmse_mm": val_rmse_y * config.crop_span_mm,
+        "member_val_rmse_mm": [m.best["val_rmse_y"] * config.crop_span_mm for m in fitted],
+        "best_epoch": fitted[-1].best["epoch"],
+        "epochs_run": sum(len(m.history) for m in fitted),
+        "stop_reason": fitted[-1].stop_reason,
         "train_insertions": split.train_ids,
         "validation_insertions": split.validation_ids,
-        "train_crops": int(n),
+        "train_crops": int(train_set.images.shape[0]),
         "validation_crops": int(val_set.images.shape[0]),
         "train_seconds": round(time.monotonic() - started, 2),
         "config": config.model_dump(),
     }
     save_atomic({"metadata": metadata, "state_dict": model.state_dict()}, out_dir / CHECKPOINT)
-    save_atomic({**metadata, "history": history}, out_dir / METRICS)
+    save_atomic({**metadata, "history": [entry for m in fitted for entry in m.history]}, out_dir / METRICS)
     return metadata
 
 

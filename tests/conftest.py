@@ -28,6 +28,17 @@ def _checkout_workspace_files() -> set[str]:
     return {str(path.relative_to(CHECKOUT_WORKSPACE)) for path in CHECKOUT_WORKSPACE.rglob("*")}
 
 
+# Fixtures that configure or kill a cell before their tests (tens of seconds each, once per session
+# or module): every test that needs one is in the slow tier.
+SLOW_FIXTURES = {"trained_led", "viewer_run", "killed_workspace", "cluster"}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 def pytest_sessionstart(session: pytest.Session) -> None:
     session.config.stash[_WORKSPACE_AT_START] = _checkout_workspace_files()
 

@@ -43,6 +43,7 @@ def tiny_recipe(write_recipe: Callable[..., Path]) -> Path:
     return write_recipe("led", TINY)
 
 
+@pytest.mark.slow
 def test_servoing_switches_on_by_itself_and_survives_a_restart(tiny_recipe: Path, tmp_path: Path) -> None:
     workspace = tmp_path / "ws"
     summary = run(tiny_recipe, workspace, insertions=12)
@@ -71,6 +72,7 @@ def test_servoing_switches_on_by_itself_and_survives_a_restart(tiny_recipe: Path
     assert "training_started" not in events_of(workspace)
 
 
+@pytest.mark.slow
 def test_a_corrupt_model_keeps_the_cell_on_spiral_search_and_loses_no_data(tiny_recipe: Path, tmp_path: Path) -> None:
     workspace = tmp_path / "ws"
     component = workspace / "led"
@@ -83,6 +85,7 @@ def test_a_corrupt_model_keeps_the_cell_on_spiral_search_and_loses_no_data(tiny_
     assert (component / "models" / "broken" / "model.pt").read_bytes() == b"\x00garbage"
 
 
+@pytest.mark.slow
 def test_an_inconsistent_dataset_is_reported_and_left_alone(tiny_recipe: Path, tmp_path: Path) -> None:
     workspace = tmp_path / "ws"
     run(tiny_recipe, workspace, insertions=1)
@@ -95,6 +98,7 @@ def test_an_inconsistent_dataset_is_reported_and_left_alone(tiny_recipe: Path, t
     assert labels.read_text() == "{ truncated"
 
 
+@pytest.mark.slow
 def test_a_model_trained_on_collected_data_reduces_the_true_error_of_the_approach(
     trained_led: tuple[Path, Path], tmp_path: Path
 ) -> None:

@@ -66,6 +66,7 @@ def small_recipe(tmp_path: Path, component: str) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_one_tree_servoes_one_component_while_another_collects(
     trained_led: tuple[Path, Path], write_job: Callable[..., Path], tmp_path: Path
 ) -> None:
@@ -146,6 +147,7 @@ def test_an_interrupted_job_resumes_on_the_board_it_left_with_what_is_on_it(writ
     assert "test-board" in invoke("status", str(workspace))
 
 
+@pytest.mark.slow
 def test_the_sim_keeps_inserted_parts_on_the_board_and_the_order_check_agrees_with_what_it_renders() -> None:
     """A neighbour that the controller's geometric check says hides part of a crop does change that
     crop in the render, and one it says does not, does not."""

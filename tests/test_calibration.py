@@ -33,6 +33,7 @@ def test_the_printed_board_is_found_with_every_corner() -> None:
     assert np.allclose(found.image_points / 20.0 * 1e-3, found.object_points[:, :2], atol=0.05e-3), "corners where printed"
 
 
+@pytest.mark.slow
 def test_calibration_in_the_sim_recovers_the_true_cameras(tmp_path: Path) -> None:
     cell = load_cell_config(SIM_CELL)
     backend = create_backend(cell, SIM_CELL, {}, np.random.default_rng([0, 0]))
@@ -50,6 +51,7 @@ def test_calibration_in_the_sim_recovers_the_true_cameras(tmp_path: Path) -> Non
         assert result.truth_hole_px < 2.0 < 10 * result.truth_hole_px < result.nominal_truth_hole_px, "the crops now centre the hole"
 
 
+@pytest.mark.slow
 def test_calibration_fits_the_lens_distortion_the_sim_renders(write_cell: Callable[..., Path]) -> None:
     k1 = -0.3  # a strong barrel, so that the fit has something to find in the board's views
     cell_path = write_cell({"backend": {"optics": {"distortion": [k1, 0.0, 0.0, 0.0, 0.0]}}})
@@ -68,6 +70,7 @@ def test_calibration_fits_the_lens_distortion_the_sim_renders(write_cell: Callab
         assert result.truth_hole_px < 2.0 < result.nominal_truth_hole_px, (result.truth_hole_px, result.nominal_truth_hole_px)
 
 
+@pytest.mark.slow
 def test_cell_calibrate_writes_a_cell_config_that_loads_and_keeps_the_old_one(tmp_path: Path) -> None:
     out = tmp_path / "calibrated.yaml"
     out.write_text("# an older calibration\n")
@@ -96,6 +99,7 @@ def test_cell_calibrate_writes_a_cell_config_that_loads_and_keeps_the_old_one(tm
         ({}, 3, "views, 6 needed"),
     ],
 )
+@pytest.mark.slow
 def test_a_board_not_seen_or_too_few_views_is_one_line_and_exit_2(tmp_path: Path, board: dict, views: int, message: str) -> None:
     board_file = tmp_path / "board.yaml"
     board_file.write_text(yaml.safe_dump(board))
@@ -112,6 +116,7 @@ def test_a_wrong_board_definition_is_refused_before_anything_moves(tmp_path: Pat
     assert code == 2 and str(board_file) in output and "marker_mm" in output and output.strip().count("\n") == 0, output
 
 
+@pytest.mark.slow
 def test_a_board_placed_where_the_tcp_touched_it_gives_the_cameras_poses(tmp_path: Path, write_cell: Callable[..., Path]) -> None:
     placed = {"origin_mm": [382.5, 12.5, 20.3], "yaw_deg": 0.0}
     cell_path = write_cell({"backend": {"placed_calibration_board": placed}})

@@ -32,6 +32,7 @@ def only_run_dir(workspace: Path, component: str) -> Path:
     return runs[0]
 
 
+@pytest.mark.slow
 def test_run_writes_summary_snapshots_and_frames(tmp_path: Path) -> None:
     code, output = run_cli([
         "run", str(COMPONENTS / "ph.yaml"), "--cell", str(SIM_CELL), "--insertions", "2",

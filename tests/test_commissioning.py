@@ -7,6 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import cv2
+import pytest
 from typer.testing import CliRunner
 
 from cell.cli import app
@@ -20,6 +21,7 @@ def run_cli(args: list[str]) -> tuple[int, str]:
     return result.exit_code, result.output
 
 
+@pytest.mark.slow
 def test_commissioning_the_sim_cell_passes_every_step_and_writes_what_to_look_at(tmp_path: Path) -> None:
     code, output = run_cli(["commission", str(SIM_CELL), str(COMPONENTS / "led.yaml"), "--out", str(tmp_path)])
     lines = [line for line in output.splitlines() if line[:4] in ("OK  ", "FAIL")]
@@ -33,6 +35,7 @@ def test_commissioning_the_sim_cell_passes_every_step_and_writes_what_to_look_at
     assert cv2.imread(str(tmp_path / "workspace.png")) is not None
 
 
+@pytest.mark.slow
 def test_a_dry_run_that_cannot_grasp_fails_its_line_and_the_command(tmp_path: Path, write_cell: Callable[..., Path]) -> None:
     cell = write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 1.0}}})
     code, output = run_cli(["commission", str(cell), str(COMPONENTS / "led.yaml"), "--out", str(tmp_path / "out")])

@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import pytest
 import yaml
 from typer.testing import CliRunner
 
@@ -46,6 +47,7 @@ def run(recipe: Path, workspace: Path, insertions: int, *extra: str) -> tuple[di
     return summary, events, run_dir
 
 
+@pytest.mark.slow
 def test_without_a_change_of_the_cell_the_monitor_raises_nothing(trained_led: tuple[Path, Path], tmp_path: Path) -> None:
     recipe, workspace = drift_setup(trained_led, tmp_path)
     summary, events, _ = run(recipe, workspace, 8, "--no-snapshots")
@@ -55,6 +57,7 @@ def test_without_a_change_of_the_cell_the_monitor_raises_nothing(trained_led: tu
     assert verdicts[-1]["observations"] == 4 and not any(v["drift"] for v in verdicts)
 
 
+@pytest.mark.slow
 def test_a_moved_camera_is_detected_relearnt_on_new_data_and_servoing_comes_back(
     trained_led: tuple[Path, Path], tmp_path: Path
 ) -> None:

@@ -22,6 +22,7 @@ def killed_workspace(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, di
     return root / "ws" / "led", report.as_dict()
 
 
+@pytest.mark.slow
 def test_a_kill_in_every_phase_leaves_every_invariant_and_the_next_run_goes_on(killed_workspace: tuple[Path, dict]) -> None:
     component_dir, report = killed_workspace
     assert report["violations"] == []

@@ -6,6 +6,7 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from cell.cli import app
@@ -25,6 +26,7 @@ def evaluate(recipe: Path, workspace: Path, out: Path, *extra: str) -> tuple[int
     return result.exit_code, result.output
 
 
+@pytest.mark.slow
 def test_evaluate_configures_pairs_reports_and_resumes(write_recipe: Callable[..., Path], tmp_path: Path) -> None:
     recipe = write_recipe("led", TINY)
     workspace, out = tmp_path / "ws", tmp_path / "out"

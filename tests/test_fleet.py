@@ -100,6 +100,7 @@ def registry(cell: Path) -> Any:
     return MlflowClient(tracking_uri=config.tracking.uri, registry_uri=config.tracking.uri), f"{config.name}.led"
 
 
+@pytest.mark.slow
 def test_a_training_through_ray_switches_servoing_on_is_registered_and_a_drift_retrain_is_the_next_version(
     cluster: str, trained_led: tuple[Path, Path], tmp_path: Path, write_cell: Callable[..., Path],
 ) -> None:
@@ -150,6 +151,7 @@ def test_a_training_through_ray_switches_servoing_on_is_registered_and_a_drift_r
         assert state["registered"]["version"] == in_use == str(versions[-1].version)
 
 
+@pytest.mark.slow
 def test_a_cluster_killed_mid_training_leaves_the_cell_inserting_by_spiral_search_with_one_warning(
     trained_led: tuple[Path, Path], tmp_path: Path, write_cell: Callable[..., Path], caplog: pytest.LogCaptureFixture,
 ) -> None:
@@ -190,6 +192,7 @@ def available_cpus(address: str) -> float:
     return float(done.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_a_run_that_ends_during_a_training_on_the_cluster_ends_the_task_there(
     cluster: str, trained_led: tuple[Path, Path], tmp_path: Path, write_cell: Callable[..., Path],
 ) -> None:
@@ -234,6 +237,7 @@ def _without(value: Any, keys: tuple[str, ...]) -> Any:
     return value
 
 
+@pytest.mark.slow
 def test_an_evaluation_through_ray_gives_the_local_runs_records_and_report(
     cluster: str, trained_led: tuple[Path, Path], tmp_path: Path, write_cell: Callable[..., Path],
 ) -> None:
@@ -272,6 +276,7 @@ def test_an_unreachable_cluster_is_one_line_and_a_ray_executor_needs_an_address(
     assert len(result.output.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_without_ray_or_a_tracking_uri_neither_ray_nor_mlflow_is_imported(trained_led: tuple[Path, Path], tmp_path: Path) -> None:
     recipe, trained = trained_led
     shutil.copytree(trained, tmp_path / "ws")

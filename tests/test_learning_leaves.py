@@ -113,6 +113,7 @@ def run_servo(
         worker.shutdown()
 
 
+@pytest.mark.slow
 def test_servo_refuses_a_correction_beyond_the_bound_and_hands_over_where_it_is(tmp_path: Path) -> None:
     status, leaf, plan, sim = run_servo(tmp_path, y=0.5)  # half a crop width: 2.5 mm per camera
     assert status == Status.FAILURE and "refused" in leaf.feedback_message
@@ -123,6 +124,7 @@ def test_servo_refuses_a_correction_beyond_the_bound_and_hands_over_where_it_is(
     assert np.allclose(sim.true_tcp_pose().position, plan.hover.position, atol=scatter), "a refused correction is not executed"
 
 
+@pytest.mark.slow
 def test_servo_moves_by_the_predicted_correction(tmp_path: Path) -> None:
     status, leaf, plan, sim = run_servo(tmp_path, y=0.02)  # 0.1 mm per camera and iteration
     assert status == Status.SUCCESS
@@ -134,6 +136,7 @@ def test_servo_moves_by_the_predicted_correction(tmp_path: Path) -> None:
     assert all(abs(q - 0.1) < 1e-6 for i in iterations for q in i["q_mm"].values())
 
 
+@pytest.mark.slow
 def test_servo_stops_without_moving_once_the_correction_is_inside_what_the_first_spiral_point_covers(tmp_path: Path) -> None:
     _, recipe, _ = sim_backend("led")
     val_rmse_mm = 0.01
@@ -147,6 +150,7 @@ def test_servo_stops_without_moving_once_the_correction_is_inside_what_the_first
     assert py_trees.blackboard.Blackboard.get(keys.SEARCH_START).position == pytest.approx(sim.tcp_pose().position, abs=1e-5)
 
 
+@pytest.mark.slow
 def test_servo_goes_on_while_the_correction_is_larger_than_the_stop(tmp_path: Path) -> None:
     status, leaf, _, _ = run_servo(tmp_path, y=0.02, val_rmse_mm=0.01)  # 0.1 mm per camera: outside the stop
     assert status == Status.SUCCESS and len(py_trees.blackboard.Blackboard.get(keys.SERVO_ITERATIONS)) == 3
@@ -158,6 +162,7 @@ def test_the_stop_shrinks_with_the_models_error_and_vanishes_for_a_poor_model() 
     assert stop_below_mm(0.1, 0.05, 3.0) == 0.0
 
 
+@pytest.mark.slow
 def test_continuous_servo_captures_while_moving_and_applies_each_correction_to_the_pose_at_its_exposure(tmp_path: Path) -> None:
     tmp_path.mkdir(parents=True, exist_ok=True)
     resting = sim_cell_copy(tmp_path / "resting.yaml", {"backend": {"time_model": {"capture_settle_s": 0.096, "charge_compute_time": False}}})

@@ -121,6 +121,34 @@ def test_a_warm_start_loads_the_other_models_weights_and_refuses_another_network
         train(dataset.root, tmp_path / "wrong", config(architecture="resnet18", max_epochs=1, init_from=str(tmp_path / "shared" / CHECKPOINT)))
 
 
+def test_an_ensemble_trains_each_network_apart_and_serves_their_mean(tmp_path: Path) -> None:
+    import torch
+
+    from models.regressor import Ensemble
+
+    dataset = synthetic_dataset(tmp_path / "dataset", insertions=4, samples=24, seed=1)
+    metadata = train(dataset.root, tmp_path / "model", config(architecture="smallcnn", input_px=SIZE // 2, max_epochs=3,
+                                                              ensemble_members=2))
+    history = json.loads((tmp_path / "model" / "metrics.json").read_text())["history"]
+    assert metadata["ensemble_members"] == 2 and metadata["epochs_run"] == 6
+    assert [entry["member"] for entry in history] == [0, 0, 0, 1, 1, 1]
+    assert len(metadata["member_val_rmse_mm"]) == 2 and metadata["member_val_rmse_mm"][0] != metadata["member_val_rmse_mm"][1], \
+        "two seeds, two networks"
+    model = ServoModel.load(tmp_path / "model" / CHECKPOINT, CropParameters(**CROP), "abc")
+    assert isinstance(model.network, Ensemble) and len(model.network.members) == 2
+    crops = [np.random.default_rng(i).integers(0, 256, size=(SIZE, SIZE, 3), dtype=np.uint8) for i in range(3)]
+    from models.regressor import to_input
+
+    x = to_input(torch.from_numpy(np.stack(crops)), SIZE // 2)
+    with torch.inference_mode():
+        each = [member(x.contiguous(memory_format=torch.channels_last)).squeeze(1).double().numpy() * model.y_scale
+                for member in model.network.members]
+    assert np.allclose(model.predict(crops), (each[0] + each[1]) / 2, atol=1e-6)
+    with pytest.raises(ModelError, match="an ensemble of 2 cannot start one of 1"):
+        train(dataset.root, tmp_path / "warm", config(architecture="smallcnn", input_px=SIZE // 2, max_epochs=1,
+                                                      init_from=str(tmp_path / "model" / CHECKPOINT)))
+
+
 def test_training_and_serving_use_the_gpu_only_where_there_is_one() -> None:
     import torch
 
@@ -154,6 +182,7 @@ def test_a_model_exported_to_onnx_predicts_what_torch_predicts(tmp_path: Path, i
         "different crops, different predictions: the comparison is not of constants"
 
 
+@pytest.mark.slow
 def test_the_cell_serves_with_the_onnx_twin_only_when_it_predicts_what_torch_predicts(
     tmp_path: Path, trained_led: tuple[Path, Path],
 ) -> None:

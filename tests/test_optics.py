@@ -42,6 +42,7 @@ def _grey(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float64)
 
 
+@pytest.mark.slow
 def test_the_lens_distortion_moves_the_picture_where_opencv_projects_it(tmp_path: Path) -> None:
     k1 = -1.0  # a strong barrel: the pin header's holes lie 550-940 px from the image centres
     pinhole_cell = _cell(tmp_path, "pinhole")
@@ -66,6 +67,7 @@ def test_the_lens_distortion_moves_the_picture_where_opencv_projects_it(tmp_path
         assert np.median(error) < 0.3 and np.percentile(error, 90) < 1.0, camera.name
 
 
+@pytest.mark.slow
 def test_the_aperture_blurs_what_lies_off_the_focal_plane(tmp_path: Path) -> None:
     def sharpness(frames: dict[str, np.ndarray]) -> float:
         return float(np.mean([cv2.Laplacian(_grey(image), cv2.CV_64F).var() for image in frames.values()]))
@@ -97,6 +99,7 @@ def test_the_blur_grows_with_the_distance_from_focus_and_holds_the_diffraction_f
     assert np.sqrt(np.sum(rows * (np.arange(41) - 20) ** 2)) == pytest.approx(2.0, abs=0.05)
 
 
+@pytest.mark.slow
 def test_the_key_lamp_casts_the_part_and_leads_shadows_on_the_board(tmp_path: Path) -> None:
     lit, shadowed = _frames(_cell(tmp_path, "lit")), _frames(_cell(tmp_path, "shadowed", shadows=True))
     again = _frames(_cell(tmp_path, "lit"))
@@ -128,6 +131,7 @@ def test_the_silkscreen_outlines_each_footprint_off_register() -> None:
     assert 2.0 < mask.std() < 15.0, "a mask whose colour varies a little, not one flat colour"
 
 
+@pytest.mark.slow
 def test_the_printed_board_shows_in_the_frames(tmp_path: Path) -> None:
     plain, printed = _frames(_cell(tmp_path, "plain")), _frames(_cell(tmp_path, "printed", board_print=True))
     for name in plain:

@@ -8,6 +8,8 @@ import shutil
 from collections.abc import Callable
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import COMPONENTS, PUBLISHED_CELL, cell_command
 
 
@@ -20,6 +22,7 @@ def test_a_spiral_run_in_the_published_world_names_its_set_and_the_parts_that_co
     assert all(r["success"] for r in records if r["part_insertable"])
 
 
+@pytest.mark.slow
 def test_after_servoing_a_part_that_cannot_go_in_is_rejected_within_the_budget(
     trained_led: tuple[Path, Path], write_cell: Callable[..., Path], tmp_path: Path
 ) -> None:

@@ -29,6 +29,7 @@ def _changed_pixels(a: np.ndarray, b: np.ndarray) -> int:
     return int((np.abs(a.astype(int) - b.astype(int)).sum(axis=-1) > 30).sum())
 
 
+@pytest.mark.slow
 def test_frames_show_board_pads_holes_and_pins(led_cell) -> None:
     backend, _, windows = led_cell
     frames = backend.capture(windows)

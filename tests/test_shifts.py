@@ -37,6 +37,7 @@ def changed(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @pytest.mark.parametrize("kind", ["camera_moved", "lighting", "supplier_change"])
+@pytest.mark.slow
 def test_a_shift_changes_the_images_from_its_grasp_on(write_cell: Callable[..., Path], kind: str) -> None:
     shifts = {"backend": {"shifts": [{"kind": kind, "after_grasps": 2, "camera": "cam_left"}]}}
     plain, shifted = frames_around_grasps(write_cell(), 3), frames_around_grasps(write_cell(shifts, "shifted.yaml"), 3)

@@ -63,6 +63,7 @@ def test_one_after_another_adds_the_cameras_and_together_waits_for_the_slowest_t
 
 
 @pytest.mark.parametrize(("trigger", "capture"), [("software", "together"), ("hardware", "together"), ("software", "one_after_another")])
+@pytest.mark.slow
 def test_a_capture_waits_for_the_arm_to_rest_then_charges_its_trigger_and_capture_order(
     write_cell: Callable[..., Path], trigger: str, capture: str
 ) -> None:
@@ -149,6 +150,7 @@ def test_sensor_noise_has_the_variance_of_shot_read_and_quantisation_noise(gain_
     assert np.array_equal(add_sensor_noise(flat, SensorNoise(enabled=False), rng), flat)
 
 
+@pytest.mark.slow
 def test_rendered_frames_carry_the_sensor_noise(write_cell: Callable[..., Path]) -> None:
     sim, _, plan = sim_backend("led", write_cell({"backend": {"lighting": {"ambient_range": [0.35, 0.35], "key_light_range": [1.2, 1.2]}}}))
     sim.connect()
@@ -163,6 +165,7 @@ def test_rendered_frames_carry_the_sensor_noise(write_cell: Callable[..., Path])
     assert difference[usable].var() == pytest.approx(expected, rel=0.15)
 
 
+@pytest.mark.slow
 def test_a_bent_lead_changes_which_offsets_insert_and_shows_in_the_crops(write_cell: Callable[..., Path]) -> None:
     from core.crops import cut_crop, servo_views
     from sim.contact import hole_centres, pins_fit
@@ -206,6 +209,7 @@ def _recipe_in_mode(recipe: Path, mode: str, tmp_path: Path) -> Path:
 
 
 @pytest.mark.parametrize(("cell_name", "capture"), [("sim.yaml", "together"), ("sim-modern.yaml", "together"), ("sim.yaml", "one_after_another")])
+@pytest.mark.slow
 def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
     trained_led: tuple[Path, Path], tmp_path: Path, cell_name: str, capture: str, write_cell: Callable[..., Path]
 ) -> None:
@@ -253,6 +257,7 @@ def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
     assert twin.trigger == truth.trigger and twin.camera_timing("cam_left").exposure_s == pytest.approx(truth.camera.exposure_s, abs=2e-4)
 
 
+@pytest.mark.slow
 def test_fit_time_model_from_continuous_servoing_keeps_what_it_cannot_tell(
     trained_led: tuple[Path, Path], tmp_path: Path,
 ) -> None:
@@ -299,6 +304,7 @@ def test_a_move_in_progress_follows_its_trapezoid() -> None:
     assert early == pytest.approx(0.5 * 0.8 * 0.01**2), "it starts at the arm's acceleration"
 
 
+@pytest.mark.slow
 def test_a_frame_exposed_while_the_arm_moves_is_blurred_along_the_path(write_cell: Callable[..., Path]) -> None:
     import cv2
 
@@ -343,6 +349,7 @@ def test_a_frame_exposed_while_the_arm_moves_is_blurred_along_the_path(write_cel
     assert steepest_edges(blurred, part(blurred)) < 0.5 * sharp
 
 
+@pytest.mark.slow
 def test_a_short_exposure_while_moving_stays_sharp(write_cell: Callable[..., Path]) -> None:
     from core.crops import servo_views
 

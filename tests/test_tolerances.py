@@ -195,6 +195,7 @@ def test_the_tool_rings_down_after_a_move_and_the_settle_rule_waits_for_it() -> 
     assert not ResidualVibration(Vibration()).active and ResidualVibration(Vibration()).settled_after(1.0, 1e-6) == 1.0
 
 
+@pytest.mark.slow
 def test_the_encoders_do_not_see_the_vibration_but_the_cameras_wait_for_it(write_cell: Callable[..., Path]) -> None:
     from core.backend import PixelWindow
     from tests.sim_helpers import sim_backend
@@ -213,6 +214,7 @@ def test_the_encoders_do_not_see_the_vibration_but_the_cameras_wait_for_it(write
     sim.disconnect()
 
 
+@pytest.mark.slow
 def test_a_coarse_first_look_waits_only_until_the_vibration_is_below_what_it_tolerates(write_cell: Callable[..., Path]) -> None:
     from core.backend import PixelWindow
     from tests.sim_helpers import sim_backend

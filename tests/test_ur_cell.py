@@ -130,6 +130,7 @@ def test_nothing_answering_fails_within_the_timeout_in_one_line(ur_cell: Callabl
 
 
 @pytest.mark.timeout(60, method="thread")
+@pytest.mark.slow
 def test_grasp_reports_a_part_only_at_the_feeder(connected: tuple[URBackend, LoopbackController]) -> None:
     backend, _ = connected
     plan = plan_for(load_recipe(LED), load_cell_config(UR_CELL))
@@ -219,6 +220,7 @@ def test_the_force_limit_stops_and_fails(ur_cell: Callable[..., Path]) -> None:
 
 
 @pytest.mark.timeout(90, method="thread")
+@pytest.mark.slow
 def test_the_controller_dying_mid_run_stops_the_run_and_keeps_its_records(
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:
@@ -240,6 +242,7 @@ def test_connect_errors_name_the_controller(ur_cell: Callable[..., Path]) -> Non
 
 
 @pytest.mark.timeout(120, method="thread")
+@pytest.mark.slow
 def test_a_fault_during_collection_keeps_every_committed_insertion(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
     cell_path = ur_cell("127.78.0.8")
     workspace = tmp_path / "ws"
@@ -255,6 +258,7 @@ def test_a_fault_during_collection_keeps_every_committed_insertion(ur_cell: Call
 
 
 @pytest.mark.timeout(240, method="thread")
+@pytest.mark.slow
 def test_fit_time_model_reads_a_servoed_run_on_the_ur_backend(
     ur_cell: Callable[..., Path], tmp_path: Path, trained_led: tuple[Path, Path], write_cell: Callable[..., Path]
 ) -> None:
@@ -323,6 +327,7 @@ def test_the_arms_pose_stream_is_put_on_the_cameras_clock(connected: tuple[URBac
 
 
 @pytest.mark.timeout(240, method="thread")
+@pytest.mark.slow
 def test_continuous_servoing_on_the_ur_backend_captures_while_the_arm_moves(
     ur_cell: Callable[..., Path], tmp_path: Path, trained_led: tuple[Path, Path],
 ) -> None:

@@ -70,6 +70,7 @@ def error_lines(stderr: str) -> list[str]:
 
 
 @pytest.mark.timeout(120, method="thread")
+@pytest.mark.slow
 def test_ctrl_c_mid_move_stops_the_arm_and_nothing_moves_after_it(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
     cell_path = ur_cell("127.78.1.1")
     with LoopbackController("127.78.1.1", loopback_world(cell_path, time_scale=1.0), log_dir=tmp_path / "ctl") as ctl:
@@ -91,6 +92,7 @@ def test_ctrl_c_mid_move_stops_the_arm_and_nothing_moves_after_it(ur_cell: Calla
 
 
 @pytest.mark.timeout(120, method="thread")
+@pytest.mark.slow
 def test_a_force_fault_latches_the_reject_branch_moves_nothing_and_the_run_exits_naming_it(
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:
@@ -117,6 +119,7 @@ def test_a_move_timeout_latches_and_no_cycle_after_it_is_a_success(ur_cell: Call
 
 
 @pytest.mark.timeout(120, method="thread")
+@pytest.mark.slow
 def test_a_frozen_stream_with_the_socket_open_exits_within_10_s_naming_the_stall(
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:
@@ -134,6 +137,7 @@ def test_a_frozen_stream_with_the_socket_open_exits_within_10_s_naming_the_stall
 
 
 @pytest.mark.timeout(120, method="thread")
+@pytest.mark.slow
 def test_a_killed_controller_is_reported_as_the_first_cause_and_the_part_is_not_dropped(
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:
@@ -159,6 +163,7 @@ def stopping_world(cell_path: Path) -> dict:
 
 
 @pytest.mark.timeout(180, method="thread")
+@pytest.mark.slow
 def test_protective_stops_during_insertions_recover_until_the_limit_then_the_run_stops_saying_so(
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:
@@ -187,6 +192,7 @@ def test_protective_stops_during_insertions_recover_until_the_limit_then_the_run
 
 
 @pytest.mark.timeout(120, method="thread")
+@pytest.mark.slow
 def test_one_protective_stop_recovers_and_the_run_completes(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
     cell_path = ur_cell("127.78.1.7")
     log_dir = tmp_path / "ctl"
@@ -202,6 +208,7 @@ def test_one_protective_stop_recovers_and_the_run_completes(ur_cell: Callable[..
 
 
 @pytest.mark.timeout(120, method="thread")
+@pytest.mark.slow
 def test_an_emergency_stop_is_never_recovered_automatically(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
     cell_path = ur_cell("127.78.1.8")
     log_dir = tmp_path / "ctl"
@@ -218,6 +225,7 @@ def test_an_emergency_stop_is_never_recovered_automatically(ur_cell: Callable[..
 
 
 @pytest.mark.timeout(60, method="thread")
+@pytest.mark.slow
 def test_a_controller_silent_after_the_probe_fails_the_connect_within_10_s(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
     cell_path = ur_cell("127.78.1.9", {"connect_timeout_s": 1.0})
     world = {**loopback_world(cell_path), "rtde_answered_connections": 1}  # the probe is answered, ur_rtde is not
@@ -235,6 +243,7 @@ def test_a_controller_silent_after_the_probe_fails_the_connect_within_10_s(ur_ce
 
 
 @pytest.mark.timeout(120, method="thread")
+@pytest.mark.slow
 def test_a_malformed_packet_that_crashes_ur_rtde_is_a_clean_fault_and_nothing_moves_after_it(
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:
@@ -249,6 +258,7 @@ def test_a_malformed_packet_that_crashes_ur_rtde_is_a_clean_fault_and_nothing_mo
 
 
 @pytest.mark.timeout(180, method="thread")
+@pytest.mark.slow
 def test_a_lost_connection_is_reconnected_with_backoff_when_the_controller_comes_back(
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:

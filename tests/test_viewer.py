@@ -46,6 +46,7 @@ def served(viewer_run: Path) -> Iterator[tuple[str, str]]:
         yield process.wait_for_url(), "led/runs/" + viewer_run.name
 
 
+@pytest.mark.slow
 def test_every_servo_iteration_keeps_the_crops_it_saw(viewer_run: Path) -> None:
     servoed = [r for r in records_of(viewer_run) if r["servo_used"]]
     assert servoed, "the recorded run servoes"

@@ -113,6 +113,7 @@ def test_a_recorded_runs_page_shows_the_tree_steps_jumps_to_failures_and_opens_c
         assert arrow_end == [32.0, 32.0], "the predicted correction ends at the nominal hole, the crop's centre"
 
 
+@pytest.mark.slow
 def test_a_live_runs_page_follows_the_run_while_it_goes_on(page: Any, tmp_path: Path) -> None:
     workspace = tmp_path / "ws"
     with CellProcess("run", str(COMPONENTS / "led.yaml"), "--cell", str(SIM_CELL), "--insertions", "16", "--initial-error-mm", "1.0",
@@ -128,7 +129,10 @@ def test_a_live_runs_page_follows_the_run_while_it_goes_on(page: Any, tmp_path: 
         [run_dir] = (workspace / "led" / "runs").iterdir()
         total = len(ticks_of(run_dir))
         assert first < second and first < total - 1, "the page showed ticks while the run was still ticking"
-        page.wait_for_function("document.getElementById('live-badge').textContent.startsWith('disconnected')", timeout=60_000)
+        # the page learns that the run ended either from its last poll (the summary says finished) or
+        # from the next one failing (the run's viewer stopped serving first): both are the end of a run
+        page.wait_for_function("/^(disconnected|finished)/.test(document.getElementById('live-badge').textContent)",
+                               timeout=60_000)
         assert page.evaluate(index) >= second, "what the page showed stays when the run's viewer stops"
 
 

@@ -106,11 +106,18 @@ def training_plot(metrics: dict[str, Any], thresholds_mm: dict[str, float]) -> b
         return _message("this model's metrics have no per-epoch history")
     with _LOCK:
         figure, (axis,) = _figure(1, 3.0)
-        epochs = [entry["epoch"] for entry in history]
-        axis.plot(epochs, [entry["val_rmse_mm"] for entry in history], "o-", ms=3, label="held-out RMSE")
         to_mm = [entry["val_rmse_mm"] / entry["val_rmse_y"] for entry in history if entry.get("val_rmse_y")]
-        if to_mm:
-            axis.plot(epochs, [entry["train_rmse_y"] * to_mm[0] for entry in history], "-", alpha=0.7, label="training RMSE")
+        members = sorted({int(entry.get("member", 0)) for entry in history})
+        for member in members:  # an ensemble's networks, each its own curve
+            entries = [entry for entry in history if int(entry.get("member", 0)) == member]
+            suffix = f" (network {member + 1})" if len(members) > 1 else ""
+            epochs = [entry["epoch"] for entry in entries]
+            axis.plot(epochs, [entry["val_rmse_mm"] for entry in entries], "o-", ms=3, label=f"held-out RMSE{suffix}")
+            if to_mm:
+                axis.plot(epochs, [entry["train_rmse_y"] * to_mm[0] for entry in entries], "-", alpha=0.7,
+                          label=f"training RMSE{suffix}")
+        if len(members) > 1:
+            axis.axhline(metrics["val_rmse_mm"], ls=":", color="black", label=f"ensemble held out {metrics['val_rmse_mm']:.3f} mm")
         for name, value in thresholds_mm.items():
             axis.axhline(value, ls="--", color=FAILED if name == "final" else "tab:gray", label=f"gate: {name} {value:g} mm")
         axis.set_yscale("log")
