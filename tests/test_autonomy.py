@@ -17,8 +17,10 @@ from tests.conftest import SIM_CELL
 TINY = {
     "servo": {"crop_size_px": 48, "crop_span_mm": 5.0},
     "collection": {"insertions": 3, "samples_per_insertion": 8, "more_insertions": 1, "refine_steps": 4},
+    # A threshold any model passes and a monitor that never declares drift: these tests are about the
+    # gate's plumbing (training in the background, the switch, a restart, bad files); whether what the
+    # cell learns is any good is test_a_model_trained_on_collected_data_reduces_the_true_error_of_the_approach.
     "training": {"max_epochs": 1, "batch_size": 8, "validation_insertions": 1, "rmse_threshold_mm": 50.0},
-    # the one-epoch model servoes poorly: a monitor that never declares drift keeps these tests on their subject
     "monitor": {"min_first_point_ratio": 0.0, "max_mean_offset_mm": 100.0},
 }
 
@@ -44,7 +46,7 @@ def tiny_recipe(write_recipe: Callable[..., Path]) -> Path:
 
 
 @pytest.mark.slow
-def test_servoing_switches_on_by_itself_and_survives_a_restart(tiny_recipe: Path, tmp_path: Path) -> None:
+def test_the_gate_switches_servoing_on_after_its_own_background_training_and_a_restart_keeps_it(tiny_recipe: Path, tmp_path: Path) -> None:
     workspace = tmp_path / "ws"
     summary = run(tiny_recipe, workspace, insertions=12)
     records = summary["records"]

@@ -60,7 +60,12 @@ def train_to(gate: TrainingGate, context: Any, supervisor: ScriptedSupervisor, i
 
 def test_the_limit_is_four_spiral_pitches_inside_half_the_search_radius() -> None:
     _, recipe, _ = sim_backend("led")
-    assert provisional_limit_mm(recipe) == pytest.approx(min(4 * recipe.spiral.tolerance_mm, recipe.spiral.search_radius_mm / 2))
+    assert (recipe.spiral.tolerance_mm, recipe.spiral.search_radius_mm) == (0.1, 1.5)
+    assert provisional_limit_mm(recipe) == pytest.approx(0.4), "four pitches of 0.1 mm, inside 0.75 mm"
+    narrow = recipe.model_copy(update={"spiral": recipe.spiral.model_copy(update={"search_radius_mm": 0.6})})
+    assert provisional_limit_mm(narrow) == pytest.approx(0.3), "half the search radius where that is less"
+    given = recipe.model_copy(update={"training": recipe.training.model_copy(update={"provisional_rmse_mm": 0.2})})
+    assert provisional_limit_mm(given) == pytest.approx(0.2), "the recipe's own limit"
     assert provisional_limit_mm(recipe) > recipe.training.rmse_threshold_mm
 
 
