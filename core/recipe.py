@@ -143,7 +143,7 @@ class Training(StrictModel):
     architecture: Literal["resnet18", "resnet50", "smallcnn"] = "smallcnn"
     weights: Literal["none", "imagenet"] = "none"
     input_px: Annotated[int | None, Field(ge=32, description="the network's input size, the crops scaled to it (none: the crop size)")] = 48
-    ensemble_members: Annotated[int, Field(ge=1, le=8, description="networks a training on the full collection trains from different seeds, one after the other, each within max_minutes, served as the mean of their outputs; the gate judges the ensemble's held-out error (an early training trains one)")] = 1
+    ensemble_members: Annotated[int, Field(ge=1, le=8, description="networks a training on the full collection trains from different seeds, one after the other, each within max_minutes, served as the mean of their outputs; the gate judges the ensemble's held-out error (an early training trains one)")] = 2
     learning_rate: LearningRate = 1e-3
     batch_size: Annotated[int, Field(ge=1)] = 32
     max_epochs: Annotated[int, Field(ge=1)] = 30

@@ -32,7 +32,7 @@ class TrainConfig(BaseModel):
     architecture: str = "smallcnn"
     weights: str = "none"
     input_px: int | None = None  # the network's input size; the crops are scaled to it (None: the crop size)
-    ensemble_members: int = 1  # networks trained from different seeds and served as their mean
+    ensemble_members: int = 2  # networks trained from different seeds and served as their mean (as the recipe's)
     init_from: str | None = None  # a checkpoint of the same network to start from (warm start), else from scratch
     learning_rate: float = 1e-3
     batch_size: int = 32

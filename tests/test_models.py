@@ -39,7 +39,7 @@ def synthetic_dataset(root: Path, insertions: int = 4, samples: int = 12, seed: 
 
 def config(**changes: object) -> TrainConfig:
     base = {"component": "test", "recipe_hash": "abc", "crop_size_px": SIZE, "crop_span_mm": 5.0,
-            "max_epochs": 2, "batch_size": 8, "validation_insertions": 1, "threads": 1}
+            "max_epochs": 2, "batch_size": 8, "validation_insertions": 1, "threads": 1, "ensemble_members": 1}
     return TrainConfig.model_validate({**base, **changes})
 
 
