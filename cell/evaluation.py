@@ -28,7 +28,7 @@ from core.cell_config import CellConfig
 from core.errors import CellError, ModelError
 from core.recipe import Recipe
 from core.servo_state import FINAL, ServoState
-from core.workspace import Workspace, component_writer, write_json_atomic
+from core.workspace import Workspace, component_writer, write_json_atomic, write_text_atomic
 from models.loading import load_for_recipe
 
 logger = logging.getLogger(__name__)
@@ -311,7 +311,4 @@ def paper_algorithm(recipe: Recipe, cell: CellConfig) -> tuple[Recipe, CellConfi
 
 
 def _rewrite(path: Path, records: list[dict[str, Any]]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in records), encoding="utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in records))

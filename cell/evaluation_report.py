@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from cell.evaluation_summary import PAPER, PAPER_COMPONENTS
+from core.workspace import write_atomic, write_text_atomic
 
 MODE_LABELS = {"vs": "vs", "vs_continuous": "vs, continuous", "vs_stop_and_go": "vs, stop and go", "no_vs": "no vs",
                "paper_vs": "paper's Algorithm 1"}
@@ -150,15 +151,11 @@ def plot(report: dict[str, Any], path: Path) -> None:
     axes.grid(True, which="both", alpha=0.3)
     axes.legend(fontsize=6, ncol=2, loc="upper left")
     figure.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    figure.savefig(tmp)
+    write_atomic(path, lambda tmp: figure.savefig(tmp, format="png"))
     plt.close(figure)
-    os.replace(tmp, path)
 
 
 def write_reports(report: dict[str, Any], out_dir: Path) -> None:
     text = markdown(report, machine_description())
-    tmp = out_dir / ".evaluation.md.tmp"
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, out_dir / "evaluation.md")
+    write_text_atomic(out_dir / "evaluation.md", text)
     plot(report, out_dir / "error_vs_time.png")

@@ -10,7 +10,6 @@ from __future__ import annotations
 import copy
 import importlib.util
 import logging
-import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +20,7 @@ import torch
 from numpy.typing import NDArray
 
 from core.errors import ModelError
+from core.workspace import write_atomic
 from models.inference import ServoModel
 from models.regressor import to_input
 
@@ -41,9 +41,7 @@ def export_onnx(model: ServoModel, path: Path, crop_px: int) -> Path:
     program = torch.onnx.export(network, (example,), dynamo=True, dynamic_shapes=({0: torch.export.Dim("batch", min=1, max=16)},))
     if program is None:
         raise ModelError(f"{path}: the ONNX exporter returned nothing")
-    tmp = path.with_name(f".{path.name}.tmp")
-    program.save(str(tmp))
-    os.replace(tmp, path)  # a loader never sees half a file
+    write_atomic(path, lambda tmp: program.save(str(tmp)))  # a loader never sees half a file
     return path
 
 

@@ -6,7 +6,6 @@ import argparse
 import copy
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -21,6 +20,7 @@ from torch.nn import functional
 from core.dataset import CropParameters, Dataset, DatasetError
 from core.errors import ModelError
 from core.training import CHECKPOINT, METRICS, TrainConfig, add_training_job_arguments, training_job_config
+from core.workspace import write_atomic, write_json_atomic
 from models.data import TensorSet, load_tensors, split_by_insertion
 from models.regressor import Y_SCALE, Ensemble, build_regressor, compute_device, to_input
 
@@ -59,12 +59,10 @@ def rmse(a: torch.Tensor, b: torch.Tensor) -> float:
 
 
 def save_atomic(obj: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
     if path.suffix == ".json":
-        tmp.write_text(json.dumps(obj, indent=2) + "\n", encoding="utf-8")
+        write_json_atomic(path, obj)
     else:
-        torch.save(obj, tmp)
-    os.replace(tmp, path)
+        write_atomic(path, lambda tmp: torch.save(obj, tmp))
 
 
 def _warm_start(model: nn.Module, checkpoint: Path, config: TrainConfig) -> None:
