@@ -81,7 +81,7 @@ def _warm_start(model: nn.Module, checkpoint: Path, config: TrainConfig) -> None
     model.load_state_dict(state)
 
 
-@dataclass
+@dataclass(eq=False)  # one network's outcome: the same only when it is the same object
 class _Member:
     state: dict[str, Any]
     best: dict[str, Any]
@@ -133,9 +133,12 @@ def _fit_member(
             total += float(loss.detach()) * index.numel()
             count += index.numel()
         val_rmse_y = rmse(predict(model, val_set.images, input_px=config.input_px), val_set.y)
-        if epoch == 0:
-            epoch_s = time.monotonic() - started
-            planned_epochs = max(1, min(config.max_epochs, int(budget_s / epoch_s)))
+        # The schedule is re-planned after every epoch from the mean epoch so far and the time left, so
+        # that the cosine ends where the budget does even when the machine slows down mid-training
+        # (a shared controller): the last epochs always run at a low rate.
+        elapsed_s = time.monotonic() - started
+        fits = int(max(budget_s - elapsed_s, 0.0) / (elapsed_s / (epoch + 1)))
+        planned_epochs = max(epoch + 1, min(config.max_epochs, epoch + 1 + fits))
         entry = {
             "epoch": epoch,
             "member": member,
@@ -168,6 +171,16 @@ def _fit_member(
     return _Member(best_state, best, history, stop_reason)
 
 
+MEMBER_LEARNT_FACTOR = 1.5
+
+
+def _members_that_learnt(fitted: list[_Member]) -> list[_Member]:
+    """The ensemble's networks whose held-out error is within 1.5x the best one's: a network that did
+    not learn (a schedule cut short on a busy machine, say) would drag the mean towards its error."""
+    best = min(member.best["val_rmse_y"] for member in fitted)
+    return [member for member in fitted if member.best["val_rmse_y"] <= MEMBER_LEARNT_FACTOR * best]
+
+
 def train(
     dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callable[[dict[str, Any]], None] | None = None,
     init_checkpoint: Path | None = None,
@@ -195,7 +208,13 @@ def train(
         fitted.append(_fit_member(network, train_set, val_set, config, config.seed + member, config.max_minutes * 60,
                                   member, report))
         network.load_state_dict(fitted[-1].state)
-    val_rmse_y = fitted[0].best["val_rmse_y"] if len(fitted) == 1 else rmse(
+    kept = _members_that_learnt(fitted)
+    if len(kept) < len(fitted):
+        model = build_regressor(config.architecture, "none", len(kept))  # type: ignore[arg-type]
+        for network, member in zip(list(model.members) if isinstance(model, Ensemble) else [model], kept, strict=True):
+            network.load_state_dict(member.state)
+        model = model.to(device)
+    val_rmse_y = kept[0].best["val_rmse_y"] if len(kept) == 1 else rmse(
         predict(model, val_set.images, input_px=config.input_px), val_set.y)
     model.cpu()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -206,7 +225,7 @@ def train(
         "architecture": config.architecture,
         "weights": config.weights,
         "input_px": config.input_px,
-        "ensemble_members": len(fitted),
+        "ensemble_members": len(kept),
         "trained_on": device.type,
         "init_from": config.init_from,
         "crop": crop.as_dict(),
@@ -214,6 +233,7 @@ def train(
         "val_rmse_y": val_rmse_y,
         "val_rmse_mm": val_rmse_y * config.crop_span_mm,
         "member_val_rmse_mm": [m.best["val_rmse_y"] * config.crop_span_mm for m in fitted],
+        "members_kept": [fitted.index(m) for m in kept],
         "best_epoch": fitted[-1].best["epoch"],
         "epochs_run": sum(len(m.history) for m in fitted),
         "stop_reason": fitted[-1].stop_reason,

@@ -149,6 +149,33 @@ def test_an_ensemble_trains_each_network_apart_and_serves_their_mean(tmp_path: P
                                                       init_from=str(tmp_path / "model" / CHECKPOINT)))
 
 
+def test_a_network_that_did_not_learn_is_left_out_of_the_ensemble() -> None:
+    from models.train import _Member, _members_that_learnt
+
+    def member(val_rmse_y: float) -> _Member:
+        return _Member({}, {"val_rmse_y": val_rmse_y, "epoch": 0}, [], "max_epochs")
+
+    good, close, lost = member(0.0065), member(0.0070), member(0.0389)  # DSUB: 0.033 and 0.194 mm
+    assert _members_that_learnt([good, lost]) == [good]
+    assert _members_that_learnt([lost, good, close]) == [good, close]
+
+
+def test_a_training_that_slows_down_still_ends_its_schedule_at_a_low_rate(tmp_path: Path) -> None:
+    import time
+
+    dataset = synthetic_dataset(tmp_path / "dataset", insertions=3, samples=8)
+
+    def slower_after_the_first_epochs(entry: dict) -> None:
+        if entry["epoch"] >= 1:
+            time.sleep(0.4)  # the machine got busy: each epoch now takes far longer than the first
+
+    metadata = train(dataset.root, tmp_path / "model", config(architecture="smallcnn", max_epochs=30, max_minutes=2.0 / 60,
+                                                              learning_rate=1e-3), report=slower_after_the_first_epochs)
+    history = json.loads((tmp_path / "model" / "metrics.json").read_text())["history"]
+    assert metadata["epochs_run"] < 30 and metadata["stop_reason"] == "time_budget"
+    assert history[-1]["learning_rate"] < 0.5e-3, f"the cosine was re-planned to end with the budget: {history[-1]}"
+
+
 def test_training_and_serving_use_the_gpu_only_where_there_is_one() -> None:
     import torch
 
