@@ -203,7 +203,7 @@ def train(
     model = model.to(device)
     networks = list(model.members) if isinstance(model, Ensemble) else [model]
     started = time.monotonic()
-    fitted = []
+    fitted: list[_Member] = []
     for member, network in enumerate(networks):
         fitted.append(_fit_member(network, train_set, val_set, config, config.seed + member, config.max_minutes * 60,
                                   member, report))
@@ -211,8 +211,8 @@ def train(
     kept = _members_that_learnt(fitted)
     if len(kept) < len(fitted):
         model = build_regressor(config.architecture, "none", len(kept))  # type: ignore[arg-type]
-        for network, member in zip(list(model.members) if isinstance(model, Ensemble) else [model], kept, strict=True):
-            network.load_state_dict(member.state)
+        for network, learnt in zip(list(model.members) if isinstance(model, Ensemble) else [model], kept, strict=True):
+            network.load_state_dict(learnt.state)
         model = model.to(device)
     val_rmse_y = kept[0].best["val_rmse_y"] if len(kept) == 1 else rmse(
         predict(model, val_set.images, input_px=config.input_px), val_set.y)
