@@ -473,7 +473,7 @@ def train(
         from core.errors import ModelError
         from core.servo_state import ServoState, judge_training, training_config
         from core.training import CHECKPOINT, TrainingOutcome
-        from core.workspace import Workspace
+        from core.workspace import Workspace, write_json_atomic
         from models.loading import load_for_recipe
         from models.train import train as run_training
 
@@ -516,7 +516,7 @@ def train(
                     f"(label noise {report_data['label_noise_rmse_mm']:.4f} mm)",
                     highlight=False,
                 )
-            (model_dir / "report.json").write_text(json.dumps(report_data, indent=2) + "\n", encoding="utf-8")
+            write_json_atomic(model_dir / "report.json", report_data)
         except (CellError, DatasetError, ModelError, ValueError) as exc:
             fail(str(exc))
 
