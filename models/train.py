@@ -90,11 +90,12 @@ class _Member:
 
 
 def _fit_member(
-    model: nn.Module, train_set: TensorSet, val_set: TensorSet, config: TrainConfig, seed: int, budget_s: float,
-    member: int, report: Callable[[dict[str, Any]], None] | None,
+    model: nn.Module, train_set: TensorSet, val_set: TensorSet, config: TrainConfig, seed: int, member: int,
+    report: Callable[[dict[str, Any]], None] | None,
 ) -> _Member:
-    """One network's cosine schedule over the epochs that fit `budget_s` (estimated from the first
-    epoch); the weights of its best epoch on the held-out insertions."""
+    """One network's cosine schedule over the epochs that fit `config.max_minutes` (re-planned after
+    every epoch); the weights of its best epoch on the held-out insertions."""
+    budget_s = config.max_minutes * 60
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
     device = next(model.parameters()).device
@@ -176,7 +177,7 @@ MEMBER_LEARNT_FACTOR = 1.5
 
 def _members_that_learnt(fitted: list[_Member]) -> list[_Member]:
     """The ensemble's networks whose held-out error is within 1.5x the best one's: a network that did
-    not learn (a schedule cut short on a busy machine, say) would drag the mean towards its error."""
+    not learn (its training error flat at the labels' spread, say) would drag the mean towards its error."""
     best = min(member.best["val_rmse_y"] for member in fitted)
     return [member for member in fitted if member.best["val_rmse_y"] <= MEMBER_LEARNT_FACTOR * best]
 
@@ -205,15 +206,12 @@ def train(
     started = time.monotonic()
     fitted: list[_Member] = []
     for member, network in enumerate(networks):
-        fitted.append(_fit_member(network, train_set, val_set, config, config.seed + member, config.max_minutes * 60,
-                                  member, report))
+        fitted.append(_fit_member(network, train_set, val_set, config, config.seed + member, member, report))
         network.load_state_dict(fitted[-1].state)
     kept = _members_that_learnt(fitted)
     if len(kept) < len(fitted):
-        model = build_regressor(config.architecture, "none", len(kept))  # type: ignore[arg-type]
-        for network, learnt in zip(list(model.members) if isinstance(model, Ensemble) else [model], kept, strict=True):
-            network.load_state_dict(learnt.state)
-        model = model.to(device)
+        learnt = [network for network, member in zip(networks, fitted, strict=True) if member in kept]
+        model = learnt[0] if len(learnt) == 1 else Ensemble(learnt)
     val_rmse_y = kept[0].best["val_rmse_y"] if len(kept) == 1 else rmse(
         predict(model, val_set.images, input_px=config.input_px), val_set.y)
     model.cpu()
