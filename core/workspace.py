@@ -53,7 +53,78 @@ def write_atomic(path: Path, write: Callable[[Path], object]) -> None:
         os.close(directory)
 
 
+# The workspace's layout: every directory and file name the cell writes, in one place.
 JOBS_DIR = "_jobs"  # not a component name: those start with a letter or digit
+RUNS_DIR = "runs"
+DATASET_DIR = "dataset"
+MODELS_DIR = "models"
+SERVO_STATE_FILE = "servo.json"
+SUMMARY_FILE = "summary.json"
+EVENTS_FILE = "events.jsonl"
+SNAPSHOT_FILE = "snapshots.jsonl"
+CROPS_DIR = "crops"
+FRAMES_DIR = "frames"
+CHECKPOINT_FILE = "model.pt"
+METRICS_FILE = "metrics.json"
+ONNX_FILE = "model.onnx"
+REPORT_FILE = "report.json"
+
+
+class RunDir:
+    """`<component or job>/runs/<run-id>/`: one run's summary, event log, snapshots, crops and frames."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    @property
+    def summary(self) -> Path:
+        return self.path / SUMMARY_FILE
+
+    @property
+    def events(self) -> Path:
+        return self.path / EVENTS_FILE
+
+    @property
+    def snapshots(self) -> Path:
+        return self.path / SNAPSHOT_FILE
+
+    @property
+    def crops(self) -> Path:
+        return self.path / CROPS_DIR
+
+    def frames(self, cycle: int) -> Path:
+        return self.path / FRAMES_DIR / f"{cycle:04d}"
+
+
+class ComponentDir:
+    """`<workspace>/<component>/`: its dataset, its models, its servoing state and its runs."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    @property
+    def dataset(self) -> Path:
+        return self.path / DATASET_DIR
+
+    @property
+    def models(self) -> Path:
+        return self.path / MODELS_DIR
+
+    @property
+    def servo_state(self) -> Path:
+        return self.path / SERVO_STATE_FILE
+
+    @property
+    def runs(self) -> Path:
+        return self.path / RUNS_DIR
+
+    @property
+    def writer_lock(self) -> Path:
+        return self.path / WRITER_LOCK
+
+    def has_data(self) -> bool:
+        """Anything a component leaves: its state, data, runs or a writer's lock."""
+        return any(path.exists() for path in (self.servo_state, self.dataset, self.runs, self.writer_lock))
 
 
 class Workspace:
@@ -66,14 +137,17 @@ class Workspace:
     def component_dir(self, component: str) -> Path:
         return self.root / component
 
+    def component(self, component: str) -> ComponentDir:
+        return ComponentDir(self.component_dir(component))
+
     def job_dir(self, job: str) -> Path:
         return self.root / JOBS_DIR / job
 
     def new_run_dir(self, component: str, seed: int) -> Path:
-        return _new_run_dir(self.component_dir(component) / "runs", seed)
+        return _new_run_dir(self.component(component).runs, seed)
 
     def new_job_run_dir(self, job: str, seed: int) -> Path:
-        return _new_run_dir(self.job_dir(job) / "runs", seed)
+        return _new_run_dir(self.job_dir(job) / RUNS_DIR, seed)
 
 
 def _new_run_dir(runs: Path, seed: int) -> Path:
