@@ -24,7 +24,7 @@ class CellProcess:
     def __init__(self, *args: str) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200"}
         self.process = subprocess.Popen(
-            [sys.executable, "-c", "from cell.cli import main; main()", *args], cwd=ROOT, env=env,
+            [sys.executable, "-c", "from cell.cli.main import main; main()", *args], cwd=ROOT, env=env,
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )

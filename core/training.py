@@ -78,7 +78,7 @@ class TrainingOutcome:
 
 
 def add_training_job_arguments(parser: argparse.ArgumentParser) -> None:
-    """What every training process is started with (`cell.training.TrainingSupervisor` passes them)."""
+    """What every training process is started with (`cell.running.training.TrainingSupervisor` passes them)."""
     parser.add_argument("--dataset", type=Path, required=True)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--config", type=str, required=True, help="TrainConfig as JSON")

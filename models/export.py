@@ -1,6 +1,6 @@
 """A servo model exported to ONNX and run on ONNX Runtime (the `onnx` extra). On this project's
 2-core CPU ONNX Runtime ran both crops of an iteration 2-3.5 ms faster on average than torch with
-the same y to 4e-8 (`cell benchmark-inference`), so where the extra is installed each training
+the same y to 4e-8 (`cell-bench inference`), so where the extra is installed each training
 also writes `model.onnx` beside `model.pt`, and a CPU cell serves with it once it has checked that
 it predicts what torch predicts; without the extra, or on CUDA, torch serves. The preprocessing
 (scaling to the network's input, normalisation) stays in torch so that both see the same tensor."""

@@ -36,7 +36,7 @@ def start_cluster(workers: int) -> tuple[subprocess.Popen[str], str]:
 
 
 def evaluate(workspace: Path, out: Path, cell: str, trials: int, extra: list[str]) -> float:
-    command = [sys.executable, "-m", "cell.cli", "evaluate", *COMPONENTS, "--cell", cell, "--trials", str(trials),
+    command = [sys.executable, "-m", "cell.cli.main", "evaluate", *COMPONENTS, "--cell", cell, "--trials", str(trials),
                "--workspace", str(workspace), "--out", str(out), *extra]
     started = time.monotonic()
     done = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)

@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from cell.evaluation import EvaluationOptions, mode_run
-from cell.runner import CycleRunner
+from cell.evaluation.trials import EvaluationOptions, mode_run
+from cell.running.runner import CycleRunner
 from core.cell_config import CellConfig, load_cell_config
 from core.config_loading import read_yaml_with_extends
 from core.recipe import load_recipe

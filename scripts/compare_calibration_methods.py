@@ -16,8 +16,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cell import camera_calibration as cc  # noqa: E402
-from cell.backends import create_backend  # noqa: E402
+from cell.commissioning import camera_calibration as cc  # noqa: E402
+from cell.running.backends import create_backend  # noqa: E402
 from core.cell_config import load_cell_config  # noqa: E402
 from core.charuco import CharucoBoardSpec  # noqa: E402
 

@@ -27,7 +27,8 @@ from typer.cli import get_docs_for_click
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cell.cli import app  # noqa: E402
+from benchmarks.cli import app as bench_app  # noqa: E402
+from cell.cli.main import app  # noqa: E402
 from core.board_job import BoardJob  # noqa: E402
 from core.cell_config import CellConfig  # noqa: E402
 from core.recipe import Recipe  # noqa: E402
@@ -135,12 +136,17 @@ def configuration_reference() -> str:
     return "\n".join(lines)
 
 
+def _app_reference(typer_app: typer.Typer, name: str) -> str:
+    command = typer.main.get_command(typer_app)
+    with click.Context(command, info_name=name) as context:
+        return get_docs_for_click(obj=command, ctx=typer.Context(command, info_name=name, parent=context), name=name).strip()
+
+
 def cli_reference() -> str:
-    command = typer.main.get_command(app)
-    with click.Context(command, info_name="cell") as context:
-        body = get_docs_for_click(obj=command, ctx=typer.Context(command, info_name="cell", parent=context), name="cell")
-    header = "<!-- Generated from the `cell` app by scripts/generate_reference.py; do not edit. -->\n\n"
-    return header + body.strip() + "\n"
+    header = "<!-- Generated from the `cell` and `cell-bench` apps by scripts/generate_reference.py; do not edit. -->\n\n"
+    bench = ("`cell-bench` is the tooling beside the product: the measurements behind the figures in docs/ "
+             "(installed with the package; the product never imports it).\n\n")
+    return header + _app_reference(app, "cell") + "\n\n" + bench + _app_reference(bench_app, "cell-bench") + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:

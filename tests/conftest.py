@@ -126,7 +126,7 @@ def cell_command(*args: str) -> dict[str, Any]:
     """Run a `cell` command in this process; the summary of the component's latest run, if it wrote one."""
     from typer.testing import CliRunner
 
-    from cell.cli import app
+    from cell.cli.main import app
 
     result = CliRunner().invoke(app, list(args))
     assert result.exit_code == 0, result.output

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cell.backends import create_backend
+from cell.running.backends import create_backend
 from core.cell_config import load_cell_config
 from core.plan import CyclePlan, plan_for
 from core.recipe import Recipe, load_recipe

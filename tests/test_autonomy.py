@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cell.cli import app
+from cell.cli.main import app
 from tests.conftest import SIM_CELL
 
 TINY = {

@@ -9,7 +9,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from cell.cli import app
+from cell.cli.main import app
 from core.board_job import load_board_job
 from core.errors import ConfigError
 from tests.conftest import COMPONENTS, ROOT, SIM_CELL

@@ -15,11 +15,11 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from cell.backends import create_backend
-from cell.cli import app
-from cell.job_runner import JobOptions, JobRunner
-from cell.runner import RunInterrupted
-from cell.status import job_status
+from cell.cli.main import app
+from cell.running.backends import create_backend
+from cell.running.job_runner import JobOptions, JobRunner
+from cell.running.runner import RunInterrupted
+from cell.running.status import job_status
 from core.board_job import load_board_job
 from core.cell_config import load_cell_config
 from core.crops import cut_crop, servo_views

@@ -11,9 +11,9 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from cell.backends import create_backend
-from cell.camera_calibration import calibrate, default_mount, pose_error
-from cell.cli import app
+from cell.cli.main import app
+from cell.commissioning.camera_calibration import calibrate, default_mount, pose_error
+from cell.running.backends import create_backend
 from core.cell_config import load_cell_config
 from core.charuco import CharucoBoardSpec, detect_board
 from tests.conftest import SIM_CELL

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from behaviors.snapshots import load_snapshots
-from cell.cli import app
+from cell.cli.main import app
 from tests.conftest import COMPONENTS, SIM_CELL
 
 RECORD_FIELDS = {
@@ -131,7 +131,7 @@ def test_interrupting_a_run_keeps_every_finished_cycle(tmp_path: Path) -> None:
     import time
 
     process = subprocess.Popen(
-        [sys.executable, "-m", "cell.cli", "run", str(COMPONENTS / "led.yaml"), "--cell", str(SIM_CELL),
+        [sys.executable, "-m", "cell.cli.main", "run", str(COMPONENTS / "led.yaml"), "--cell", str(SIM_CELL),
          "--insertions", "500", "--initial-error-mm", "1.0", "--workspace", str(tmp_path), "--no-snapshots",
          "--no-learning"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -168,7 +168,7 @@ def test_world_changes_are_checked_by_the_backend_that_would_script_them(tmp_pat
 def test_a_table_printed_into_a_pipe_keeps_every_cell_whole(monkeypatch: pytest.MonkeyPatch) -> None:
     from rich.table import Table
 
-    from cell import cli_shared
+    from cell.cli import shared as cli_shared
 
     monkeypatch.setenv("COLUMNS", "80")
     table = Table(*(f"column {n}" for n in range(9)))

@@ -10,7 +10,7 @@ import cv2
 import pytest
 from typer.testing import CliRunner
 
-from cell.cli import app
+from cell.cli.main import app
 from tests.conftest import COMPONENTS, SIM_CELL
 
 

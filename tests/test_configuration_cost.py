@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from cell.configuration_cost import configuration_costs, cost_lines
+from cell.running.configuration_cost import configuration_costs, cost_lines
 
 
 def cycle(index: int, time_s: float, cycle_time_s: float, collected: int | None, servo: bool = False) -> dict[str, Any]:

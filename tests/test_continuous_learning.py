@@ -13,7 +13,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from cell.cli import app
+from cell.cli.main import app
 from core.recipe import load_recipe
 from tests.conftest import SIM_CELL, cell_command, deep_update
 

@@ -1,5 +1,5 @@
 """Crash consistency, proven by killing `cell run` in every phase (the short version of
-`cell benchmark-kills`), and the invariants' checker shown to catch each kind of damage."""
+`cell-bench kills`), and the invariants' checker shown to catch each kind of damage."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from cell.kill_harness import PHASES, check_invariants, quick_recipe, run_kill_harness
+from benchmarks.kill_harness import PHASES, check_invariants, quick_recipe, run_kill_harness
 from core.servo_state import ServoState
 from tests.conftest import COMPONENTS, SIM_CELL
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cell.cli import app
+from cell.cli.main import app
 from tests.conftest import SIM_CELL
 from tests.test_autonomy import TINY
 

@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from cell.cli import app
+from cell.cli.main import app
 from tests.conftest import COMPONENTS, SIM_CELL
 
 NAN, INF = float("nan"), float("inf")

@@ -23,11 +23,11 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from cell.cli import app
-from cell.evaluation import modes_for
+from cell.cli.main import app
+from cell.evaluation.trials import modes_for
 from cell.fleet.ray_cluster import ClusterUnavailable, training_resources
-from cell.runner import CycleRunner, RunOptions
-from cell.status import component_status
+from cell.running.runner import CycleRunner, RunOptions
+from cell.running.status import component_status
 from core.cell_config import load_cell_config
 from core.errors import ConfigError
 from core.recipe import load_recipe
@@ -282,7 +282,7 @@ def test_without_ray_or_a_tracking_uri_neither_ray_nor_mlflow_is_imported(traine
     shutil.copytree(trained, tmp_path / "ws")
     script = (
         "import sys\n"
-        "from cell.cli import app\n"
+        "from cell.cli.main import app\n"
         "from typer.testing import CliRunner\n"
         f"result = CliRunner().invoke(app, ['run', {str(recipe)!r}, '--insertions', '1', '--workspace', {str(tmp_path / 'ws')!r},"
         " '--no-snapshots'])\n"

@@ -11,9 +11,10 @@ from tests.conftest import ROOT
 # core <- behaviors, models, sim, ur (adapters: none imports another) <- cell (the application shell)
 # <- benchmarks, scripts (tooling that measures the product; never imported by it)
 LAYER = {"core": 0, "behaviors": 1, "models": 1, "sim": 1, "ur": 1, "cell": 2, "benchmarks": 3, "scripts": 4}
-# The shell's own rooms: the run loop and its records below; the viewer and the fleet (each with its
-# extras) above them; the CLI on top.
-SHELL_LAYER = {"cell.viewer": 1, "cell.fleet": 1, "cell.cli": 2}
+# The shell's own rooms (every module of cell/ lives in one): running (the session, the runners and
+# their records) at the bottom; evaluation and commissioning on it; the viewer and the fleet (each
+# with its extras) above those; the CLI on top.
+SHELL_LAYER = {"cell.running": 0, "cell.evaluation": 1, "cell.commissioning": 1, "cell.viewer": 2, "cell.fleet": 2, "cell.cli": 3}
 VENDOR = {"torch": "torch", "torchvision": "torch", "py_trees": "py_trees", "sapien": "sapien",
           "rtde_control": "ur_rtde", "rtde_receive": "ur_rtde", "rtde_io": "ur_rtde", "cv2": "opencv",
           "onnx": "onnx", "onnxruntime": "onnx", "onnxscript": "onnx", "ray": "ray", "mlflow": "mlflow",
@@ -26,7 +27,9 @@ ALLOWED_VENDORS = {
     "sim": {"sapien", "opencv"},
     "ur": {"ur_rtde", "opencv"},
     # the shell may load what it runs (lazily); it never drives a simulator or arm itself
-    "cell": {"py_trees", "torch", "opencv", "matplotlib"},
+    "cell.running": {"py_trees", "torch", "opencv"},
+    "cell.evaluation": {"py_trees", "torch", "opencv", "matplotlib"},
+    "cell.commissioning": {"py_trees", "opencv", "matplotlib"},
     "cell.viewer": {"py_trees", "torch", "opencv", "matplotlib", "asgi"},
     "cell.fleet": {"py_trees", "torch", "opencv", "matplotlib", "ray", "mlflow"},
     "cell.cli": {"py_trees", "torch", "opencv", "matplotlib"},
@@ -59,12 +62,12 @@ def module_name(path: str) -> str:
 
 
 def room(module: str) -> str:
-    """`cell.viewer.app` -> `cell.viewer`; `cell.cli_evaluate` -> `cell.cli`; other packages: the top."""
+    """`cell.viewer.app` -> `cell.viewer`; other packages: the top (`cell` itself for a module outside every room)."""
     top = module.split(".")[0]
     if top != "cell":
         return top
     for name in SHELL_LAYER:
-        if module == name or module.startswith(name + ".") or module.startswith(name + "_"):
+        if module == name or module.startswith(name + "."):
             return name
     return "cell"
 
@@ -84,7 +87,7 @@ def violations(sources: dict[str, str]) -> list[str]:
             elif top == "cell" and package == "cell" and room(module) != here:
                 if SHELL_LAYER.get(room(module), 0) >= SHELL_LAYER.get(here, 0):
                     found.append(f"{path}: {here} imports {module} ({room(module)}, not below it)")
-            elif top in VENDOR and VENDOR[top] not in ALLOWED_VENDORS[here]:
+            elif top in VENDOR and VENDOR[top] not in ALLOWED_VENDORS.get(here, set()):
                 found.append(f"{path}: {here} imports {VENDOR[top]} ({module})")
     return found
 
@@ -137,6 +140,13 @@ def test_imports_run_one_way() -> None:
     assert violations(sources) == []
 
 
+def test_every_module_of_the_shell_lives_in_a_room() -> None:
+    loose = [path for path in production_sources() if path.startswith("cell/") and room(module_name(path)) == "cell"
+             and path != "cell/__init__.py"]
+    assert loose == []
+    assert room("cell.running.session") == "cell.running" and room("cell.cli.main") == "cell.cli"
+
+
 def test_no_modules_import_each_other() -> None:
     assert import_cycles(production_sources()) == []
 
@@ -147,15 +157,15 @@ def test_a_back_edge_or_a_vendor_sdk_in_the_wrong_layer_is_caught() -> None:
     sources["behaviors/servo.py"] += "\ndef f():\n    import torch\n"
     sources["sim/backend.py"] += "\nimport ur.arm\n"
     sources["ur/arm.py"] += "\nfrom tests.loopback import constants\n"
-    sources["cell/runner.py"] += "\nfrom cell.fleet.mlflow_tracking import open_tracker\n"
-    sources["cell/records.py"] += "\nimport importlib\nimportlib.import_module('mlflow')\n"
+    sources["cell/running/runner.py"] += "\nfrom cell.fleet.mlflow_tracking import open_tracker\n"
+    sources["cell/running/records.py"] += "\nimport importlib\nimportlib.import_module('mlflow')\n"
     sources["scripts/benchmark_viewer.py"] += "\nfrom tests.conftest import ROOT\n"
-    sources["cell/viewer/app.py"] += "\nfrom cell.cli_shared import app\n"
+    sources["cell/viewer/app.py"] += "\nfrom cell.cli.shared import app\n"
     assert violations(sources) == [
         "behaviors/servo.py: behaviors imports torch (torch)",
-        "cell/records.py: cell imports mlflow (mlflow)",
-        "cell/runner.py: cell imports cell.fleet.mlflow_tracking (cell.fleet, not below it)",
-        "cell/viewer/app.py: cell.viewer imports cell.cli_shared (cell.cli, not below it)",
+        "cell/running/records.py: cell.running imports mlflow (mlflow)",
+        "cell/running/runner.py: cell.running imports cell.fleet.mlflow_tracking (cell.fleet, not below it)",
+        "cell/viewer/app.py: cell.viewer imports cell.cli.shared (cell.cli, not below it)",
         "core/geometry.py: core (layer 0) imports behaviors (layer 1)",
         "scripts/benchmark_viewer.py: imports test code (tests.conftest)",
         "sim/backend.py: sim (layer 1) imports ur.arm (layer 1)",
@@ -173,7 +183,7 @@ def heavy_modules_loaded_by(*cli_args: str) -> set[str]:
     script = (
         "import sys\n"
         "from typer.testing import CliRunner\n"
-        "from cell.cli import app\n"
+        "from cell.cli.main import app\n"
         f"result = CliRunner().invoke(app, {list(cli_args)!r})\n"
         "assert result.exit_code == 0, result.output\n"
         "print(' '.join(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'torchvision', 'sapien', 'rtde_control'})))\n"

@@ -18,7 +18,7 @@ from behaviors import keys
 from behaviors.collect import CollectData, RefineCenter, nearest_neighbour_order
 from behaviors.monitor import MonitorServo
 from behaviors.spiral_search import SpiralSearch
-from cell.cli import app
+from cell.cli.main import app
 from core.backend_worker import BackendWorker
 from core.geometry import MM, Pose
 from core.servo_state import FINAL, PROVISIONAL, provisional_limit_mm

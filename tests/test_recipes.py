@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cell.backends import backend_settings
-from cell.cli import app
+from cell.cli.main import app
+from cell.running.backends import backend_settings
 from core.cell_config import load_cell_config
 from core.errors import ConfigError
 from core.recipe import load_recipe

@@ -175,7 +175,7 @@ def test_a_model_on_the_full_collection_replaces_an_early_one_whatever_its_singl
 
 
 def test_cell_status_names_the_stage_and_a_withdrawn_provisional_model(tmp_path: Path) -> None:
-    from cell.status import component_status
+    from cell.running.status import component_status
 
     gate, context, supervisor, _ = gate_for(tmp_path)
     limit, threshold = provisional_limit_mm(context.recipe), context.recipe.training.rmse_threshold_mm

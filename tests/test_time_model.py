@@ -218,7 +218,7 @@ def test_fit_time_model_recovers_the_latencies_a_run_was_made_with(
 
     import yaml
 
-    from cell.backends import backend_settings
+    from cell.running.backends import backend_settings
     from core.cell_config import load_cell_config
     from tests.conftest import SIM_CELL, cell_command
 

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from cell.cli import app
+from cell.cli.main import app
 from core.cell_config import load_cell_config
 from core.geometry import MM, Pose
 from core.recipe import load_recipe

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cell.backends import backend_settings, create_backend
-from cell.cli import app
+from cell.cli.main import app
+from cell.running.backends import backend_settings, create_backend
 from core.backend import PixelWindow
 from core.cell_config import load_cell_config
 from core.errors import BackendError, ConfigError

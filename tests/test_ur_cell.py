@@ -15,8 +15,8 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from cell.backends import create_backend
-from cell.cli import app
+from cell.cli.main import app
+from cell.running.backends import create_backend
 from core.cell_config import load_cell_config
 from core.errors import BackendError
 from core.plan import plan_for
@@ -265,7 +265,7 @@ def test_fit_time_model_reads_a_servoed_run_on_the_ur_backend(
     """A real backend's records carry the same split as the sim's: the twin can be fitted to them."""
     import shutil
 
-    from cell.backends import backend_settings
+    from cell.running.backends import backend_settings
     from tests.conftest import SIM_CELL, cell_command, deep_update
 
     recipe, trained = trained_led

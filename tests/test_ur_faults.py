@@ -28,7 +28,7 @@ TRANSIT = re.compile(r"moveL .* v=0\.25 ")  # motion.speed_mm_s
 
 def start_run(cell_path: Path, workspace: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-m", "cell.cli", "run", str(LED), "--cell", str(cell_path), "--workspace", str(workspace),
+        [sys.executable, "-m", "cell.cli.main", "run", str(LED), "--cell", str(cell_path), "--workspace", str(workspace),
          "--no-snapshots", "--no-learning", *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "COLUMNS": "250", "PYTHONFAULTHANDLER": "1"},  # a hung run shows where, on SIGABRT

@@ -18,7 +18,7 @@ import pytest
 from typer.testing import CliRunner
 
 from benchmarks.cell_process import CellProcess, get_json
-from cell.cli import app
+from cell.cli.main import app
 from cell.viewer.pytrees_js import to_pytrees_js
 from cell.viewer.run_log import RunLog
 

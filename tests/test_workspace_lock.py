@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def cell(*args: str) -> subprocess.CompletedProcess[str]:
     wide = {**os.environ, "COLUMNS": "250"}  # one table row per component
-    return subprocess.run([sys.executable, "-m", "cell.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=300, env=wide)
+    return subprocess.run([sys.executable, "-m", "cell.cli.main", *args], cwd=ROOT, capture_output=True, text=True, timeout=300, env=wide)
 
 
 def holder_pid(component_dir: Path) -> int | None:
@@ -32,7 +32,7 @@ def holder_pid(component_dir: Path) -> int | None:
 
 def start_long_run(workspace: Path) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-m", "cell.cli", "run", str(COMPONENTS / "led.yaml"), "--cell", str(SIM_CELL), "--insertions", "500",
+        [sys.executable, "-m", "cell.cli.main", "run", str(COMPONENTS / "led.yaml"), "--cell", str(SIM_CELL), "--insertions", "500",
          "--no-learning", "--no-snapshots", "--initial-error-mm", "1.0", "--workspace", str(workspace)],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )

@@ -17,9 +17,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from cell.backends import backend_settings
-from cell.evaluation import TrialWork
+from cell.evaluation.trials import TrialWork
 from cell.fleet.ray_cluster import EVALUATION_CODE, ClusterUnavailable, connect, watch_cluster
+from cell.running.backends import backend_settings
 from core.cell_config import CellConfig, TrainingExecution
 from core.packing import pack_directory, pack_files, unpack_directory
 from core.servo_state import STATE_FILE, ServoState
@@ -52,7 +52,7 @@ def run_trials(job: dict[str, Any], component: bytes | None) -> dict[str, Any]:
     (`component`: the packed servo state and model, for a mode that servoes)."""
     import torch
 
-    from cell.runner import CycleRunner
+    from cell.running.runner import CycleRunner
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory(prefix="servocell-trials-") as scratch:
@@ -77,7 +77,7 @@ def run_trials(job: dict[str, Any], component: bytes | None) -> dict[str, Any]:
 
 
 class RayTrialExecutor:
-    """A `cell.evaluation.TrialExecutor` on the Ray cluster at `address`."""
+    """A `cell.evaluation.trials.TrialExecutor` on the Ray cluster at `address`."""
 
     def __init__(self, address: str, connect_timeout_s: float = 30.0) -> None:
         self.address, self.connect_timeout_s = address, connect_timeout_s

@@ -182,7 +182,7 @@ def api_evaluation(request: Request) -> Response:
     report = json.loads((directory / EVALUATION_FILE).read_text(encoding="utf-8"))
     figure = directory / "error_vs_time.png"
     if not figure.exists():
-        from cell.evaluation_report import plot
+        from cell.evaluation.report import plot
 
         plot(report, figure)
     markdown = directory / "evaluation.md"

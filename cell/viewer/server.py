@@ -86,7 +86,7 @@ class ViewerServer:
             self.bind()
         assert self._socket is not None
         fd = self._socket.fileno()
-        command = [sys.executable, "-c", "from cell.cli import main; main()", "view", str(workspace), "--follow", component,
+        command = [sys.executable, "-c", "from cell.cli.main import main; main()", "view", str(workspace), "--follow", component,
                    "--follow-since", repr(self.state.live_since), "--socket-fd", str(fd), "--parent-pid", str(os.getpid())]
         # its own session: a Ctrl-C at the terminal reaches the run, which then stops the viewer
         child = subprocess.Popen(command, pass_fds=(fd,), stdin=subprocess.DEVNULL, start_new_session=True)

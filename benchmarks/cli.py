@@ -1,4 +1,5 @@
-"""`cell benchmark-*` and `cell fit-time-model`: the measurements behind the figures in docs/."""
+"""`cell-bench`: the measurements behind the figures in docs/ (kills, servo latency, inference
+runtimes, training, the sim clock's fit). Tooling beside the product: the product never imports it."""
 
 from __future__ import annotations
 
@@ -9,12 +10,11 @@ from typing import Annotated, Any
 
 import typer
 
-from cell.cli_shared import (
+from cell.cli.shared import (
     DEFAULT_CELL,
     DEFAULT_WORKSPACE,
     CellOpt,
     RecipeArg,
-    app,
     configure_logging,
     console,
     fail,
@@ -23,8 +23,10 @@ from cell.cli_shared import (
 )
 from core.errors import CellError
 
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="servocell's benchmarks: they write the figures in docs/.")
 
-@app.command(name="benchmark-kills")
+
+@app.command(name="kills")
 def benchmark_kills(
     recipe: Annotated[Path, typer.Argument(help="a recipe (its learning is cut down so that every phase comes quickly)")] = Path("configs/components/led.yaml"),
     cell: CellOpt = DEFAULT_CELL,
@@ -36,7 +38,7 @@ def benchmark_kills(
     """Kill `cell run` at many moments (spiral, collection, dataset commit, training, servo.json
     update, summary rewrite, random) and check the workspace's invariants after each restart."""
     configure_logging(False)
-    from cell.kill_harness import quick_recipe, run_kill_harness
+    from benchmarks.kill_harness import quick_recipe, run_kill_harness
 
     if workspace.exists() and any(workspace.iterdir()):
         fail(f"{workspace}: not empty; the harness needs a fresh workspace")
@@ -60,7 +62,7 @@ def benchmark_kills(
         raise typer.Exit(1)
 
 
-@app.command(name="benchmark-servo")
+@app.command(name="servo")
 def benchmark_servo(
     recipe: RecipeArg,
     cell: CellOpt = DEFAULT_CELL,
@@ -68,7 +70,7 @@ def benchmark_servo(
     iterations: Annotated[int, typer.Option(min=1)] = 50,
 ) -> None:
     """Servo-iteration latency: render, crops, one batched forward pass for all cameras, solve."""
-    from cell.benchmarks import servo_latency
+    from benchmarks.latency import servo_latency
     from core.cell_config import load_cell_config
     from core.errors import ModelError
     from core.recipe import load_recipe
@@ -88,7 +90,7 @@ def benchmark_servo(
     out.print(json.dumps(result, indent=2), highlight=False)
 
 
-@app.command(name="benchmark-inference")
+@app.command(name="inference")
 def benchmark_inference(
     recipe: RecipeArg,
     workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
@@ -96,7 +98,7 @@ def benchmark_inference(
 ) -> None:
     """The component's model in torch against the same model exported to ONNX Runtime, on its own
     crops: latency and the largest difference in y (needs the onnx extra)."""
-    from cell.benchmarks import inference_runtimes
+    from benchmarks.latency import inference_runtimes
     from core.dataset import CropParameters, Dataset, DatasetError
     from core.errors import ModelError
     from core.recipe import load_recipe
@@ -120,7 +122,7 @@ def benchmark_inference(
     out.print(json.dumps(result, indent=2), highlight=False)
 
 
-@app.command(name="benchmark-training")
+@app.command(name="training")
 def benchmark_training_command(
     recipe: RecipeArg,
     workspace: Annotated[Path, typer.Option(help="where data, models and runs live")] = DEFAULT_WORKSPACE,
@@ -129,7 +131,7 @@ def benchmark_training_command(
 ) -> None:
     """Held-out accuracy against training time for the training options, on the component's dataset
     (or, with --warm-start-from, from scratch against a warm start on fewer insertions)."""
-    from cell.training_benchmark import OPTIONS, benchmark_training, benchmark_warm_start
+    from benchmarks.training import OPTIONS, benchmark_training, benchmark_warm_start
     from core.dataset import DatasetError
     from core.errors import ModelError
     from core.recipe import load_recipe
@@ -172,44 +174,9 @@ def benchmark_training_command(
         out.print(f"written to {path}", highlight=False)
 
 
-@app.command(name="fit-time-model")
-def fit_time_model_command(
-    run_dir: Annotated[Path, typer.Argument(help="a run directory (on a real cell, or the loopback controller)", show_default=False)],
-    cell: Annotated[Path, typer.Option("--cell", help="the simulated cell to fit (its motion limits, windows and cameras)")] = DEFAULT_CELL,
-    out_file: Annotated[Path | None, typer.Option("--out", help="write the fitted profile here (a file a cell config can extend)")] = None,
-) -> None:
-    """Fit the simulated cell's latencies to a run's recorded servo timings."""
-    import yaml
+def main() -> None:  # pragma: no cover
+    app()
 
-    from cell.backends import backend_settings
-    from core.cell_config import load_cell_config
-    from sim.config import SimBackendConfig
-    from sim.time_fit import fit_time_model
 
-    summary_path = run_dir / "summary.json"
-    try:
-        summary = json.loads(summary_path.read_text(encoding="utf-8"))
-        loaded = load_cell_config(cell)
-        settings = backend_settings(loaded, cell)
-        if not isinstance(settings, SimBackendConfig):
-            raise CellError(f"{cell}: backend.type: fit a simulated cell (type: sim), not '{loaded.backend_type}'")
-        fit = fit_time_model(summary.get("records", []), loaded, settings.time_model)
-    except OSError as exc:
-        fail(f"{summary_path}: cannot read it ({exc.strerror or exc})")
-        return
-    except json.JSONDecodeError as exc:
-        fail(f"{summary_path}: not valid JSON ({exc})")
-        return
-    except CellError as exc:
-        fail(f"{summary_path}: {exc}")
-        return
-    profile = fit.as_profile(settings.time_model, run_dir.name)
-    text = f"# fitted by `cell fit-time-model` to {fit.iterations} servo iterations of {run_dir}\n" + yaml.safe_dump(profile, sort_keys=False)
-    out.print(text, highlight=False, markup=False)
-    out.print(f"unexplained (rms): {json.dumps({k: round(v, 5) for k, v in fit.residuals.items()})}", highlight=False)
-    if fit.kept:
-        out.print(f"not in these records (the --cell profile's values kept): {', '.join(fit.kept)}; "
-                  "record a run with servo.mode: stop_and_go to fit them", highlight=False)
-    if out_file is not None:
-        out_file.write_text(text, encoding="utf-8")
-        console.print(f"written to {out_file}; a cell config uses it with `extends: [..., {out_file.name}]`", highlight=False)
+if __name__ == "__main__":  # pragma: no cover
+    main()

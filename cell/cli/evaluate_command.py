@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from cell.cli_shared import (
+from cell.cli.shared import (
     DEFAULT_CELL,
     DEFAULT_WORKSPACE,
     PAPER_RECIPES,
@@ -22,7 +22,7 @@ from cell.cli_shared import (
 from core.errors import CellError
 
 if TYPE_CHECKING:
-    from cell.evaluation import TrialExecutor
+    from cell.evaluation.trials import TrialExecutor
     from core.cell_config import CellConfig
 
 
@@ -80,9 +80,9 @@ def evaluate(
     if executor not in ("local", "ray"):
         fail(f"--executor {executor}: choose local or ray")
     configure_logging(verbose)
-    from cell.evaluation import Component, Evaluation, EvaluationOptions, modes_for
-    from cell.evaluation_report import write_reports
-    from cell.runner import RunInterrupted
+    from cell.evaluation.report import write_reports
+    from cell.evaluation.trials import Component, Evaluation, EvaluationOptions, modes_for
+    from cell.running.runner import RunInterrupted
     from core.board_job import is_board_job, load_board_job
     from core.cell_config import load_cell_config
     from core.recipe import load_recipe

@@ -14,7 +14,7 @@ from py_trees.common import Status
 from behaviors import keys
 from behaviors.context import ServoContext
 from behaviors.scoping import cycle_client
-from cell.records import TruthFigures, cycle_record
+from cell.running.records import TruthFigures, cycle_record
 from core.backend_worker import BackendWorker
 from core.crops import ServoViews
 from core.geometry import MM, sample_disc

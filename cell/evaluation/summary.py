@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from cell.records import aggregate
+from cell.running.records import aggregate
 
 logger = logging.getLogger(__name__)
 

@@ -15,10 +15,10 @@ from py_trees.common import Status
 from behaviors.context import ServoContext
 from behaviors.snapshots import render_snapshot
 from behaviors.tree import build_cycle_tree
-from cell.backends import check_feasible
-from cell.configuration_cost import configuration_costs
-from cell.records import aggregate
-from cell.session import RunInterrupted, RunSession, SessionPlan
+from cell.running.backends import check_feasible
+from cell.running.configuration_cost import configuration_costs
+from cell.running.records import aggregate
+from cell.running.session import RunInterrupted, RunSession, SessionPlan
 from core.backend import ReplayableWorld
 from core.cell_config import CellConfig
 from core.errors import BackendError

@@ -180,7 +180,7 @@ def run_kill_harness(
     name = yaml.safe_load(recipe.read_text(encoding="utf-8"))["name"]
     component_dir = workspace / name
     report = KillReport()
-    base = [sys.executable, "-m", "cell.cli", "run", str(recipe), "--cell", str(cell), "--workspace", str(workspace),
+    base = [sys.executable, "-m", "cell.cli.main", "run", str(recipe), "--cell", str(cell), "--workspace", str(workspace),
             "--initial-error-mm", "0.5"]
     for k in range(kills):
         phase = PHASES[k % len(PHASES)]

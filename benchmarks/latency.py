@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from cell.backends import create_backend
+from cell.running.backends import create_backend
 from core.backend_worker import BackendWorker
 from core.cell_config import CellConfig
 from core.crops import cut_crop, servo_views

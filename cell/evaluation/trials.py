@@ -22,8 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Protocol
 
-from cell.evaluation_summary import configuration_report, summarize
-from cell.runner import CycleRunner, RunOptions
+from cell.evaluation.summary import configuration_report, summarize
+from cell.running.runner import CycleRunner, RunOptions
 from core.cell_config import CellConfig
 from core.errors import CellError, ModelError
 from core.recipe import Recipe

@@ -146,7 +146,7 @@ def workspace_drawing(cell: CellConfig, recipes: Sequence[Recipe], path: Path) -
 def dry_run(cell: CellConfig, cell_path: Path, recipes: dict[Path, Recipe], seed: int) -> list[Step]:
     """One cycle of each recipe at a quarter of the configured speeds, spiral search only, in a
     scratch workspace (the cell's own data is not touched)."""
-    from cell.runner import CycleRunner, RunOptions
+    from cell.running.runner import CycleRunner, RunOptions
     from core.workspace import Workspace
 
     motion = cell.motion

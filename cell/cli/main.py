@@ -1,5 +1,5 @@
 """The `cell` command: run, check, tree, view, calibrate, commission, snapshots, train, status, model-report;
-evaluate (cell/cli_evaluate.py) and the benchmarks (cell/cli_benchmarks.py)."""
+evaluate (cell/cli/evaluate_command.py) and the benchmarks (benchmarks/cli.py)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import py_trees
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from cell.cli_shared import (
+from cell.cli.shared import (
     DEFAULT_CELL,
     DEFAULT_WORKSPACE,
     PAPER_RECIPES,
@@ -60,7 +60,7 @@ def run(
     from core.board_job import is_board_job
 
     if is_board_job(recipe):
-        from cell.job_runner import JobOptions
+        from cell.running.job_runner import JobOptions
 
         if view:
             fail(f"{recipe}: --view follows one component's run; for a board job run `cell view {workspace}` beside it")
@@ -71,7 +71,7 @@ def run(
                                                            learning=learning, restart=restart, world_changes=tuple(shift or ())))
         return
     with writer_of(recipe, workspace, "run") as loaded_recipe:  # first: a second writer is refused at once
-        from cell.runner import CycleRunner, RunInterrupted, RunOptions
+        from cell.running.runner import CycleRunner, RunInterrupted, RunOptions
         from core.cell_config import load_cell_config
         from core.workspace import Workspace
 
@@ -116,16 +116,16 @@ def run(
             f"{agg['center_hits']} at the first point; run directory {result.run_dir}",
             highlight=False,
         )
-        from cell.configuration_cost import cost_lines
+        from cell.running.configuration_cost import cost_lines
 
         for line in cost_lines(summary.get("configuration") or {}):
             out.print(line, highlight=False)
 
 
 def _run_board_job(job_path: Path, cell: Path, workspace: Path, options: Any) -> None:
-    from cell.job_report import board_line, job_report
-    from cell.job_runner import JobRunner
-    from cell.runner import RunInterrupted
+    from cell.running.job_report import board_line, job_report
+    from cell.running.job_runner import JobRunner
+    from cell.running.runner import RunInterrupted
     from core.board_job import load_board_job
     from core.cell_config import load_cell_config
     from core.workspace import Workspace
@@ -162,7 +162,7 @@ def check(
     cell: CellOpt = DEFAULT_CELL,
 ) -> None:
     """Validate recipes and the cell config (with its backend's own section); print each component's insertion tolerance."""
-    from cell.backends import backend_settings, check_feasible, check_job_feasible
+    from cell.running.backends import backend_settings, check_feasible, check_job_feasible
     from core.board_job import is_board_job, load_board_job
     from core.cell_config import load_cell_config
     from core.feasibility import search_reach_mm
@@ -330,15 +330,15 @@ def calibrate(
     configure_logging(verbose)
     import numpy as np
 
-    from cell.backends import create_backend
-    from cell.camera_calibration import (
+    from cell.commissioning.camera_calibration import (
         TouchedBoard,
         calibrate_placed,
         calibrated_cell_yaml,
         check_in_workspace,
         default_mount,
     )
-    from cell.camera_calibration import calibrate as run_calibration
+    from cell.commissioning.camera_calibration import calibrate as run_calibration
+    from cell.running.backends import create_backend
     from core.cell_config import load_cell_config
     from core.charuco import CharucoBoardSpec
     from core.config_loading import load_model
@@ -393,8 +393,8 @@ def commission(
     configure_logging(verbose)
     import numpy as np
 
-    from cell.backends import check_feasible, create_backend
-    from cell.commissioning import commission as run_commissioning
+    from cell.commissioning.commission import commission as run_commissioning
+    from cell.running.backends import check_feasible, create_backend
     from core.cell_config import load_cell_config
     from core.recipe import load_recipe
 
@@ -468,7 +468,7 @@ def train(
     """Train the servoing model from the collected data (no robot) and apply the servo gate."""
     configure_logging(verbose)
     with writer_of(recipe, workspace, "train") as loaded:  # before torch loads: a second writer is refused at once
-        from cell.model_report import evaluate_checkpoint
+        from cell.running.model_report import evaluate_checkpoint
         from core.dataset import Dataset, DatasetError
         from core.errors import ModelError
         from core.servo_state import ServoState, judge_training, training_config
@@ -529,7 +529,7 @@ def status(
     per board job: where its latest run stands."""
     from rich.table import Column, Table
 
-    from cell.status import component_status, job_status
+    from cell.running.status import component_status, job_status
     from core.workspace import JOBS_DIR, WRITER_LOCK
 
     if not workspace.is_dir():
@@ -562,7 +562,7 @@ def model_report(
     checkpoint: Annotated[Path | None, typer.Option(help="a model.pt (default: the one in use)")] = None,
 ) -> None:
     """Accuracy of a model on its held-out insertions (against labels, and the sim's truth)."""
-    from cell.model_report import evaluate_checkpoint
+    from cell.running.model_report import evaluate_checkpoint
     from core.dataset import DatasetError
     from core.errors import ModelError
     from core.recipe import load_recipe
@@ -583,8 +583,52 @@ def model_report(
         fail(str(exc))
 
 
+@app.command(name="fit-time-model")
+def fit_time_model_command(
+    run_dir: Annotated[Path, typer.Argument(help="a run directory (on a real cell, or the loopback controller)", show_default=False)],
+    cell: Annotated[Path, typer.Option("--cell", help="the simulated cell to fit (its motion limits, windows and cameras)")] = DEFAULT_CELL,
+    out_file: Annotated[Path | None, typer.Option("--out", help="write the fitted profile here (a file a cell config can extend)")] = None,
+) -> None:
+    """Fit the simulated cell's latencies to a run's recorded servo timings."""
+    import yaml
+
+    from cell.running.backends import backend_settings
+    from core.cell_config import load_cell_config
+    from core.workspace import RunDir
+    from sim.config import SimBackendConfig
+    from sim.time_fit import fit_time_model
+
+    summary_path = RunDir(run_dir).summary
+    try:
+        summary = json.loads(summary_path.read_text(encoding="utf-8"))
+        loaded = load_cell_config(cell)
+        settings = backend_settings(loaded, cell)
+        if not isinstance(settings, SimBackendConfig):
+            raise CellError(f"{cell}: backend.type: fit a simulated cell (type: sim), not '{loaded.backend_type}'")
+        fit = fit_time_model(summary.get("records", []), loaded, settings.time_model)
+    except OSError as exc:
+        fail(f"{summary_path}: cannot read it ({exc.strerror or exc})")
+        return
+    except json.JSONDecodeError as exc:
+        fail(f"{summary_path}: not valid JSON ({exc})")
+        return
+    except CellError as exc:
+        fail(f"{summary_path}: {exc}")
+        return
+    profile = fit.as_profile(settings.time_model, run_dir.name)
+    text = f"# fitted by `cell fit-time-model` to {fit.iterations} servo iterations of {run_dir}\n" + yaml.safe_dump(profile, sort_keys=False)
+    out.print(text, highlight=False, markup=False)
+    out.print(f"unexplained (rms): {json.dumps({k: round(v, 5) for k, v in fit.residuals.items()})}", highlight=False)
+    if fit.kept:
+        out.print(f"not in these records (the --cell profile's values kept): {', '.join(fit.kept)}; "
+                  "record a run with servo.mode: stop_and_go to fit them", highlight=False)
+    if out_file is not None:
+        out_file.write_text(text, encoding="utf-8")
+        console.print(f"written to {out_file}; a cell config uses it with `extends: [..., {out_file.name}]`", highlight=False)
+
+
 # their commands join the app after these, in the order `cell --help` lists them
-from cell import cli_benchmarks, cli_evaluate  # noqa: E402, F401
+from cell.cli import evaluate_command  # noqa: E402, F401
 
 
 def main() -> None:  # pragma: no cover

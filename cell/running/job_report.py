@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from cell.configuration_cost import cost_lines
+from cell.running.configuration_cost import cost_lines
 
 
 def board_line(record: dict[str, Any]) -> str:

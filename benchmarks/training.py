@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from cell.model_report import evaluate_checkpoint
+from cell.running.model_report import evaluate_checkpoint
 from core.recipe import Recipe
 from core.training import CHECKPOINT, train_config_for
 

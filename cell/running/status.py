@@ -94,7 +94,7 @@ class JobStatus:
 
 def job_status(job_dir: Path) -> JobStatus:
     """A board job as its latest run left it: done, running, interrupted (resumable) or stopped."""
-    from cell.board_records import latest_job_run
+    from cell.running.board_records import latest_job_run
 
     writer = current_writer(job_dir)
     try:

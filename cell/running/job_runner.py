@@ -16,11 +16,11 @@ from py_trees.common import Status
 from behaviors import keys
 from behaviors.job_tree import JobComponent, JobTree, build_job_tree
 from behaviors.snapshots import render_snapshot
-from cell.backends import check_job_feasible
-from cell.board_records import JobProgress, board_aggregate, board_record, component_entry, latest_job_run
-from cell.configuration_cost import configuration_costs
-from cell.records import aggregate
-from cell.session import RunInterrupted, RunSession, SessionPlan
+from cell.running.backends import check_job_feasible
+from cell.running.board_records import JobProgress, board_aggregate, board_record, component_entry, latest_job_run
+from cell.running.configuration_cost import configuration_costs
+from cell.running.records import aggregate
+from cell.running.session import RunInterrupted, RunSession, SessionPlan
 from core.backend import ChangesBoards
 from core.backend_worker import BackendWorker
 from core.board_job import BoardJob

@@ -19,10 +19,10 @@ from py_trees.common import Status
 
 from behaviors.context import ServoContext
 from behaviors.snapshots import SnapshotRecorder
-from cell.backends import create_backend
-from cell.component_slot import ComponentSlot
-from cell.learning import open_servo_context
-from cell.tracking import open_tracker
+from cell.running.backends import create_backend
+from cell.running.component_slot import ComponentSlot
+from cell.running.learning import open_servo_context
+from cell.running.tracking import open_tracker
 from core.backend import FaultReporting, RecoversFaults
 from core.backend_worker import BackendWorker
 from core.cell_config import CellConfig

@@ -7,7 +7,7 @@ import logging
 import numpy as np
 
 from behaviors.context import ServoContext
-from cell.training import TrainingSupervisor
+from cell.running.training import TrainingSupervisor
 from core.cell_config import TrainingExecution
 from core.crop_log import CropLog
 from core.crops import ServoViews

@@ -7,7 +7,7 @@ import platform
 from pathlib import Path
 from typing import Any
 
-from cell.evaluation_summary import PAPER, PAPER_COMPONENTS
+from cell.evaluation.summary import PAPER, PAPER_COMPONENTS
 from core.workspace import write_atomic, write_text_atomic
 
 MODE_LABELS = {"vs": "vs", "vs_continuous": "vs, continuous", "vs_stop_and_go": "vs, stop and go", "no_vs": "no vs",
