@@ -14,8 +14,8 @@ from py_trees.behaviour import Behaviour
 from py_trees.common import Status
 
 from core.geometry import Pose
+from core.workspace import SNAPSHOT_FILE
 
-SNAPSHOT_FILE = "snapshots.jsonl"
 _RECORDED_ACTIVITIES = {"INITIALISED", "WRITE", "UNSET"}
 _STATUS_SYMBOL = {"SUCCESS": "✓", "FAILURE": "✕", "RUNNING": "*", "INVALID": "-"}
 

@@ -22,6 +22,7 @@ from cell.cli.shared import (
     writer_of,
 )
 from core.errors import CellError
+from core.workspace import DATASET_DIR, ONNX_FILE
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="servocell's benchmarks: they write the figures in docs/.")
 
@@ -114,8 +115,8 @@ def benchmark_inference(
             fail(f"{component_dir}: no model in use for {loaded.name}; configure it first (`cell run`)")
             return
         model = load_torch_for_recipe(component_dir / state.model, loaded)
-        result = inference_runtimes(model, Dataset(component_dir / "dataset"), CropParameters.of(loaded),
-                                    component_dir / "benchmarks" / "inference" / "model.onnx", pairs)
+        result = inference_runtimes(model, Dataset(component_dir / DATASET_DIR), CropParameters.of(loaded),
+                                    component_dir / "benchmarks" / "inference" / ONNX_FILE, pairs)
     except (CellError, DatasetError, ModelError) as exc:
         fail(str(exc))
         return

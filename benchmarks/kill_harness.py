@@ -22,7 +22,7 @@ import yaml
 
 from core.config_loading import deep_merge
 from core.dataset import Dataset, DatasetError
-from core.workspace import WRITER_LOCK
+from core.workspace import DATASET_DIR, EVENTS_FILE, MODELS_DIR, RUNS_DIR, SERVO_STATE_FILE, SUMMARY_FILE, WRITER_LOCK
 
 logger = logging.getLogger(__name__)
 
@@ -59,7 +59,7 @@ def check_invariants(component_dir: Path) -> list[str]:
     """What must hold after any crash, once a restart has opened the dataset (which drops an
     unfinished insertion and brings the index up to date)."""
     problems: list[str] = []
-    dataset = Dataset(component_dir / "dataset").open()
+    dataset = Dataset(component_dir / DATASET_DIR).open()
     ids = dataset.insertion_ids()
     if dataset.indexed_insertions() != ids:
         problems.append(f"index.json lists {dataset.indexed_insertions()}, the dataset holds {ids}")
@@ -74,7 +74,7 @@ def check_invariants(component_dir: Path) -> list[str]:
         missing = [e["image"] for e in labels["samples"] if not (dataset.insertions_dir / f"{insertion:06d}" / e["image"]).is_file()]
         if missing or not labels["samples"]:
             problems.append(f"insertion {insertion}: {len(missing)} crops missing of {len(labels['samples'])}")
-    state_path = component_dir / "servo.json"
+    state_path = component_dir / SERVO_STATE_FILE
     if state_path.exists():
         try:
             state = json.loads(state_path.read_text(encoding="utf-8"))
@@ -83,7 +83,7 @@ def check_invariants(component_dir: Path) -> list[str]:
         except json.JSONDecodeError as exc:
             problems.append(f"servo.json does not parse: {exc}")
     collected: Counter[int] = Counter()
-    for run_dir in sorted((component_dir / "runs").glob("*")):
+    for run_dir in sorted((component_dir / RUNS_DIR).glob("*")):
         problems += _check_run(run_dir, collected)
     twice = [i for i, n in collected.items() if n > 1]
     if twice:
@@ -95,7 +95,7 @@ def check_invariants(component_dir: Path) -> list[str]:
 
 
 def _check_run(run_dir: Path, collected: Counter[int]) -> list[str]:
-    summary_path, events_path = run_dir / "summary.json", run_dir / "events.jsonl"
+    summary_path, events_path = run_dir / SUMMARY_FILE, run_dir / EVENTS_FILE
     if not summary_path.exists():
         return []
     try:
@@ -125,12 +125,12 @@ def _check_run(run_dir: Path, collected: Counter[int]) -> list[str]:
 
 def _trigger(phase: str, component_dir: Path, started: float, rng: np.random.Generator) -> Callable[[], bool]:
     """When to kill: a condition seen on disk (no hooks in the cell), or a random moment."""
-    dataset = component_dir / "dataset"
+    dataset = component_dir / DATASET_DIR
     at = started + float(rng.uniform(0.5, 12.0))
-    committed, trainings, servo_written = _count(dataset / "insertions"), _count(component_dir / "models"), _mtime(component_dir / "servo.json")
+    committed, trainings, servo_written = _count(dataset / "insertions"), _count(component_dir / MODELS_DIR), _mtime(component_dir / SERVO_STATE_FILE)
 
     def newest_run() -> Path | None:
-        runs = sorted((component_dir / "runs").glob("*"), key=lambda p: p.name)
+        runs = sorted((component_dir / RUNS_DIR).glob("*"), key=lambda p: p.name)
         return runs[-1] if runs else None
 
     conditions: dict[str, Callable[[], bool]] = {
@@ -138,8 +138,8 @@ def _trigger(phase: str, component_dir: Path, started: float, rng: np.random.Gen
         "spiral": lambda: time.monotonic() >= at and not list(dataset.glob(".pending-*")),
         "collection": lambda: bool(list(dataset.glob(".pending-*"))),
         "commit": lambda: _count(dataset / "insertions") > committed or bool(list(dataset.glob(".index.json.*"))),
-        "training": lambda: _count(component_dir / "models") > trainings,
-        "servo_update": lambda: bool(list(component_dir.glob(".servo.json.*"))) or _mtime(component_dir / "servo.json") != servo_written,
+        "training": lambda: _count(component_dir / MODELS_DIR) > trainings,
+        "servo_update": lambda: bool(list(component_dir.glob(f".{SERVO_STATE_FILE}.*"))) or _mtime(component_dir / SERVO_STATE_FILE) != servo_written,
         "summary_rewrite": lambda: (run := newest_run()) is not None and bool(list(run.glob(".summary.json.*"))),
     }
     return conditions[phase]
@@ -158,7 +158,7 @@ def _mtime(path: Path) -> int | None:
 
 def _training_processes(component_dir: Path) -> list[int]:
     """Trainings (models.train) still running on this component's dataset."""
-    marker = str(component_dir / "dataset").encode()
+    marker = str(component_dir / DATASET_DIR).encode()
     found = []
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():

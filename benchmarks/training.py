@@ -12,6 +12,7 @@ from typing import Any
 from cell.running.model_report import evaluate_checkpoint
 from core.recipe import Recipe
 from core.training import CHECKPOINT, train_config_for
+from core.workspace import DATASET_DIR
 
 # name -> changes to the recipe's training configuration (each names its input size: a recipe's own
 # `training.input_px` must not decide what an option measures)
@@ -52,7 +53,7 @@ def _subset(component_dir: Path, insertions: int | None, samples: int | None) ->
     crops and the sim's truth linked."""
     import json
 
-    source = component_dir / "dataset"
+    source = component_dir / DATASET_DIR
     ids = sorted(int(p.name) for p in (source / "insertions").iterdir() if p.is_dir() and p.name.isdigit())
     view = component_dir / "benchmarks" / "training" / f"_data-i{insertions or 'all'}-s{samples or 'all'}"
     for insertion in ids[:insertions] if insertions else ids:
@@ -81,7 +82,7 @@ def benchmark_training(
         threads = int(changes.pop("threads", 2))
         insertions, samples = changes.pop("insertions", None), changes.pop("samples", None)
         first = changes.pop("continue_from_first", None)
-        dataset_dir = _subset(component_dir, insertions, samples) if insertions or samples else component_dir / "dataset"
+        dataset_dir = _subset(component_dir, insertions, samples) if insertions or samples else component_dir / DATASET_DIR
         config = train_config_for(recipe).model_copy(update={**changes, "threads": threads, "max_minutes": 30.0})
         out_dir = component_dir / "benchmarks" / "training" / name.replace(" ", "-")
         if first is not None:  # as the gate does: a first model on the first insertions, one held out; then continue from it
@@ -116,7 +117,7 @@ def _merged(workspace_root: Path, others: list[Recipe], target: Recipe, view: Pa
     crop = CropParameters.of(target).as_dict()
     next_id = 0
     for recipe in others:
-        source = workspace_root / recipe.name / "dataset" / "insertions"
+        source = workspace_root / recipe.name / DATASET_DIR / "insertions"
         for directory in sorted(p for p in source.iterdir() if p.is_dir() and p.name.isdigit()):
             out = view / "insertions" / f"{next_id:06d}"
             out.mkdir(parents=True, exist_ok=True)

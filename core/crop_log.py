@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from core.crops import ServoViews
+from core.workspace import CROPS_DIR
 
 logger = logging.getLogger(__name__)
 
-CROPS_DIR = "crops"
 GEOMETRY_FILE = "geometry.json"
 JPEG_QUALITY = 90
 

@@ -12,11 +12,11 @@ from core.errors import ModelError
 from core.predictor import ModelLoader, Predictor
 from core.recipe import Recipe
 from core.training import CHECKPOINT, TrainConfig, TrainingOutcome, train_config_for
-from core.workspace import write_json_atomic
+from core.workspace import SERVO_STATE_FILE, write_json_atomic
 
 logger = logging.getLogger(__name__)
 
-STATE_FILE = "servo.json"
+STATE_FILE = SERVO_STATE_FILE
 
 
 PROVISIONAL = "provisional"  # servoing with a model inside the provisional limit; collecting and retraining

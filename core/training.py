@@ -12,9 +12,10 @@ from pydantic import BaseModel, ConfigDict
 
 from core.process import die_with_parent
 from core.recipe import Recipe
+from core.workspace import CHECKPOINT_FILE, METRICS_FILE
 
-CHECKPOINT = "model.pt"
-METRICS = "metrics.json"
+CHECKPOINT = CHECKPOINT_FILE
+METRICS = METRICS_FILE
 TRAINING_FAILED = 2  # a training process's exit code when its data or warm start was at fault
 EXECUTOR_UNAVAILABLE = 4  # ... when the machines it was to run on could not be reached or went away
 DRIVER_ERROR = "driver_error.json"  # where a training run elsewhere says why it failed

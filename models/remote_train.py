@@ -13,6 +13,7 @@ from typing import Any
 
 from core.packing import pack_directory, unpack_directory
 from core.training import TrainConfig
+from core.workspace import DATASET_DIR
 from models.regressor import compute_device
 from models.train import train
 
@@ -23,11 +24,11 @@ def train_packed(dataset: bytes, config_json: str, init_checkpoint: bytes | None
     config = TrainConfig.model_validate_json(config_json)
     with tempfile.TemporaryDirectory(prefix="servocell-training-") as scratch:
         root = Path(scratch)
-        unpack_directory(dataset, root / "dataset")
+        unpack_directory(dataset, root / DATASET_DIR)
         init_path = None
         if init_checkpoint is not None:
             init_path = root / "init.pt"
             init_path.write_bytes(init_checkpoint)
-        train(root / "dataset", root / "model", config, report=lambda entry: print(json.dumps(entry), flush=True),
+        train(root / DATASET_DIR, root / "model", config, report=lambda entry: print(json.dumps(entry), flush=True),
               init_checkpoint=init_path)
         return {"model": pack_directory(root / "model"), "host": socket.gethostname(), "device": compute_device().type}

@@ -46,3 +46,48 @@ def test_the_temporary_keeps_the_suffix_a_writer_may_infer_a_format_from(tmp_pat
     seen: list[str] = []
     write_atomic(tmp_path / "error_vs_time.png", lambda tmp: seen.append(tmp.suffix) or tmp.write_bytes(b"png"))
     assert seen == [".png"]
+
+
+LAYOUT_OWNER = "core/workspace.py"
+PRODUCT = ("core", "behaviors", "models", "sim", "ur", "cell", "benchmarks")
+
+
+def spelled_layout_names(source: str) -> list[str]:
+    """Where a source spells the workspace's layout itself: a file name of the layout as a string
+    anywhere, or a directory name of it as the right side of a path join (`dir / "runs"`)."""
+    import ast
+
+    from core import workspace as layout
+
+    files = {layout.SUMMARY_FILE, layout.EVENTS_FILE, layout.SNAPSHOT_FILE, layout.SERVO_STATE_FILE, layout.METRICS_FILE,
+             layout.CHECKPOINT_FILE, layout.ONNX_FILE, layout.REPORT_FILE, layout.WRITER_LOCK}
+    directories = {layout.RUNS_DIR, layout.DATASET_DIR, layout.MODELS_DIR, layout.CROPS_DIR, layout.FRAMES_DIR, layout.JOBS_DIR}
+    found = []
+    docstrings = {id(node.body[0].value) for node in ast.walk(ast.parse(source))
+                  if isinstance(node, (ast.Module, ast.FunctionDef, ast.ClassDef)) and node.body
+                  and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)}
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docstrings:
+            if any(name in node.value.split("/") or node.value.endswith("/" + name) for name in files):
+                found.append(f"line {node.lineno}: {node.value!r}")
+        if (isinstance(node, ast.BinOp) and isinstance(node.op, ast.Div) and isinstance(node.right, ast.Constant)
+                and node.right.value in directories):
+            found.append(f"line {node.lineno}: / {node.right.value!r}")
+    return found
+
+
+def test_the_workspace_layout_names_every_path_in_one_place() -> None:
+    from tests.conftest import ROOT
+
+    spelled = {
+        str(path.relative_to(ROOT)): names
+        for package in PRODUCT for path in sorted((ROOT / package).rglob("*.py"))
+        if str(path.relative_to(ROOT)) != LAYOUT_OWNER and (names := spelled_layout_names(path.read_text(encoding="utf-8")))
+    }
+    assert spelled == {}
+
+
+def test_a_layout_name_spelled_out_is_caught() -> None:
+    planted = 'from pathlib import Path\n\ndef f(d: Path) -> Path:\n    """Writes summary.json."""\n    return d / "runs" / "x" / "summary.json"\n'
+    assert spelled_layout_names(planted) == ["line 5: 'summary.json'", "line 5: / 'runs'"]

@@ -31,6 +31,7 @@ from cell.cli.shared import (
     writer_of,
 )
 from core.errors import CellError
+from core.workspace import DATASET_DIR, MODELS_DIR, REPORT_FILE, SUMMARY_FILE, ComponentDir
 
 if TYPE_CHECKING:
     pass
@@ -108,7 +109,7 @@ def run(
         except RunInterrupted as exc:
             console.print(str(exc), highlight=False)
             raise typer.Exit(130) from None
-        summary = json.loads((result.run_dir / "summary.json").read_text())
+        summary = json.loads((result.run_dir / SUMMARY_FILE).read_text())
         agg = summary["aggregate"]
         mean = f"{agg['mean_time_s']:.1f} s" if agg["mean_time_s"] is not None else "n/a"
         out.print(
@@ -153,7 +154,7 @@ def _run_board_job(job_path: Path, cell: Path, workspace: Path, options: Any) ->
     except RunInterrupted as exc:
         console.print(f"{exc}; `cell run {job_path}` resumes the job", highlight=False)
         raise typer.Exit(130) from None
-    out.print(job_report(json.loads((result.run_dir / "summary.json").read_text())), highlight=False)
+    out.print(job_report(json.loads((result.run_dir / SUMMARY_FILE).read_text())), highlight=False)
 
 
 @app.command()
@@ -479,13 +480,13 @@ def train(
 
         try:
             component_dir = Workspace(workspace).component_dir(loaded.name)
-            dataset = Dataset(component_dir / "dataset")
+            dataset = Dataset(component_dir / DATASET_DIR)
             insertions = len(dataset.insertion_ids())
             state = ServoState.load(component_dir, loaded.collection.insertions)
             config = training_config(state, loaded, component_dir, insertions)
             if max_minutes is not None:
                 config = config.model_copy(update={"max_minutes": max_minutes})
-            model_dir = component_dir / "models" / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"
+            model_dir = component_dir / MODELS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"
             out.print(f"{loaded.name}: training {config.architecture} on {insertions} insertions -> {model_dir}", highlight=False)
 
             def report(entry: dict[str, Any]) -> None:
@@ -516,7 +517,7 @@ def train(
                     f"(label noise {report_data['label_noise_rmse_mm']:.4f} mm)",
                     highlight=False,
                 )
-            write_json_atomic(model_dir / "report.json", report_data)
+            write_json_atomic(model_dir / REPORT_FILE, report_data)
         except (CellError, DatasetError, ModelError, ValueError) as exc:
             fail(str(exc))
 
@@ -530,13 +531,13 @@ def status(
     from rich.table import Column, Table
 
     from cell.running.status import component_status, job_status
-    from core.workspace import JOBS_DIR, WRITER_LOCK
+    from core.workspace import JOBS_DIR
 
     if not workspace.is_dir():
         fail(f"{workspace}: no such workspace")
     rows = [
         component_status(path) for path in sorted(workspace.iterdir())
-        if any((path / name).exists() for name in ("servo.json", "dataset", "runs", WRITER_LOCK))
+        if ComponentDir(path).has_data()
     ]
     if not rows:
         fail(f"{workspace}: no components here yet (run `cell run RECIPE --workspace {workspace}`)")

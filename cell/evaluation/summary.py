@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from cell.running.records import aggregate
+from core.workspace import METRICS_FILE, MODELS_DIR, RUNS_DIR, SERVO_STATE_FILE, SUMMARY_FILE
 
 logger = logging.getLogger(__name__)
 
@@ -141,7 +142,7 @@ def configuration_report(component_dir: Path, configured_now: bool, wall_s: floa
     """How long this component took to configure itself, from what the workspace recorded: the
     collecting cycles on the cell clock, every training on the wall clock."""
     collection_cycles, collection_s, spiral_cycles = 0, 0.0, 0
-    for _, summary in _readable_json(component_dir / "runs", "*/summary.json"):
+    for _, summary in _readable_json(component_dir / RUNS_DIR, f"*/{SUMMARY_FILE}"):
         if not summary.get("learning", False):
             continue
         for record in summary.get("records", []):
@@ -151,10 +152,10 @@ def configuration_report(component_dir: Path, configured_now: bool, wall_s: floa
             elif not record.get("servo_used"):
                 spiral_cycles += 1
     trainings = []
-    for metrics_path, metrics in _readable_json(component_dir / "models", "*/metrics.json"):
+    for metrics_path, metrics in _readable_json(component_dir / MODELS_DIR, f"*/{METRICS_FILE}"):
         trainings.append({"model": metrics_path.parent.name, "train_seconds": metrics.get("train_seconds"),
                           "val_rmse_mm": metrics.get("val_rmse_mm"), "epochs_run": metrics.get("epochs_run")})
-    state_path = component_dir / "servo.json"
+    state_path = component_dir / SERVO_STATE_FILE
     state = json.loads(state_path.read_text(encoding="utf-8")) if state_path.is_file() else {}
     return {
         "configured_now": configured_now,

@@ -28,7 +28,7 @@ from core.cell_config import CellConfig
 from core.errors import CellError, ModelError
 from core.recipe import Recipe
 from core.servo_state import FINAL, ServoState
-from core.workspace import Workspace, component_writer, write_json_atomic, write_text_atomic
+from core.workspace import EVENTS_FILE, ComponentDir, Workspace, component_writer, write_json_atomic, write_text_atomic
 from models.loading import load_for_recipe
 
 logger = logging.getLogger(__name__)
@@ -187,7 +187,7 @@ class Evaluation:
         if not self._servo_ready(component):
             raise EvaluationError(
                 f"{recipe.name}: servoing did not switch on within {self.options.max_configuration_cycles} cycles; "
-                f"see {component_dir / 'servo.json'} and the run's events.jsonl"
+                f"see {ComponentDir(component_dir).servo_state} and the run's {EVENTS_FILE}"
             )
         return configuration_report(component_dir, configured_now=True, wall_s=time.monotonic() - started)
 

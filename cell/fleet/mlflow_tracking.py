@@ -23,6 +23,7 @@ from typing import Any, TypeVar
 from core.cell_config import Tracking
 from core.errors import CellError
 from core.tracking import Registration
+from core.workspace import METRICS_FILE
 
 logger = logging.getLogger(__name__)
 
@@ -167,7 +168,7 @@ class MlflowTracker:
         from mlflow.entities import Metric, Param
 
         client = self._mlflow()
-        metrics = json.loads((model_dir / "metrics.json").read_text(encoding="utf-8"))
+        metrics = json.loads((model_dir / METRICS_FILE).read_text(encoding="utf-8"))
         run = client.create_run(self._experiment_id(), run_name=f"{component}-{model_dir.name}", tags={
             "servocell.cell": self._cell, "servocell.component": component, "servocell.insertions": str(insertions),
             "servocell.model_dir": model_dir.name, "servocell.trained_on": str(metrics.get("trained_on")),

@@ -23,7 +23,7 @@ from cell.running.backends import backend_settings
 from core.cell_config import CellConfig, TrainingExecution
 from core.packing import pack_directory, pack_files, unpack_directory
 from core.servo_state import STATE_FILE, ServoState
-from core.workspace import Workspace
+from core.workspace import RUNS_DIR, Workspace
 
 logger = logging.getLogger(__name__)
 
@@ -131,7 +131,7 @@ class RayTrialExecutor:
 
 def _land_run(workspace: Workspace, component: str, name: str, packed: bytes) -> Path:
     """A run directory from a worker into the component's runs (beside, not over, one of the same name)."""
-    runs = workspace.component_dir(component) / "runs"
+    runs = workspace.component_dir(component) / RUNS_DIR
     target, suffix = runs / name, 1
     while target.exists():
         target, suffix = runs / f"{name}-{suffix}", suffix + 1

@@ -31,7 +31,7 @@ from core.training import (
     add_training_job_arguments,
     training_job_config,
 )
-from core.workspace import write_json_atomic
+from core.workspace import METRICS_FILE, write_json_atomic
 
 POLL_S = 5.0
 QUEUE_ALLOWANCE_S = 600.0  # beyond twice the training's own budget: waiting for a free node, transfers
@@ -98,7 +98,7 @@ def run(address: str, dataset_dir: Path, out_dir: Path, config: TrainConfig, gpu
     from models.export import export_beside
 
     exported = export_beside(out_dir / CHECKPOINT)
-    metrics = json.loads((out_dir / "metrics.json").read_text(encoding="utf-8"))
+    metrics = json.loads((out_dir / METRICS_FILE).read_text(encoding="utf-8"))
     _say(done=True, val_rmse_mm=metrics["val_rmse_mm"], onnx=exported, host=result["host"], device=result["device"])
     return 0
 

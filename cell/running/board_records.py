@@ -10,7 +10,9 @@ from typing import Any
 
 import numpy as np
 
-SUMMARY = "summary.json"
+from core.workspace import RUNS_DIR, SUMMARY_FILE
+
+SUMMARY = SUMMARY_FILE
 COMPARED_BOARDS = 5
 
 
@@ -73,7 +75,7 @@ class JobProgress:
 
 
 def latest_job_run(job_dir: Path) -> JobProgress:
-    runs = job_dir / "runs"
+    runs = job_dir / RUNS_DIR
     candidates = sorted((path for path in runs.iterdir() if (path / SUMMARY).is_file()), key=lambda p: p.stat().st_mtime) if runs.is_dir() else []
     if not candidates:
         return JobProgress()

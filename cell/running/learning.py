@@ -16,7 +16,7 @@ from core.errors import CellError, ModelError
 from core.recipe import Recipe
 from core.servo_state import ServoState
 from core.tracking import Tracker
-from core.workspace import EventLog, Workspace
+from core.workspace import DATASET_DIR, EventLog, Workspace
 from models.loading import load_for_recipe
 
 logger = logging.getLogger(__name__)
@@ -35,7 +35,7 @@ def open_servo_context(
         raise CellError(str(exc)) from None
     context = ServoContext(
         recipe=recipe, cameras=views.cameras, crops=views.crops, windows=views.windows, component_dir=component_dir,
-        dataset=Dataset(component_dir / "dataset").open(), state=state, trainer=TrainingSupervisor(component_dir, execution),
+        dataset=Dataset(component_dir / DATASET_DIR).open(), state=state, trainer=TrainingSupervisor(component_dir, execution),
         load_model=load_for_recipe, sample_rng=sample_rng, events=events, crop_log=crop_log, tracker=tracker,
     )
     if crop_log is not None:

@@ -11,6 +11,7 @@ import numpy as np
 
 from core.dataset import CropParameters, Dataset, DatasetError
 from core.recipe import Recipe
+from core.workspace import DATASET_DIR
 from models.data import load_tensors
 from models.loading import load_for_recipe
 
@@ -22,7 +23,7 @@ def _rmse(values: list[float]) -> float | None:
 def evaluate_checkpoint(component_dir: Path, checkpoint: Path, recipe: Recipe) -> dict[str, Any]:
     crop = CropParameters.of(recipe)
     model = load_for_recipe(checkpoint, recipe)
-    dataset = Dataset(component_dir / "dataset")
+    dataset = Dataset(component_dir / DATASET_DIR)
     held_out = [int(i) for i in model.metadata["validation_insertions"]]
     samples = [s for s in dataset.samples(crop) if s.insertion in held_out]
     if not samples:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from core.workspace import current_writer
+from core.workspace import DATASET_DIR, SERVO_STATE_FILE, current_writer
 
 
 @dataclass(frozen=True)
@@ -51,14 +51,14 @@ class ComponentStatus:
 
 
 def component_status(component_dir: Path) -> ComponentStatus:
-    state_path = component_dir / "servo.json"
+    state_path = component_dir / SERVO_STATE_FILE
     state: dict[str, Any] = {}
     if state_path.is_file():
         try:
             state = json.loads(state_path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:
             state = {"history": [{"event": f"unreadable servo.json ({exc})"}]}
-    insertions_dir = component_dir / "dataset" / "insertions"
+    insertions_dir = component_dir / DATASET_DIR / "insertions"
     count = sum(1 for path in insertions_dir.iterdir() if path.is_dir() and path.name.isdigit()) if insertions_dir.is_dir() else 0
     if state.get("enabled"):
         servoing = "on (provisional: collecting, retraining)" if state.get("stage") == "provisional" else "on"

@@ -15,6 +15,7 @@ from typing import IO
 
 from core.cell_config import TrainingExecution
 from core.training import DRIVER_ERROR, METRICS, TRAINING_FAILED, TrainConfig, TrainingOutcome
+from core.workspace import DATASET_DIR, MODELS_DIR
 
 logger = logging.getLogger(__name__)
 
@@ -70,10 +71,10 @@ class TrainingSupervisor:
         if self._process is not None:
             raise RuntimeError("training is already running")
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        model_dir = self._component_dir / "models" / f"{stamp}-n{insertions}"
+        model_dir = self._component_dir / MODELS_DIR / f"{stamp}-n{insertions}"
         model_dir.mkdir(parents=True, exist_ok=True)
         self._log = (model_dir / "training.log").open("wb")
-        command = TRAINING_EXECUTORS[self._execution.executor](self._execution, self._component_dir / "dataset", model_dir)
+        command = TRAINING_EXECUTORS[self._execution.executor](self._execution, self._component_dir / DATASET_DIR, model_dir)
         command += ["--config", config.model_dump_json(), "--parent-pid", str(os.getpid())]
         self._process = subprocess.Popen(command, stdout=self._log, stderr=subprocess.STDOUT)
         self._model_dir = model_dir

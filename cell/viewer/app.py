@@ -28,6 +28,7 @@ from cell.viewer.workspace_index import (
     newest_run,
     workspace_summary,
 )
+from core.workspace import CROPS_DIR, METRICS_FILE
 
 STATIC = Path(__file__).parent / "static"
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".svg"}
@@ -129,7 +130,7 @@ def api_tick(request: Request) -> Response:
 
 def api_crop_geometry(request: Request) -> Response:
     run = _state(request).resolve(request.query_params.get("run"))
-    path = run / "crops" / "geometry.json"
+    path = run / CROPS_DIR / "geometry.json"
     return JSONResponse(json.loads(path.read_text(encoding="utf-8")) if path.exists() else {})
 
 
@@ -170,7 +171,7 @@ def plot_monitor(request: Request) -> Response:
 def plot_training(request: Request) -> Response:
     model_dir = _state(request).resolve(request.query_params.get("model"))
     try:
-        metrics = json.loads((model_dir / "metrics.json").read_text(encoding="utf-8"))
+        metrics = json.loads((model_dir / METRICS_FILE).read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
         raise HTTPException(404, f"{model_dir.name}: no readable metrics.json ({exc})") from None
     return _svg(plots.training_plot(metrics, gate_thresholds(model_dir.parent.parent)))

@@ -15,11 +15,10 @@ from pathlib import Path
 from typing import Any
 
 from behaviors.snapshots import SNAPSHOT_FILE, expand
+from core.workspace import EVENTS_FILE
 
 logger = logging.getLogger(__name__)
 
-EVENTS_FILE = "events.jsonl"
-SUMMARY_FILE = "summary.json"
 _BLACKBOARD_CHECKPOINT_EVERY = 500
 _FAILURE = "FAILURE"
 

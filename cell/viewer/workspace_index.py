@@ -8,10 +8,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from cell.viewer.run_log import EVENTS_FILE, SUMMARY_FILE, is_run_dir
+from cell.viewer.run_log import is_run_dir
+from core.workspace import (
+    DATASET_DIR,
+    EVENTS_FILE,
+    METRICS_FILE,
+    MODELS_DIR,
+    ONNX_FILE,
+    RUNS_DIR,
+    SERVO_STATE_FILE,
+    SUMMARY_FILE,
+)
 
 EVALUATION_FILE = "evaluation.json"
-SERVO_STATE_FILE = "servo.json"
 ViewKind = Literal["workspace", "run", "evaluation"]
 
 
@@ -40,7 +49,7 @@ def classify(path: Path) -> ViewTarget:
     if is_run_dir(path):
         # <workspace>/<component>/runs/<run> or <workspace>/jobs/<job>/runs/<run>: serve the workspace
         parents = path.parents
-        if path.parent.name == "runs" and len(parents) >= 3:
+        if path.parent.name == RUNS_DIR and len(parents) >= 3:
             workspace = parents[2] if parents[2].name != "jobs" else parents[3]
             return ViewTarget("run", workspace, path)
         return ViewTarget("run", path, path)
@@ -105,8 +114,8 @@ def workspace_summary(target: ViewTarget) -> dict[str, Any]:
         if state is None and not runs:
             continue
         models = []
-        for model_dir in sorted((component_dir / "models").glob("*")):
-            metrics = _read_json(model_dir / "metrics.json")
+        for model_dir in sorted((component_dir / MODELS_DIR).glob("*")):
+            metrics = _read_json(model_dir / METRICS_FILE)
             if metrics is None:
                 continue
             models.append({
@@ -114,9 +123,9 @@ def workspace_summary(target: ViewTarget) -> dict[str, Any]:
                 "architecture": metrics.get("architecture"), "input_px": metrics.get("input_px"),
                 "train_crops": metrics.get("train_crops"), "train_seconds": metrics.get("train_seconds"),
                 "in_use": bool(state and state.get("model") and Path(state["model"]).parent.name == model_dir.name),
-                "onnx": (model_dir / "model.onnx").exists(),
+                "onnx": (model_dir / ONNX_FILE).exists(),
             })
-        index = _read_json(component_dir / "dataset" / "index.json") or {}
+        index = _read_json(component_dir / DATASET_DIR / "index.json") or {}
         components.append({
             "name": component_dir.name,
             "servo": None if state is None else {k: state.get(k) for k in ("enabled", "stage", "model", "val_rmse_mm",
@@ -133,7 +142,7 @@ def workspace_summary(target: ViewTarget) -> dict[str, Any]:
 
 def insertion_strip(component_dir: Path, insertion: int, limit: int = 24) -> dict[str, Any]:
     """A collected insertion's first samples: per sample, each camera's image and its label."""
-    directory = component_dir / "dataset" / "insertions" / f"{insertion:06d}"
+    directory = component_dir / DATASET_DIR / "insertions" / f"{insertion:06d}"
     labels = _read_json(directory / "labels.json")
     if labels is None:
         raise ViewerInputError(f"{directory}: no labels.json (the insertion was not collected or was removed)")
