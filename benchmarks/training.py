@@ -83,13 +83,13 @@ def benchmark_training(
         insertions, samples = changes.pop("insertions", None), changes.pop("samples", None)
         first = changes.pop("continue_from_first", None)
         dataset_dir = _subset(component_dir, insertions, samples) if insertions or samples else component_dir / DATASET_DIR
-        config = train_config_for(recipe).model_copy(update={**changes, "threads": threads, "max_minutes": 30.0})
+        config = train_config_for(recipe).adjusted(**changes, threads=threads, max_minutes=30.0)
         out_dir = component_dir / "benchmarks" / "training" / name.replace(" ", "-")
         if first is not None:  # as the gate does: a first model on the first insertions, one held out; then continue from it
             early_dir = out_dir.with_name(out_dir.name + "-first")
-            train(_subset(component_dir, first, samples), early_dir, train_config_for(recipe).model_copy(
-                update={"architecture": config.architecture, "input_px": config.input_px, "threads": threads, "validation_insertions": 1}))
-            config = config.model_copy(update={"init_from": str(early_dir / CHECKPOINT)})
+            train(_subset(component_dir, first, samples), early_dir, train_config_for(recipe).adjusted(
+                architecture=config.training.architecture, input_px=config.training.input_px, threads=threads, validation_insertions=1))
+            config = config.adjusted(init_from=str(early_dir / CHECKPOINT))
         started = time.monotonic()
         metadata = train(dataset_dir, out_dir, config)
         wall_s = time.monotonic() - started
@@ -141,7 +141,7 @@ def benchmark_warm_start(
 
     component_dir = workspace_root / recipe.name
     changes = {k: v for k, v in OPTIONS[option].items() if k not in ("insertions", "samples", "threads")}
-    base = train_config_for(recipe).model_copy(update={**changes, "max_minutes": 30.0, "validation_insertions": 2})
+    base = train_config_for(recipe).adjusted(**changes, max_minutes=30.0, validation_insertions=2)
     root = component_dir / "benchmarks" / "warm-start"
     started = time.monotonic()
     shared = _merged(workspace_root, others, recipe, root / "_shared-data")
@@ -153,7 +153,7 @@ def benchmark_warm_start(
     for count in insertion_counts:
         data = _subset(component_dir, count, None)
         for start_from in (None, root / "shared" / CHECKPOINT):
-            config = base.model_copy(update={"init_from": None if start_from is None else str(start_from), "validation_insertions": 1})
+            config = base.adjusted(init_from=None if start_from is None else str(start_from), validation_insertions=1)
             out_dir = root / f"n{count}-{'warm' if start_from else 'scratch'}"
             started = time.monotonic()
             metadata = train(data, out_dir, config)

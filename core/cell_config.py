@@ -114,13 +114,15 @@ class RayExecutor(StrictModel):
 
 
 class TrainingExecution(StrictModel):
+    """Where the cell's trainings run (a recipe's `training:` is what they learn)."""
+
     executor: Literal["local", "ray"] = Field(default="local", description="local: a process on the controller; ray: a task on `ray.address`")
     ray: RayExecutor | None = None
 
     @model_validator(mode="after")
     def _ray_has_address(self) -> TrainingExecution:
         if self.executor == "ray" and self.ray is None:
-            raise ValueError("executor is 'ray' but training.ray (with its address) is missing")
+            raise ValueError("executor is 'ray' but trainer.ray (with its address) is missing")
         return self
 
 
@@ -159,9 +161,17 @@ class CellConfig(StrictModel):
     training_slots: int | Literal["auto"] = Field(
         "auto", description="trainings at once on the controller: auto is one on a small CPU machine, more with cores or a GPU"
     )
-    training: TrainingExecution = TrainingExecution()
+    trainer: TrainingExecution = TrainingExecution()
     tracking: Tracking | None = Field(default=None, description="MLflow tracking and registry; none: nothing is tracked")
     backend: dict[str, Any] = Field(description="type: the backend's registered name, plus its own settings")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _trainer_was_training(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "training" in data:
+            raise ValueError("training: a cell's executor is now `trainer:` (a recipe's `training:` is what a training "
+                             "learns); rename the key")
+        return data
 
     @model_validator(mode="after")
     def _unique_cameras(self) -> CellConfig:

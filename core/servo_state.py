@@ -97,11 +97,11 @@ def training_config(state: ServoState, recipe: Recipe, component_dir: Path, inse
     early = is_early(recipe, insertions)
     config = train_config_for(recipe, state.validation_from, 1 if early else recipe.training.validation_insertions)
     if early:
-        config = config.model_copy(update={"ensemble_members": 1})
+        config = config.adjusted(ensemble_members=1)
     epochs, model, model_insertions = recipe.training.continue_epochs, state.model, state.model_insertions
     if early or epochs is None or not state.enabled or model is None or model_insertions is None or not is_early(recipe, model_insertions):
         return config
-    return config.model_copy(update={"init_from": str(component_dir / model), "max_epochs": min(epochs, recipe.training.max_epochs)})
+    return config.adjusted(init_from=str(component_dir / model), max_epochs=min(epochs, recipe.training.max_epochs))
 
 
 def training_reason(state: ServoState) -> str:

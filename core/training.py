@@ -10,8 +10,9 @@ from typing import Any, Protocol
 
 from pydantic import BaseModel, ConfigDict
 
+from core.dataset import CropParameters
 from core.process import die_with_parent
-from core.recipe import Recipe
+from core.recipe import Recipe, Training
 from core.workspace import CHECKPOINT_FILE, METRICS_FILE
 
 CHECKPOINT = CHECKPOINT_FILE
@@ -22,51 +23,33 @@ DRIVER_ERROR = "driver_error.json"  # where a training run elsewhere says why it
 
 
 class TrainConfig(BaseModel):
-    """Everything a training job needs besides the dataset (sent to the training process as JSON)."""
+    """Everything a training job needs besides the dataset (sent to the training process as JSON):
+    the recipe's training section and crops as they are, and what this job adds to them."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     component: str
     recipe_hash: str
-    crop_size_px: int
-    crop_span_mm: float
-    architecture: str = "smallcnn"
-    weights: str = "none"
-    input_px: int | None = None  # the network's input size; the crops are scaled to it (None: the crop size)
-    ensemble_members: int = 2  # networks trained from different seeds and served as their mean (as the recipe's)
+    crop: CropParameters
+    training: Training  # the recipe's, with this job's changes (`adjusted`)
     init_from: str | None = None  # a checkpoint of the same network to start from (warm start), else from scratch
-    learning_rate: float = 1e-3
-    batch_size: int = 32
-    max_epochs: int = 30
-    patience: int | None = None
-    max_minutes: float = 5.0  # per network, as the recipe's training.max_minutes
-    validation_insertions: int = 2
-    validation_from: int | None = None
-    seed: int = 0
+    validation_from: int | None = None  # hold out the insertions from here on (after drift), else the last ones
     threads: int = 2
     augment: bool = True
 
+    def adjusted(self, **changes: Any) -> TrainConfig:
+        """This job with `changes`: to its own fields, or to the training's (validated as the recipe's are)."""
+        own = {key: value for key, value in changes.items() if key in TrainConfig.model_fields}
+        training = {key: value for key, value in changes.items() if key not in own}
+        if training:
+            own["training"] = Training.model_validate({**self.training.model_dump(), **training})
+        return TrainConfig.model_validate({**self.model_dump(), **own})
+
 
 def train_config_for(recipe: Recipe, validation_from: int | None = None, validation_insertions: int | None = None) -> TrainConfig:
-    training = recipe.training
-    return TrainConfig(
-        component=recipe.name,
-        recipe_hash=recipe.appearance_hash(),
-        crop_size_px=recipe.servo.crop_size_px,
-        crop_span_mm=recipe.servo.crop_span_mm,
-        architecture=training.architecture,
-        weights=training.weights,
-        input_px=training.input_px,
-        ensemble_members=training.ensemble_members,
-        learning_rate=training.learning_rate,
-        batch_size=training.batch_size,
-        max_epochs=training.max_epochs,
-        patience=training.patience,
-        max_minutes=training.max_minutes,
-        validation_insertions=training.validation_insertions if validation_insertions is None else validation_insertions,
-        validation_from=validation_from,
-        seed=training.seed,
-    )
+    config = TrainConfig(component=recipe.name, recipe_hash=recipe.appearance_hash(), crop=CropParameters.of(recipe),
+                         training=recipe.training, validation_from=validation_from)
+    return config if validation_insertions is None else config.adjusted(validation_insertions=validation_insertions)
 
 
 @dataclass(frozen=True)

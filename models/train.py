@@ -17,7 +17,7 @@ import torch
 from torch import nn
 from torch.nn import functional
 
-from core.dataset import CropParameters, Dataset, DatasetError
+from core.dataset import Dataset, DatasetError
 from core.errors import ModelError
 from core.training import CHECKPOINT, METRICS, TrainConfig, add_training_job_arguments, training_job_config
 from core.workspace import write_atomic, write_json_atomic
@@ -72,12 +72,12 @@ def _warm_start(model: nn.Module, checkpoint: Path, config: TrainConfig) -> None
         metadata, state = saved["metadata"], saved["state_dict"]
     except Exception as exc:  # torch raises many types for a truncated or foreign file
         raise ModelError(f"{checkpoint}: not a readable servocell model to start from ({type(exc).__name__}: {exc})") from None
-    if metadata.get("architecture") != config.architecture or metadata.get("input_px") != config.input_px:
+    if metadata.get("architecture") != config.training.architecture or metadata.get("input_px") != config.training.input_px:
         raise ModelError(f"{checkpoint}: a {metadata.get('architecture')} at {metadata.get('input_px')} px cannot start a "
-                         f"{config.architecture} at {config.input_px} px")
-    if int(metadata.get("ensemble_members", 1)) != config.ensemble_members:
+                         f"{config.training.architecture} at {config.training.input_px} px")
+    if int(metadata.get("ensemble_members", 1)) != config.training.ensemble_members:
         raise ModelError(f"{checkpoint}: an ensemble of {metadata.get('ensemble_members', 1)} cannot start one of "
-                         f"{config.ensemble_members}")
+                         f"{config.training.ensemble_members}")
     model.load_state_dict(state)
 
 
@@ -93,16 +93,16 @@ def _fit_member(
     model: nn.Module, train_set: TensorSet, val_set: TensorSet, config: TrainConfig, seed: int, member: int,
     report: Callable[[dict[str, Any]], None] | None,
 ) -> _Member:
-    """One network's cosine schedule over the epochs that fit `config.max_minutes` (re-planned after
+    """One network's cosine schedule over the epochs that fit `config.training.max_minutes` (re-planned after
     every epoch); the weights of its best epoch on the held-out insertions."""
-    budget_s = config.max_minutes * 60
+    budget_s = config.training.max_minutes * 60
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
     device = next(model.parameters()).device
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.training.learning_rate)
     # From scratch, Adam at 1e-3 learns fast but its validation error jumps by 3x between epochs;
     # a cosine decay to zero over the planned epochs settles it (docs/learning.md, "Training defaults").
-    planned_epochs = config.max_epochs
+    planned_epochs = config.training.max_epochs
     started = time.monotonic()
     best: dict[str, Any] = {"val_rmse_y": math.inf, "epoch": -1}
     best_state = copy.deepcopy(model.state_dict())
@@ -110,42 +110,42 @@ def _fit_member(
     stale = 0
     stop_reason = "max_epochs"
     n = train_set.images.shape[0]
-    for epoch in range(config.max_epochs):
+    for epoch in range(config.training.max_epochs):
         if epoch >= planned_epochs:
             stop_reason = "time_budget"
             break
         for group in optimizer.param_groups:
-            group["lr"] = config.learning_rate * 0.5 * (1 + math.cos(math.pi * epoch / planned_epochs))
+            group["lr"] = config.training.learning_rate * 0.5 * (1 + math.cos(math.pi * epoch / planned_epochs))
         model.train()
         order = torch.randperm(n, generator=generator)
         total, count = 0.0, 0
-        for start in range(0, n, config.batch_size):
-            index = order[start : start + config.batch_size]
+        for start in range(0, n, config.training.batch_size):
+            index = order[start : start + config.training.batch_size]
             if index.numel() < 2:
                 continue  # batch norm needs two samples
             images = train_set.images[index]
             if config.augment:
                 images = augment(images, generator)
             target = (train_set.y[index] / Y_SCALE).to(device)
-            loss = functional.mse_loss(model(to_input(images, config.input_px).to(device)).squeeze(1), target)
+            loss = functional.mse_loss(model(to_input(images, config.training.input_px).to(device)).squeeze(1), target)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
             total += float(loss.detach()) * index.numel()
             count += index.numel()
-        val_rmse_y = rmse(predict(model, val_set.images, input_px=config.input_px), val_set.y)
+        val_rmse_y = rmse(predict(model, val_set.images, input_px=config.training.input_px), val_set.y)
         # The schedule is re-planned after every epoch from the mean epoch so far and the time left, so
         # that the cosine ends where the budget does even when the machine slows down mid-training
         # (a shared controller): the last epochs always run at a low rate.
         elapsed_s = time.monotonic() - started
         fits = int(max(budget_s - elapsed_s, 0.0) / (elapsed_s / (epoch + 1)))
-        planned_epochs = max(epoch + 1, min(config.max_epochs, epoch + 1 + fits))
+        planned_epochs = max(epoch + 1, min(config.training.max_epochs, epoch + 1 + fits))
         entry = {
             "epoch": epoch,
             "member": member,
             "train_rmse_y": math.sqrt(total / max(count, 1)) * Y_SCALE,
             "val_rmse_y": val_rmse_y,
-            "val_rmse_mm": val_rmse_y * config.crop_span_mm,
+            "val_rmse_mm": val_rmse_y * config.crop.span_mm,
             "learning_rate": optimizer.param_groups[0]["lr"],
             "planned_epochs": planned_epochs,
             "elapsed_s": round(time.monotonic() - started, 2),
@@ -161,13 +161,13 @@ def _fit_member(
             # While the learning rate is still high the validation error jumps about: only epochs in
             # the second half of the planned schedule count against the patience.
             stale += 1
-        if config.patience is not None and stale >= config.patience:
+        if config.training.patience is not None and stale >= config.training.patience:
             stop_reason = "early_stopping"
             break
         if time.monotonic() - started > budget_s:
             stop_reason = "time_budget"
             break
-        if epoch + 1 == planned_epochs and planned_epochs < config.max_epochs:
+        if epoch + 1 == planned_epochs and planned_epochs < config.training.max_epochs:
             stop_reason = "time_budget"
     return _Member(best_state, best, history, stop_reason)
 
@@ -187,18 +187,18 @@ def train(
     init_checkpoint: Path | None = None,
 ) -> dict[str, Any]:
     """`init_checkpoint`: where `config.init_from` is on this machine, when it was copied here. With
-    `config.ensemble_members` > 1, that many networks from different seeds, one after the other, each
+    `config.training.ensemble_members` > 1, that many networks from different seeds, one after the other, each
     on the whole time budget, served as their mean; the held-out error is the ensemble's."""
     torch.set_num_threads(config.threads)
-    torch.manual_seed(config.seed)
-    crop = CropParameters(config.crop_size_px, config.crop_span_mm)
+    torch.manual_seed(config.training.seed)
+    crop = config.crop
     dataset = Dataset(dataset_dir)
     samples = dataset.samples(crop)
-    split = split_by_insertion(dataset.insertion_ids(), config.validation_insertions, config.seed, config.validation_from)
+    split = split_by_insertion(dataset.insertion_ids(), config.training.validation_insertions, config.training.seed, config.validation_from)
     train_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.train_ids], crop)
     val_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.validation_ids], crop)
     device = compute_device()
-    model = build_regressor(config.architecture, config.weights, config.ensemble_members)  # type: ignore[arg-type]
+    model = build_regressor(config.training.architecture, config.training.weights, config.training.ensemble_members)  # type: ignore[arg-type]
     if config.init_from is not None:
         _warm_start(model, init_checkpoint or Path(config.init_from), config)
     model = model.to(device)
@@ -206,31 +206,31 @@ def train(
     started = time.monotonic()
     fitted: list[_Member] = []
     for member, network in enumerate(networks):
-        fitted.append(_fit_member(network, train_set, val_set, config, config.seed + member, member, report))
+        fitted.append(_fit_member(network, train_set, val_set, config, config.training.seed + member, member, report))
         network.load_state_dict(fitted[-1].state)
     kept = _members_that_learnt(fitted)
     if len(kept) < len(fitted):
         learnt = [network for network, member in zip(networks, fitted, strict=True) if member in kept]
         model = learnt[0] if len(learnt) == 1 else Ensemble(learnt)
     val_rmse_y = kept[0].best["val_rmse_y"] if len(kept) == 1 else rmse(
-        predict(model, val_set.images, input_px=config.input_px), val_set.y)
+        predict(model, val_set.images, input_px=config.training.input_px), val_set.y)
     model.cpu()
     out_dir.mkdir(parents=True, exist_ok=True)
     metadata = {
         "format": FORMAT_VERSION,
         "component": config.component,
         "recipe_hash": config.recipe_hash,
-        "architecture": config.architecture,
-        "weights": config.weights,
-        "input_px": config.input_px,
+        "architecture": config.training.architecture,
+        "weights": config.training.weights,
+        "input_px": config.training.input_px,
         "ensemble_members": len(kept),
         "trained_on": device.type,
         "init_from": config.init_from,
         "crop": crop.as_dict(),
         "y_scale": Y_SCALE,
         "val_rmse_y": val_rmse_y,
-        "val_rmse_mm": val_rmse_y * config.crop_span_mm,
-        "member_val_rmse_mm": [m.best["val_rmse_y"] * config.crop_span_mm for m in fitted],
+        "val_rmse_mm": val_rmse_y * config.crop.span_mm,
+        "member_val_rmse_mm": [m.best["val_rmse_y"] * config.crop.span_mm for m in fitted],
         "members_kept": [fitted.index(m) for m in kept],
         "best_epoch": fitted[-1].best["epoch"],
         "epochs_run": sum(len(m.history) for m in fitted),

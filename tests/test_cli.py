@@ -179,3 +179,11 @@ def test_a_table_printed_into_a_pipe_keeps_every_cell_whole(monkeypatch: pytest.
     assert not cli_shared.out.is_terminal
     assert all(f"value-{n}-of-a-long-cell @servo{n}" in text for n in range(9)), text
     assert "…" not in text
+
+
+def test_a_cell_config_with_the_old_training_key_is_told_to_rename_it(write_cell: Callable[..., Path]) -> None:
+    cell = write_cell({"training": {"executor": "local"}}, name="old-key.yaml")
+    result = CliRunner().invoke(app, ["check", str(COMPONENTS / "led.yaml"), "--cell", str(cell)])
+    assert result.exit_code == 2, result.output
+    assert "old-key.yaml" in result.output and "now `trainer:`" in result.output and "rename the key" in result.output
+    assert "Traceback" not in result.output

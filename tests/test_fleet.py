@@ -72,7 +72,7 @@ def cluster() -> Iterator[str]:
 
 def fleet_cell(write_cell: Callable[..., Path], tmp_path: Path, address: str, **changes: Any) -> Path:
     tracking = {"uri": f"sqlite:///{tmp_path / 'mlflow.db'}", "artifact_location": str(tmp_path / "mlflow-artifacts")}
-    return write_cell(deep_update({"training": {"executor": "ray", "ray": {"address": address}}, "tracking": tracking}, changes))
+    return write_cell(deep_update({"trainer": {"executor": "ray", "ray": {"address": address}}, "tracking": tracking}, changes))
 
 
 def untrained_copy(trained: Path, tmp_path: Path) -> Path:
@@ -126,7 +126,7 @@ def test_a_training_through_ray_switches_servoing_on_is_registered_and_a_drift_r
     run = client.get_run(first.run_id)
     epochs = json.loads((model_dir / "metrics.json").read_text())["epochs_run"]
     assert len(client.get_metric_history(run.info.run_id, "val_rmse_mm")) == epochs
-    assert run.data.params["max_epochs"] == "10" and run.data.tags["servocell.component"] == "led"
+    assert run.data.params["training.max_epochs"] == "10" and run.data.tags["servocell.component"] == "led"
     assert {f.path for f in client.list_artifacts(run.info.run_id, "model")} >= {"model/model.pt", "model/metrics.json"}
     assert component_status(workspace / "led").registry == f"{name} v1 @servo"
     status = CliRunner().invoke(app, ["status", str(workspace)])
@@ -267,8 +267,8 @@ def test_an_unreachable_cluster_is_one_line_and_a_ray_executor_needs_an_address(
     tmp_path: Path, write_cell: Callable[..., Path], trained_led: tuple[Path, Path],
 ) -> None:
     recipe, trained = trained_led
-    with pytest.raises(ConfigError, match="training.ray"):
-        load_cell_config(write_cell({"training": {"executor": "ray"}}, name="no-address.yaml"))
+    with pytest.raises(ConfigError, match="trainer.ray"):
+        load_cell_config(write_cell({"trainer": {"executor": "ray"}}, name="no-address.yaml"))
     shutil.copytree(trained, tmp_path / "ws")
     result = CliRunner().invoke(app, ["evaluate", str(recipe), "--trials", "1", "--workspace", str(tmp_path / "ws"),
                                       "--out", str(tmp_path / "out"), "--executor", "ray", "--ray-address", "127.0.0.1:9"])

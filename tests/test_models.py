@@ -10,13 +10,14 @@ import pytest
 
 from core.dataset import CropParameters, Dataset, DatasetError
 from core.errors import ModelError
+from core.recipe import Training
 from core.training import CHECKPOINT, TrainConfig
 from models.data import split_by_insertion
 from models.inference import ServoModel
 from models.regressor import build_regressor
 from models.train import train
 
-SIZE = 32
+SIZE = 64
 CROP = {"size_px": SIZE, "span_mm": 5.0}
 
 
@@ -38,9 +39,8 @@ def synthetic_dataset(root: Path, insertions: int = 4, samples: int = 12, seed: 
 
 
 def config(**changes: object) -> TrainConfig:
-    base = {"component": "test", "recipe_hash": "abc", "crop_size_px": SIZE, "crop_span_mm": 5.0,
-            "max_epochs": 2, "batch_size": 8, "validation_insertions": 1, "threads": 1, "ensemble_members": 1}
-    return TrainConfig.model_validate({**base, **changes})
+    base = TrainConfig(component="test", recipe_hash="abc", crop=CropParameters(SIZE, 5.0), training=Training())
+    return base.adjusted(**{"input_px": SIZE // 2, "max_epochs": 2, "batch_size": 8, "validation_insertions": 1, "threads": 1, "ensemble_members": 1, **changes})
 
 
 def test_split_is_by_whole_insertion_and_seeded() -> None:
@@ -117,7 +117,7 @@ def test_a_warm_start_loads_the_other_models_weights_and_refuses_another_network
     cold = train(dataset.root, tmp_path / "cold", config(architecture="smallcnn", max_epochs=1))
     assert warm["init_from"] == str(tmp_path / "shared" / CHECKPOINT) and cold["init_from"] is None
     assert warm["val_rmse_y"] != cold["val_rmse_y"], "the warm start began from the shared weights, not from the seed's"
-    with pytest.raises(ModelError, match="a smallcnn at None px cannot start a resnet18 at None px"):
+    with pytest.raises(ModelError, match="a smallcnn at 32 px cannot start a resnet18 at 32 px"):
         train(dataset.root, tmp_path / "wrong", config(architecture="resnet18", max_epochs=1, init_from=str(tmp_path / "shared" / CHECKPOINT)))
 
 

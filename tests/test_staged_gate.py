@@ -119,19 +119,19 @@ def test_a_first_model_after_the_early_insertions_servos_provisionally_only(tmp_
     assert supervisor.started == [] and f"a first model at {early}" in gate.feedback_message
     threshold = context.recipe.training.rmse_threshold_mm
     train_to(gate, context, supervisor, early, threshold / 2, tmp_path)
-    assert supervisor.configs[-1].validation_insertions == 1, "one of the early insertions is held out"
+    assert supervisor.configs[-1].training.validation_insertions == 1, "one of the early insertions is held out"
     assert context.servoing and context.state.stage == PROVISIONAL and not context.final, "early: never final, however good"
     assert context.needs_data and context.required == full
-    assert supervisor.configs[-1].init_from is None and supervisor.configs[-1].max_epochs == context.recipe.training.max_epochs
+    assert supervisor.configs[-1].init_from is None and supervisor.configs[-1].training.max_epochs == context.recipe.training.max_epochs
     early_model = tmp_path / context.state.model
     train_to(gate, context, supervisor, full, threshold / 2, tmp_path)
     final_config = supervisor.configs[-1]
-    assert final_config.validation_insertions == context.recipe.training.validation_insertions
+    assert final_config.training.validation_insertions == context.recipe.training.validation_insertions
     if continue_epochs is None:
-        assert final_config.init_from is None and final_config.max_epochs == context.recipe.training.max_epochs, "from scratch"
+        assert final_config.init_from is None and final_config.training.max_epochs == context.recipe.training.max_epochs, "from scratch"
     else:
         assert final_config.init_from == str(early_model), "the full training continues the early model in use"
-        assert final_config.max_epochs == continue_epochs
+        assert final_config.training.max_epochs == continue_epochs
     assert context.final and supervisor.started == [early, full]
 
 

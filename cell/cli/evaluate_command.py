@@ -46,10 +46,10 @@ class _EvaluationProgress:
 def _trial_executor(name: str, address: str | None, cell: CellConfig, cell_path: Path) -> TrialExecutor | None:
     if name == "local":
         return None
-    ray = cell.training.ray
+    ray = cell.trainer.ray
     address = address or (ray.address if ray is not None else None)
     if address is None:
-        fail(f"--executor ray needs --ray-address, or training.ray.address in {cell_path}")
+        fail(f"--executor ray needs --ray-address, or trainer.ray.address in {cell_path}")
     from cell.fleet.ray_cluster import check_reachable
     from cell.fleet.ray_evaluation import RayTrialExecutor
 
@@ -70,7 +70,7 @@ def evaluate(
     snapshots: Annotated[bool, typer.Option(help="record a tree snapshot every tick")] = True,
     executor: Annotated[str, typer.Option(help="local: every trial here, one after another; ray: each mode's trials "
                                           "as a task on a Ray cluster, in parallel (the fleet extra)")] = "local",
-    ray_address: Annotated[str | None, typer.Option(help="the cluster (default: the cell config's training.ray.address)")] = None,
+    ray_address: Annotated[str | None, typer.Option(help="the cluster (default: the cell config's trainer.ray.address)")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """The paper's protocol: each component with and without servoing on the same sampled errors.

@@ -485,9 +485,9 @@ def train(
             state = ServoState.load(component_dir, loaded.collection.insertions)
             config = training_config(state, loaded, component_dir, insertions)
             if max_minutes is not None:
-                config = config.model_copy(update={"max_minutes": max_minutes})
+                config = config.adjusted(max_minutes=max_minutes)
             model_dir = component_dir / MODELS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"
-            out.print(f"{loaded.name}: training {config.architecture} on {insertions} insertions -> {model_dir}", highlight=False)
+            out.print(f"{loaded.name}: training {config.training.architecture} on {insertions} insertions -> {model_dir}", highlight=False)
 
             def report(entry: dict[str, Any]) -> None:
                 out.print(

@@ -177,7 +177,8 @@ class MlflowTracker:
         params = _flat("", metrics.get("config", {}), {})
         params.update({"train_insertions": str(len(metrics.get("train_insertions", []))),
                        "validation_insertions_held_out": str(metrics.get("validation_insertions"))})
-        span = float(metrics.get("config", {}).get("crop_span_mm", 1.0))
+        config = metrics.get("config", {})
+        span = float(config.get("crop", {}).get("span_mm", config.get("crop_span_mm", 1.0)))  # older metrics files: flat
         history = metrics.get("history", [])
         start_ms = int(run.info.start_time)
         series = []

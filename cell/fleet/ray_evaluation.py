@@ -65,7 +65,7 @@ def run_trials(job: dict[str, Any], component: bytes | None) -> dict[str, Any]:
             board.append(str(path))
         cell: CellConfig = job["cell"]
         backend = {**cell.backend, **({"board_recipes": board} if "board_recipes" in cell.backend else {})}
-        cell = cell.model_copy(update={"backend": backend, "training": TrainingExecution(), "tracking": None})
+        cell = cell.model_copy(update={"backend": backend, "trainer": TrainingExecution(), "tracking": None})
         workspace = Workspace(root / "workspace")
         component_dir = workspace.component_dir(job["recipe"].name)
         if component is not None:

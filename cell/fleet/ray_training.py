@@ -79,7 +79,7 @@ def run(address: str, dataset_dir: Path, out_dir: Path, config: TrainConfig, gpu
     _say(executor="ray", address=address, resources=resources, dataset_bytes=len(dataset))
     task = ray.remote(train_packed).options(**resources)
     ref = task.remote(ray.put(dataset), config.model_dump_json(), init_checkpoint)
-    deadline = time.monotonic() + 2 * config.max_minutes * 60 * config.ensemble_members + QUEUE_ALLOWANCE_S
+    deadline = time.monotonic() + 2 * config.training.max_minutes * 60 * config.training.ensemble_members + QUEUE_ALLOWANCE_S
     try:
         while not ray.wait([ref], timeout=POLL_S)[0]:
             if time.monotonic() > deadline:

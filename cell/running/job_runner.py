@@ -97,7 +97,7 @@ class JobRunner:
 def _training_slots(cell: CellConfig, components: int) -> int:
     if cell.training_slots != "auto":
         return cell.training_slots
-    if cell.training.executor != "local":
+    if cell.trainer.executor != "local":
         return components  # the cluster schedules them: none waits for the controller's cores
     import torch
 

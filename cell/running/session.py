@@ -95,7 +95,7 @@ class RunSession:
                     component_key = (len(slot.name),) if plan.board_job else ()
                     slot.context = open_servo_context(slot.recipe, slot.views, plan.workspace, self.events,
                                                       np.random.default_rng([seed, 2, *plan.rng_key, *component_key]),
-                                                      self.crop_log, cell.training, self.tracker)
+                                                      self.crop_log, cell.trainer, self.tracker)
                     if plan.training_queue is not None:
                         slot.context.training_queue = plan.training_queue
         except BaseException:
