@@ -21,7 +21,7 @@ from core.crops import CropGeometry, cut_crop
 from core.dataset import CropParameters, Dataset
 from core.predictor import ModelLoader, Predictor
 from core.recipe import Recipe
-from core.servo_state import FINAL, GateDecision, ServoState, disable_for_drift, withdraw_provisional
+from core.servo_state import FINAL, GateDecision, ServoState, disable_for_drift, wants_extension, withdraw_provisional
 from core.tracking import Tracker
 from core.training import Trainer
 from core.training_queue import TrainingQueue
@@ -64,6 +64,11 @@ class ServoContext:
         return self.servoing and self.state.stage == FINAL
 
     @property
+    def configured(self) -> bool:
+        """Final, and with every network the recipe's ensemble asks for (or its extension tried)."""
+        return self.final and not wants_extension(self.state, self.recipe)
+
+    @property
     def collected(self) -> int:
         return len(self.dataset.insertion_ids()) if self.collection_enabled else 0
 
@@ -91,7 +96,7 @@ class ServoContext:
 
     def apply(self, decision: GateDecision) -> None:
         """A finished training's verdict (from `core.servo_state.judge_training`)."""
-        if decision.outcome in ("enabled", "provisional"):
+        if decision.outcome in ("enabled", "provisional", "extended"):
             self.predictor = decision.predictor
 
     def take_registrations(self) -> None:

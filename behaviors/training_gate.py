@@ -7,7 +7,15 @@ import logging
 from py_trees.common import Status
 
 from behaviors.context import LearningLeaf
-from core.servo_state import judge_training, next_training_at, training_config, training_reason
+from core.servo_state import (
+    extension_config,
+    judge_extension,
+    judge_training,
+    next_training_at,
+    training_config,
+    training_reason,
+    wants_extension,
+)
 from core.training import TrainingOutcome
 
 logger = logging.getLogger(__name__)
@@ -27,6 +35,7 @@ class TrainingGate(LearningLeaf):
     def __init__(self, name: str) -> None:
         super().__init__(name)
         self._executor_lost = False
+        self._extending = False  # the training running adds the ensemble's other networks to the final model
 
     def update(self) -> Status:
         context = self.context
@@ -39,8 +48,16 @@ class TrainingGate(LearningLeaf):
                 self._lost(outcome)
             else:
                 self._executor_lost = False
-                self._judge(outcome)
-        if context.final:
+                if self._extending:
+                    self._judge_extension(outcome)
+                else:
+                    self._judge(outcome)
+            self._extending = False
+        if context.final and context.trainer.running and self._extending:
+            self.feedback_message = f"servoing on (validation RMSE {state.val_rmse_mm:.4f} mm); training the ensemble's other networks"
+        elif context.final and wants_extension(state, context.recipe) and context.trainer.unavailable() is None:
+            self._extend_when_admitted()
+        elif context.final:
             self.feedback_message = f"servoing on (validation RMSE {state.val_rmse_mm:.4f} mm)"
         elif context.trainer.running:
             self.feedback_message = f"training on {context.trainer.started_on_insertions} insertions"
@@ -93,6 +110,37 @@ class TrainingGate(LearningLeaf):
         context.event("training_started", insertions=count, model_dir=str(model_dir), init_from=config.init_from)
         continuing = "" if config.init_from is None else f", continuing the model trained on {state.model_insertions}"
         self.feedback_message = f"training on {count} insertions{continuing}"
+
+    def _extend_when_admitted(self) -> None:
+        context, name, state = self.context, self.context.recipe.name, self.context.state
+        if not context.training_queue.admit(name):
+            self.feedback_message = f"servoing on (validation RMSE {state.val_rmse_mm:.4f} mm); waiting to train the ensemble's other networks"
+            return
+        try:
+            config = extension_config(state, context.recipe, context.component_dir)
+            model_dir = context.trainer.start(config, context.collected)
+        except BaseException:
+            context.training_queue.finished(name)
+            raise
+        self._extending = True
+        context.event("training_started", insertions=context.collected, model_dir=str(model_dir), extend_from=config.extend_from)
+        self.feedback_message = f"servoing on (validation RMSE {state.val_rmse_mm:.4f} mm); training the ensemble's other networks"
+
+    def _judge_extension(self, outcome: TrainingOutcome) -> None:
+        context, name = self.context, self.context.recipe.name
+        if outcome.ok and context.tracker is not None:
+            context.tracker.training_finished(name, outcome.model_dir, context.trainer.started_on_insertions)
+        decision = judge_extension(context.state, context.component_dir, context.recipe, outcome, context.load_model)
+        context.apply(decision)
+        if decision.outcome == "extended":
+            if context.tracker is not None:
+                context.tracker.switched_on(name, outcome.model_dir, str(context.state.stage), "the ensemble's other networks added",
+                                            decision.figures)
+            context.event("model_extended", **decision.figures)
+            logger.info("%s: %s", name, decision.message)
+        else:
+            context.event("model_not_extended", message=decision.message, **decision.figures)
+            logger.warning("%s: %s", name, decision.message)
 
     def _judge(self, outcome: TrainingOutcome) -> None:
         context, name = self.context, self.context.recipe.name

@@ -37,6 +37,8 @@ class ServoState:
     monitor: list[dict[str, Any]] = field(default_factory=list)  # the drift monitor's recent observations
     monitor_verdict: dict[str, Any] | None = None
     registered: dict[str, Any] | None = None  # the registry's version of the model in use (name, version, alias)
+    model_networks: int | None = None  # the networks the model in use averages (None: written before this was kept)
+    extension_tried: str | None = None  # the final model last extended towards the recipe's ensemble (done or not)
     history: list[dict[str, Any]] = field(default_factory=list)
 
     @classmethod
@@ -89,19 +91,34 @@ def next_training_at(state: ServoState, recipe: Recipe) -> int:
     return early if early is not None and untrained and early < state.required_insertions else state.required_insertions
 
 
-def training_config(state: ServoState, recipe: Recipe, component_dir: Path, insertions: int) -> TrainConfig:
-    """The gate's next training on `insertions`: one held out and one network for an early training
-    (it must be quick to pay), else the recipe's; a training on the full collection continues the
+def training_config(state: ServoState, recipe: Recipe, component_dir: Path, insertions: int, whole_ensemble: bool = False) -> TrainConfig:
+    """The gate's next training on `insertions`: one held out for an early training (it must be quick
+    to pay), else the recipe's; one network, so that a final model servoes as soon as one network
+    passes (the ensemble's other networks come after, `extension_config`), or with `whole_ensemble`
+    (`cell train`, where nothing waits) all of them. A training on the full collection continues the
     early model in use (it learnt the component already) for `training.continue_epochs`, else starts
     from scratch."""
     early = is_early(recipe, insertions)
     config = train_config_for(recipe, state.validation_from, 1 if early else recipe.training.validation_insertions)
-    if early:
+    if early or not whole_ensemble:
         config = config.adjusted(ensemble_members=1)
     epochs, model, model_insertions = recipe.training.continue_epochs, state.model, state.model_insertions
     if early or epochs is None or not state.enabled or model is None or model_insertions is None or not is_early(recipe, model_insertions):
         return config
     return config.adjusted(init_from=str(component_dir / model), max_epochs=min(epochs, recipe.training.max_epochs))
+
+
+def wants_extension(state: ServoState, recipe: Recipe) -> bool:
+    """A final model in use with fewer networks than the recipe's ensemble, not extended yet."""
+    return (state.enabled and state.stage == FINAL and state.model is not None and state.model_networks is not None
+            and state.model_networks < recipe.training.ensemble_members and state.extension_tried != state.model)
+
+
+def extension_config(state: ServoState, recipe: Recipe, component_dir: Path) -> TrainConfig:
+    """The training that adds the recipe's other networks to the final model in use (judged on the
+    insertions that model held out)."""
+    assert state.model is not None
+    return train_config_for(recipe).adjusted(extend_from=str(component_dir / state.model))
 
 
 def training_reason(state: ServoState) -> str:
@@ -158,6 +175,7 @@ def _use(state: ServoState, component_dir: Path, checkpoint: Path, val_rmse_mm: 
     state.val_rmse_mm, state.model_insertions = val_rmse_mm, insertions
     state.model = str(checkpoint.relative_to(component_dir))
     state.registered = None  # until the registry numbers this one
+    state.extension_tried = None
     state.validation_from = None
     state.monitor, state.monitor_verdict = [], None
 
@@ -186,7 +204,7 @@ class GateDecision:
     """What became of a finished training: servoing on (with the loaded model), more data needed,
     the model refused when loaded, or the training itself failed."""
 
-    outcome: Literal["enabled", "provisional", "kept", "more_data", "rejected", "failed"]
+    outcome: Literal["enabled", "provisional", "kept", "more_data", "rejected", "failed", "extended", "not_extended"]
     insertions: int
     message: str
     predictor: Predictor | None = None
@@ -219,6 +237,8 @@ def judge_training(
             state.save(component_dir)
             return GateDecision("rejected", insertions, str(exc), figures=figures)
     decision = _apply_training_result(state, component_dir, insertions, rmse, recipe, checkpoint)
+    if decision in ("enabled", "provisional"):
+        state.model_networks = int(outcome.metrics.get("ensemble_members", 1))
     state.save(component_dir)
     if decision == "enabled":
         return GateDecision("enabled", insertions, f"validation RMSE {rmse:.4f} mm <= {threshold} mm", predictor, figures)
@@ -231,3 +251,38 @@ def judge_training(
         return GateDecision("kept", insertions, f"validation RMSE {rmse:.4f} mm is no better than the model in use "
                                                 f"({in_use:.4f} mm): keeping it, {more}", figures=figures)
     return GateDecision("more_data", insertions, f"validation RMSE {rmse:.4f} mm > {threshold} mm: {more}", figures=figures)
+
+
+def judge_extension(state: ServoState, component_dir: Path, recipe: Recipe, outcome: TrainingOutcome,
+                    load_model: ModelLoader) -> GateDecision:
+    """An extension of the final model in use: it replaces that model when its held-out error (on the
+    same insertions) is no worse; else, or when it failed, the model in use stays. Tried once per model."""
+    extended, in_use, insertions = state.model, state.val_rmse_mm, state.model_insertions or 0
+    state.extension_tried = extended
+    if not outcome.ok or outcome.metrics is None:
+        state.history.append({"event": "extension_failed", "model": extended, "message": outcome.message})
+        state.save(component_dir)
+        return GateDecision("not_extended", insertions, f"extending {extended} failed ({outcome.message}); it stays in use")
+    rmse = float(outcome.metrics["val_rmse_mm"])
+    networks = int(outcome.metrics.get("ensemble_members", 1))
+    figures = {"insertions": insertions, "val_rmse_mm": rmse, "in_use_val_rmse_mm": in_use, "networks": networks,
+               "model_dir": str(outcome.model_dir), "extended": extended}
+    if in_use is not None and rmse > in_use:
+        state.history.append({"event": "extension_kept", **figures})
+        state.save(component_dir)
+        return GateDecision("not_extended", insertions, f"the {networks}-network ensemble's validation RMSE {rmse:.4f} mm is no "
+                                                        f"better than the model in use ({in_use:.4f} mm), which stays", figures=figures)
+    checkpoint = outcome.model_dir / CHECKPOINT
+    try:
+        predictor = load_model(checkpoint, recipe)
+    except ModelError as exc:
+        state.history.append({"event": "extension_rejected", "message": str(exc), **figures})
+        state.save(component_dir)
+        return GateDecision("not_extended", insertions, f"{exc}; the model in use stays", figures=figures)
+    _use(state, component_dir, checkpoint, rmse, FINAL, insertions)
+    state.model_networks, state.extension_tried = networks, state.model
+    state.history.append({"event": "model_extended", **figures})
+    state.save(component_dir)
+    in_use_text = "" if in_use is None else f" (the model in use: {in_use:.4f} mm)"
+    return GateDecision("extended", insertions, f"servoing with {networks} networks, validation RMSE {rmse:.4f} mm{in_use_text}",
+                        predictor, figures)

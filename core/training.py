@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, model_validator
 
 from core.dataset import CropParameters
 from core.process import die_with_parent
@@ -33,9 +33,16 @@ class TrainConfig(BaseModel):
     crop: CropParameters
     training: Training  # the recipe's, with this job's changes (`adjusted`)
     init_from: str | None = None  # a checkpoint of the same network to start from (warm start), else from scratch
+    extend_from: str | None = None  # a model whose networks stay as the ensemble's first; only the others are trained
     validation_from: int | None = None  # hold out the insertions from here on (after drift), else the last ones
     threads: int = 2
     augment: bool = True
+
+    @model_validator(mode="after")
+    def _one_start(self) -> TrainConfig:
+        if self.init_from is not None and self.extend_from is not None:
+            raise ValueError("a training starts from a model (init_from) or extends one (extend_from), not both")
+        return self
 
     def adjusted(self, **changes: Any) -> TrainConfig:
         """This job with `changes`: to its own fields, or to the training's (validated as the recipe's are)."""

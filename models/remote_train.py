@@ -19,8 +19,8 @@ from models.train import train
 
 
 def train_packed(dataset: bytes, config_json: str, init_checkpoint: bytes | None = None) -> dict[str, Any]:
-    """Train on a packed dataset (and the checkpoint `config.init_from` names, as bytes, for a warm
-    start); the packed model directory (model.pt, metrics.json) and where it ran."""
+    """Train on a packed dataset (and the checkpoint `config.init_from` or `config.extend_from`
+    names, as bytes, for a warm start or an extension); the packed model directory (model.pt, metrics.json) and where it ran."""
     config = TrainConfig.model_validate_json(config_json)
     with tempfile.TemporaryDirectory(prefix="servocell-training-") as scratch:
         root = Path(scratch)

@@ -21,7 +21,7 @@ from core.dataset import Dataset, DatasetError
 from core.errors import ModelError
 from core.training import CHECKPOINT, METRICS, TrainConfig, add_training_job_arguments, training_job_config
 from core.workspace import write_atomic, write_json_atomic
-from models.data import TensorSet, load_tensors, split_by_insertion
+from models.data import Split, TensorSet, load_tensors, split_by_insertion
 from models.regressor import Y_SCALE, Ensemble, build_regressor, compute_device, to_input
 
 FORMAT_VERSION = 1
@@ -182,32 +182,69 @@ def _members_that_learnt(fitted: list[_Member]) -> list[_Member]:
     return [member for member in fitted if member.best["val_rmse_y"] <= MEMBER_LEARNT_FACTOR * best]
 
 
+def _networks_to_extend(checkpoint: Path, config: TrainConfig) -> tuple[list[nn.Module], list[int]]:
+    """The networks of the model `config.extend_from` names, and the insertions it held out."""
+    try:
+        saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
+        metadata, state = saved["metadata"], saved["state_dict"]
+    except Exception as exc:  # torch raises many types for a truncated or foreign file
+        raise ModelError(f"{checkpoint}: not a readable servocell model to extend ({type(exc).__name__}: {exc})") from None
+    if metadata.get("architecture") != config.training.architecture or metadata.get("input_px") != config.training.input_px:
+        raise ModelError(f"{checkpoint}: a {metadata.get('architecture')} at {metadata.get('input_px')} px cannot be extended "
+                         f"with {config.training.architecture} networks at {config.training.input_px} px")
+    count = int(metadata.get("ensemble_members", 1))
+    if count >= config.training.ensemble_members:
+        raise ModelError(f"{checkpoint}: already {count} networks; nothing to add for an ensemble of {config.training.ensemble_members}")
+    model = build_regressor(config.training.architecture, config.training.weights, count)  # type: ignore[arg-type]
+    model.load_state_dict(state)
+    return (list(model.members) if isinstance(model, Ensemble) else [model]), [int(i) for i in metadata["validation_insertions"]]
+
+
 def train(
     dataset_dir: Path, out_dir: Path, config: TrainConfig, report: Callable[[dict[str, Any]], None] | None = None,
     init_checkpoint: Path | None = None,
 ) -> dict[str, Any]:
-    """`init_checkpoint`: where `config.init_from` is on this machine, when it was copied here. With
-    `config.training.ensemble_members` > 1, that many networks from different seeds, one after the other, each
-    on the whole time budget, served as their mean; the held-out error is the ensemble's."""
+    """`init_checkpoint`: where `config.init_from` (or `config.extend_from`) is on this machine, when
+    it was copied here. With `config.training.ensemble_members` > 1, that many networks from different
+    seeds, one after the other, each on the whole time budget, served as their mean; the held-out
+    error is the ensemble's. With `config.extend_from`, that model's networks are the ensemble's first
+    ones (judged again on the insertions it held out) and only the others are trained."""
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.training.seed)
     crop = config.crop
     dataset = Dataset(dataset_dir)
     samples = dataset.samples(crop)
-    split = split_by_insertion(dataset.insertion_ids(), config.training.validation_insertions, config.training.seed, config.validation_from)
+    existing: list[nn.Module] = []
+    if config.extend_from is not None:
+        existing, held_out = _networks_to_extend(init_checkpoint or Path(config.extend_from), config)
+        missing = sorted(set(held_out) - set(dataset.insertion_ids()))
+        if missing:
+            raise DatasetError(f"{dataset.root}: the model to extend held out insertions {missing}, which are not in the dataset")
+        split = Split([i for i in dataset.insertion_ids() if i not in held_out], held_out)
+    else:
+        split = split_by_insertion(dataset.insertion_ids(), config.training.validation_insertions, config.training.seed,
+                                   config.validation_from)
     train_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.train_ids], crop)
     val_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.validation_ids], crop)
     device = compute_device()
-    model = build_regressor(config.training.architecture, config.training.weights, config.training.ensemble_members)  # type: ignore[arg-type]
+    new_count = config.training.ensemble_members - len(existing)
+    model = build_regressor(config.training.architecture, config.training.weights, new_count)  # type: ignore[arg-type]
     if config.init_from is not None:
         _warm_start(model, init_checkpoint or Path(config.init_from), config)
     model = model.to(device)
-    networks = list(model.members) if isinstance(model, Ensemble) else [model]
+    new_networks = list(model.members) if isinstance(model, Ensemble) else [model]
     started = time.monotonic()
     fitted: list[_Member] = []
-    for member, network in enumerate(networks):
+    for network in existing:
+        network.to(device)
+        judged = rmse(predict(network, val_set.images, input_px=config.training.input_px), val_set.y)
+        fitted.append(_Member(copy.deepcopy(network.state_dict()), {"val_rmse_y": judged, "epoch": None}, [], "extended"))
+    for network in new_networks:
+        member = len(fitted)
         fitted.append(_fit_member(network, train_set, val_set, config, config.training.seed + member, member, report))
         network.load_state_dict(fitted[-1].state)
+    networks = existing + new_networks
+    model = networks[0] if len(networks) == 1 else Ensemble(networks)
     kept = _members_that_learnt(fitted)
     if len(kept) < len(fitted):
         learnt = [network for network, member in zip(networks, fitted, strict=True) if member in kept]
@@ -226,6 +263,7 @@ def train(
         "ensemble_members": len(kept),
         "trained_on": device.type,
         "init_from": config.init_from,
+        "extended_from": config.extend_from,
         "crop": crop.as_dict(),
         "y_scale": Y_SCALE,
         "val_rmse_y": val_rmse_y,

@@ -237,3 +237,25 @@ def test_the_cell_serves_with_the_onnx_twin_only_when_it_predicts_what_torch_pre
     stranger = ServoModel(build_regressor("smallcnn", "none"), served.metadata, tmp_path / "other.pt")
     export_onnx(stranger, checkpoint.with_suffix(".onnx"), recipe.servo.crop_size_px)  # not this model's twin
     assert isinstance(load_for_recipe(checkpoint, recipe), ServoModel), "a twin that disagrees is not used"
+
+
+def test_an_extension_keeps_the_model_s_network_and_trains_only_the_others_on_its_held_out_split(tmp_path: Path) -> None:
+    import torch
+
+    from models.regressor import Ensemble
+
+    dataset = synthetic_dataset(tmp_path / "dataset", insertions=4, samples=12, seed=2)
+    single = train(dataset.root, tmp_path / "single", config(max_epochs=2))
+    extended = train(dataset.root, tmp_path / "extended", config(max_epochs=2, ensemble_members=2,
+                                                                 extend_from=str(tmp_path / "single" / CHECKPOINT)))
+    assert extended["ensemble_members"] == 2 and extended["epochs_run"] == 2, "only the new network trained"
+    assert extended["validation_insertions"] == single["validation_insertions"]
+    assert extended["member_val_rmse_mm"][0] == pytest.approx(single["val_rmse_mm"]), "the kept network judged again, the same"
+    assert extended["extended_from"] == str(tmp_path / "single" / CHECKPOINT)
+    first = torch.load(tmp_path / "single" / CHECKPOINT, weights_only=True)["state_dict"]
+    model = ServoModel.load(tmp_path / "extended" / CHECKPOINT, CropParameters(**CROP), "abc")
+    assert isinstance(model.network, Ensemble)
+    kept = model.network.members[0].state_dict()
+    assert all(torch.equal(kept[key], value) for key, value in first.items())
+    with pytest.raises(ModelError, match="already 2 networks"):
+        train(dataset.root, tmp_path / "again", config(max_epochs=1, ensemble_members=2, extend_from=str(tmp_path / "extended" / CHECKPOINT)))

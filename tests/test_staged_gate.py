@@ -82,10 +82,14 @@ def test_provisional_then_final(tmp_path: Path) -> None:
     train_to(gate, context, supervisor, 10 + more, threshold / 2, tmp_path)
     assert context.final and context.state.stage == FINAL and context.predictor.path == tmp_path / f"models/n{10 + more}/model.pt"
     assert [e["event"] for e in context.state.history] == ["servo_provisional", "servo_enabled"]
+    assert supervisor.configs[-1].training.ensemble_members == 1, "the final model servoes as soon as one network passes"
+    supervisor.outcome = TrainingOutcome(False, tmp_path / "models/extension", None, "stopped")
+    gate.tick_once()  # the extension started on the tick after the switch now ends, and is not tried again
     add_insertions(context, 30)
     gate.tick_once()
     gate.tick_once()
-    assert supervisor.started == [10, 10 + more], "a final model is not retrained"
+    assert supervisor.started == [10, 10 + more, 10 + more], "a final model is extended once and never retrained"
+    assert context.final and context.state.history[-1]["event"] == "extension_failed"
 
 
 def test_a_model_no_better_than_spiral_search_is_never_switched_on(tmp_path: Path) -> None:
@@ -184,3 +188,44 @@ def test_cell_status_names_the_stage_and_a_withdrawn_provisional_model(tmp_path:
     context.withdraw_provisional({"drift": True, "reason": "mean offset above the provisional limit"})
     assert not context.servoing
     assert component_status(tmp_path).servoing == "off: provisional model withdrawn, until the next training"
+
+
+def extend(gate: TrainingGate, context: Any, supervisor: ScriptedSupervisor, tmp_path: Path, rmse_mm: float, networks: int = 2) -> None:
+    supervisor.outcome = TrainingOutcome(True, tmp_path / "models/extended", {"val_rmse_mm": rmse_mm, "ensemble_members": networks}, "")
+    gate.tick_once()
+
+
+def final_with_one_network(tmp_path: Path) -> tuple[TrainingGate, Any, ScriptedSupervisor, Models, float]:
+    gate, context, supervisor, models = gate_for(tmp_path, provisional_insertions=None)
+    rmse = context.recipe.training.rmse_threshold_mm / 2
+    train_to(gate, context, supervisor, 10, rmse, tmp_path)
+    assert context.final and context.state.model_networks == 1
+    gate.tick_once()
+    return gate, context, supervisor, models, rmse
+
+
+def test_a_final_model_of_one_network_is_extended_to_the_recipes_ensemble_and_replaced_when_no_worse(tmp_path: Path) -> None:
+    gate, context, supervisor, models, rmse = final_with_one_network(tmp_path)
+    single = context.predictor.path
+    config = supervisor.configs[-1]
+    assert config.extend_from == str(tmp_path / "models/n10/model.pt") and config.training.ensemble_members == 2
+    assert "ensemble's other networks" in gate.feedback_message and context.servoing and not context.configured
+    extend(gate, context, supervisor, tmp_path, rmse * 0.9)
+    assert context.predictor.path == tmp_path / "models/extended/model.pt" != single
+    assert context.state.model_networks == 2 and context.state.val_rmse_mm == pytest.approx(rmse * 0.9)
+    assert context.configured and context.state.history[-1]["event"] == "model_extended"
+    gate.tick_once()
+    gate.tick_once()
+    assert len(supervisor.started) == 2, "an ensemble of the recipe's size is not extended again"
+
+
+def test_an_extension_worse_than_the_network_in_use_leaves_it_and_is_not_tried_again(tmp_path: Path) -> None:
+    gate, context, supervisor, models, rmse = final_with_one_network(tmp_path)
+    single = context.predictor.path
+    extend(gate, context, supervisor, tmp_path, rmse * 1.2)
+    assert context.predictor.path == single and context.state.model_networks == 1 and context.state.val_rmse_mm == rmse
+    assert models.loaded == [single], "the worse ensemble was never loaded"
+    assert context.state.history[-1]["event"] == "extension_kept" and context.configured
+    gate.tick_once()
+    gate.tick_once()
+    assert len(supervisor.started) == 2 and context.final

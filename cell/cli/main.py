@@ -483,7 +483,7 @@ def train(
             dataset = Dataset(component_dir / DATASET_DIR)
             insertions = len(dataset.insertion_ids())
             state = ServoState.load(component_dir, loaded.collection.insertions)
-            config = training_config(state, loaded, component_dir, insertions)
+            config = training_config(state, loaded, component_dir, insertions, whole_ensemble=True)
             if max_minutes is not None:
                 config = config.adjusted(max_minutes=max_minutes)
             model_dir = component_dir / MODELS_DIR / f"{time.strftime('%Y%m%d-%H%M%S')}-n{insertions}"

@@ -27,7 +27,7 @@ from cell.running.runner import CycleRunner, RunOptions
 from core.cell_config import CellConfig
 from core.errors import CellError, ModelError
 from core.recipe import Recipe
-from core.servo_state import FINAL, ServoState
+from core.servo_state import FINAL, ServoState, wants_extension
 from core.workspace import EVENTS_FILE, ComponentDir, Workspace, component_writer, write_json_atomic, write_text_atomic
 from models.loading import load_for_recipe
 
@@ -152,7 +152,7 @@ class Evaluation:
             state = ServoState.load(component_dir, recipe.collection.insertions)
         except ValueError as exc:
             raise EvaluationError(str(exc)) from None
-        if not state.enabled or state.model is None or state.stage != FINAL:
+        if not state.enabled or state.model is None or state.stage != FINAL or wants_extension(state, recipe):
             return False
         try:
             load_for_recipe(component_dir / state.model, recipe)

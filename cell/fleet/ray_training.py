@@ -70,7 +70,8 @@ def _end(code: int) -> None:
 
 def run(address: str, dataset_dir: Path, out_dir: Path, config: TrainConfig, gpus: str | int, connect_timeout_s: float) -> int:
     dataset = Dataset(dataset_dir).packed()
-    init_checkpoint = Path(config.init_from).read_bytes() if config.init_from is not None else None
+    start = config.init_from or config.extend_from
+    init_checkpoint = Path(start).read_bytes() if start is not None else None
     ray = connect(address, connect_timeout_s, TRAINING_CODE, log_to_driver=True)
     watch_cluster(address, lambda reason: _lost(out_dir, reason))
     from models.remote_train import train_packed

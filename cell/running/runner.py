@@ -42,7 +42,7 @@ class RunOptions:
     collect: bool = True  # with learning; off: servo with the model in use, no collection or training
     replay_seeded_cycles: bool = False  # cycle i's world and approach error from (seed, i, component) alone
     first_cycle: int = 0
-    until_servo_enabled: bool = False  # stop after a cycle in which servoing switched on with a final model
+    until_servo_enabled: bool = False  # stop after the cycle in which the final model, with all its networks, came in
     world_changes: tuple[str, ...] = ()  # a simulated world's scripted changes, KIND@N (`--shift`)
 
 
@@ -77,13 +77,13 @@ class CycleRunner:
         try:
             run.connect()
             first = self.options.first_cycle
-            was_final = run.final
+            was_configured = run.configured
             for index in range(first, first + self.options.insertions):
                 run.cycle(index)
-                if self.options.until_servo_enabled and run.final and not was_final:
+                if self.options.until_servo_enabled and run.configured and not was_configured:
                     run.events.write("servo_enabled_stop", cycles=len(run.result.records))
                     break
-                was_final = run.final
+                was_configured = run.configured
             run.complete()
         except KeyboardInterrupt:
             run.mark_interrupted()
@@ -126,8 +126,8 @@ class _Run:
         return self.slot.context
 
     @property
-    def final(self) -> bool:
-        return self.context is not None and self.context.final
+    def configured(self) -> bool:
+        return self.context is not None and self.context.configured
 
     @property
     def events(self) -> EventLog:
