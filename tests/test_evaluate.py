@@ -37,7 +37,10 @@ def test_evaluate_configures_pairs_reports_and_resumes(write_recipe: Callable[..
     assert report["schema"] == 1 and report["protocol"]["trials_per_mode"] == 2
     led = report["components"]["led"]
     assert led["configuration"]["configured_now"] and led["configuration"]["collected_insertions"] == 3
-    assert led["configuration"]["collection_cell_s"] > 0 and len(led["configuration"]["trainings"]) == 1
+    assert led["configuration"]["collection_cell_s"] > 0
+    trainings = led["configuration"]["trainings"]
+    assert [(t["networks"], t["extended"]) for t in trainings] == [(1, False), (2, True)], \
+        "final on one network, then the recipe's second network added before the trials"
     for mode in ("no_vs", "vs", "paper_vs"):
         assert MODE_KEYS <= set(led[mode]) and MODE_KEYS <= set(report["overall"][mode])
         assert [r["index"] for r in led["records"][mode]] == [0, 1]

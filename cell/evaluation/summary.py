@@ -154,7 +154,8 @@ def configuration_report(component_dir: Path, configured_now: bool, wall_s: floa
     trainings = []
     for metrics_path, metrics in _readable_json(component_dir / MODELS_DIR, f"*/{METRICS_FILE}"):
         trainings.append({"model": metrics_path.parent.name, "train_seconds": metrics.get("train_seconds"),
-                          "val_rmse_mm": metrics.get("val_rmse_mm"), "epochs_run": metrics.get("epochs_run")})
+                          "val_rmse_mm": metrics.get("val_rmse_mm"), "epochs_run": metrics.get("epochs_run"),
+                          "networks": metrics.get("ensemble_members", 1), "extended": metrics.get("extended_from") is not None})
     state_path = component_dir / SERVO_STATE_FILE
     state = json.loads(state_path.read_text(encoding="utf-8")) if state_path.is_file() else {}
     return {

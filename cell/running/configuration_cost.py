@@ -5,7 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
-JUDGED = ("servo_enabled", "servo_provisional", "model_kept", "more_data_requested", "training_failed", "model_rejected")
+JUDGED = ("servo_enabled", "servo_provisional", "model_kept", "more_data_requested", "training_failed", "model_rejected",
+          "model_extended", "model_not_extended")
 
 
 def configuration_costs(events: list[dict[str, Any]], component: str | None = None) -> dict[str, dict[str, Any]]:
