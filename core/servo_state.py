@@ -267,6 +267,12 @@ def judge_extension(state: ServoState, component_dir: Path, recipe: Recipe, outc
     networks = int(outcome.metrics.get("ensemble_members", 1))
     figures = {"insertions": insertions, "val_rmse_mm": rmse, "in_use_val_rmse_mm": in_use, "networks": networks,
                "model_dir": str(outcome.model_dir), "extended": extended}
+    source = outcome.metrics.get("extended_from")
+    if state.stage != FINAL or not state.enabled or extended is None or (source is not None and Path(source) != component_dir / extended):
+        state.history.append({"event": "extension_dropped", **figures})
+        state.save(component_dir)
+        return GateDecision("not_extended", insertions, "servoing changed while the ensemble trained (drift, or another model "
+                                                        "in use): the extension is dropped", figures=figures)
     if in_use is not None and rmse > in_use:
         state.history.append({"event": "extension_kept", **figures})
         state.save(component_dir)

@@ -229,3 +229,11 @@ def test_an_extension_worse_than_the_network_in_use_leaves_it_and_is_not_tried_a
     gate.tick_once()
     gate.tick_once()
     assert len(supervisor.started) == 2 and context.final
+
+
+def test_an_extension_that_ends_after_drift_switched_servoing_off_is_dropped(tmp_path: Path) -> None:
+    gate, context, supervisor, models, rmse = final_with_one_network(tmp_path)
+    context.disable_for_drift({"reason": "test"})
+    extend(gate, context, supervisor, tmp_path, rmse * 0.5)
+    assert not context.servoing and context.state.history[-1]["event"] == "extension_dropped"
+    assert models.loaded == [tmp_path / "models/n10/model.pt"], "the extension was never loaded"
