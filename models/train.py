@@ -65,16 +65,22 @@ def save_atomic(obj: Any, path: Path) -> None:
         write_atomic(path, lambda tmp: torch.save(obj, tmp))
 
 
-def _warm_start(model: nn.Module, checkpoint: Path, config: TrainConfig) -> None:
-    """Start from another model's weights (one trained on the cell's other components, say)."""
+def _read_checkpoint(checkpoint: Path, config: TrainConfig, use: str, relation: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A saved model's metadata and weights, refused unless it is this job's network at this job's input size."""
     try:
         saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
         metadata, state = saved["metadata"], saved["state_dict"]
     except Exception as exc:  # torch raises many types for a truncated or foreign file
-        raise ModelError(f"{checkpoint}: not a readable servocell model to start from ({type(exc).__name__}: {exc})") from None
+        raise ModelError(f"{checkpoint}: not a readable servocell model {use} ({type(exc).__name__}: {exc})") from None
     if metadata.get("architecture") != config.training.architecture or metadata.get("input_px") != config.training.input_px:
-        raise ModelError(f"{checkpoint}: a {metadata.get('architecture')} at {metadata.get('input_px')} px cannot start a "
+        raise ModelError(f"{checkpoint}: a {metadata.get('architecture')} at {metadata.get('input_px')} px cannot {relation} "
                          f"{config.training.architecture} at {config.training.input_px} px")
+    return metadata, state
+
+
+def _warm_start(model: nn.Module, checkpoint: Path, config: TrainConfig) -> None:
+    """Start from another model's weights (one trained on the cell's other components, say)."""
+    metadata, state = _read_checkpoint(checkpoint, config, "to start from", "start a")
     if int(metadata.get("ensemble_members", 1)) != config.training.ensemble_members:
         raise ModelError(f"{checkpoint}: an ensemble of {metadata.get('ensemble_members', 1)} cannot start one of "
                          f"{config.training.ensemble_members}")
@@ -184,14 +190,7 @@ def _members_that_learnt(fitted: list[_Member]) -> list[_Member]:
 
 def _networks_to_extend(checkpoint: Path, config: TrainConfig) -> tuple[list[nn.Module], list[int]]:
     """The networks of the model `config.extend_from` names, and the insertions it held out."""
-    try:
-        saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
-        metadata, state = saved["metadata"], saved["state_dict"]
-    except Exception as exc:  # torch raises many types for a truncated or foreign file
-        raise ModelError(f"{checkpoint}: not a readable servocell model to extend ({type(exc).__name__}: {exc})") from None
-    if metadata.get("architecture") != config.training.architecture or metadata.get("input_px") != config.training.input_px:
-        raise ModelError(f"{checkpoint}: a {metadata.get('architecture')} at {metadata.get('input_px')} px cannot be extended "
-                         f"with {config.training.architecture} networks at {config.training.input_px} px")
+    metadata, state = _read_checkpoint(checkpoint, config, "to extend", "be extended with")
     count = int(metadata.get("ensemble_members", 1))
     if count >= config.training.ensemble_members:
         raise ModelError(f"{checkpoint}: already {count} networks; nothing to add for an ensemble of {config.training.ensemble_members}")
