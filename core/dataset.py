@@ -140,9 +140,8 @@ class Dataset:
     def insertion_ids(self) -> list[int]:
         """Committed insertions (listed once, then kept up to date by this process's commits)."""
         if self._ids is None:
-            if not self.insertions_dir.is_dir():
-                return []
-            self._ids = sorted(int(p.name) for p in self.insertions_dir.iterdir() if p.is_dir() and p.name.isdigit())
+            directory = self.insertions_dir
+            self._ids = sorted(int(p.name) for p in directory.iterdir() if p.is_dir() and p.name.isdigit()) if directory.is_dir() else []
         return list(self._ids)
 
     def forget_listing(self) -> None:

@@ -35,6 +35,7 @@ from sim.truth import (
     sample_lighting,
 )
 from sim.vibration import ResidualVibration
+from sim.yielding import YieldingWorker
 
 logger = logging.getLogger(__name__)
 
@@ -80,6 +81,7 @@ class SimBackend:
         self._lighting: LightingTruth | None = None
         self._cameras: dict[str, Pose] = {}
         self._scene: FixtureScene | None = None
+        self._world_worker: YieldingWorker | None = None  # renders and prints, below the controller's priority
         self._focus_m: dict[str, float] = {}  # where each lens was focused, along its axis
         self._lens_maps: dict[tuple[str, PixelWindow], LensMap] = {}
         self._last_centered_tcp: Vector | None = None
@@ -111,13 +113,18 @@ class SimBackend:
             cam.name: sample_camera(built.get(cam.name, cam.extrinsics).cell_from_camera(), u, self._cell_rng) for cam in self._cell.cameras
         }
         self._focus_m = {name: _focus_on_board(pose, self._cell) for name, pose in self._cameras.items()}
-        self._scene = FixtureScene(self._settings, self._recipes, self._cell.board.size_mm, self._cell.board.cell_from_board().position)
+        self._world_worker = YieldingWorker(self._settings.simulator_nice)
+        self._scene = self._world_worker.run(
+            lambda: FixtureScene(self._settings, self._recipes, self._cell.board.size_mm, self._cell.board.cell_from_board().position))
         if self._settings.placed_calibration_board is not None:
             self._show_printed_board()
         self._new_board()
 
     def disconnect(self) -> None:
         self._scene = None
+        if self._world_worker is not None:
+            self._world_worker.close()
+            self._world_worker = None
 
     # -- calibration -------------------------------------------------------------------------
     def hold_calibration_board(self, spec: CharucoBoardSpec, tcp_from_board: Pose) -> None:
@@ -357,12 +364,12 @@ class SimBackend:
         sizes = {name: (w.width, w.height) for name, w in windows.items()}
         together = self._cell.camera_capture == "together"
         times = tm.frame_times_s(sizes, together)
+        assert self._world_worker is not None
         for name, (exposed_after, received_after) in times.items():
-            window, exposed = windows[name], started + exposed_after
-            image = self._render_exposure(name, calibration[name].intrinsics, window, exposed, exposed + tm.camera_timing(name).exposure_s)
-            image = add_sensor_noise(image, self._settings.sensor, self._render_rng)
+            window, exposed, exposure_s = windows[name], started + exposed_after, tm.camera_timing(name).exposure_s
+            image = self._world_worker.run(self._sensed_exposure, name, calibration[name].intrinsics, window, exposed, exposed + exposure_s)
             stamp_error = self._stamp_error_s()
-            frames[name] = Frame(name, image, window, exposed + stamp_error, started + received_after, tm.camera_timing(name).exposure_s)
+            frames[name] = Frame(name, image, window, exposed + stamp_error, started + received_after, exposure_s)
         self._time_s = started + max((received for _, received in times.values()), default=0.0)
         return frames
 
@@ -372,6 +379,9 @@ class SimBackend:
         u = self._settings.uncertainty
         std = u.triggered_stamp_std_s if self._settings.time_model.trigger == "hardware" else u.exposure_stamp_std_s
         return float(self._render_rng.normal(0.0, std)) if std > 0 else 0.0
+
+    def _sensed_exposure(self, camera: str, intrinsics: Intrinsics, window: PixelWindow, start_s: float, end_s: float) -> NDArray[np.uint8]:
+        return add_sensor_noise(self._render_exposure(camera, intrinsics, window, start_s, end_s), self._settings.sensor, self._render_rng)
 
     def _render_exposure(self, camera: str, intrinsics: Intrinsics, window: PixelWindow, start_s: float, end_s: float) -> NDArray[np.uint8]:
         """What the sensor integrates from `start_s` to `end_s`: one render at rest, the average of
@@ -501,8 +511,9 @@ class SimBackend:
         self._board = sample_board(self._cell, self._recipes, self._settings.uncertainty, self._rng)
         self._lighting = sample_lighting(self._settings.lighting, self._rng, self._settings.uncertainty)
         self._inserted.clear()
-        if self._scene is not None:
-            self._scene.rebuild_board(self._board.cell_from_board, self._board.hole_errors, self._printed_board())
+        if self._scene is not None and self._world_worker is not None:
+            scene, board = self._scene, self._board
+            self._world_worker.run(lambda: scene.rebuild_board(board.cell_from_board, board.hole_errors, self._printed_board()))
 
     def _printed_board(self) -> NDArray[np.uint8] | None:
         optics = self._settings.optics

@@ -198,7 +198,12 @@ class PlacedBoard(StrictModel):
 class SimBackendConfig(StrictModel):
     type: Literal["sim"]
     cell_seed: Annotated[int, Field(ge=0)] = 0  # this simulated cell's own, constant calibration errors
-    shader: Literal["minimal", "default"] = "minimal"
+    shader: Literal["minimal", "default"] = Field(
+        default="minimal", description="minimal: SAPIEN's minimal shaders with a 3x3 shadow filter (sim/shaders); default: SAPIEN's own"
+    )
+    simulator_nice: Annotated[int, Field(ge=0, le=19)] = Field(
+        default=10, description="the simulator's own work (rendering, lens, sensor, board print) runs this much nicer than "
+        "the controller (Linux), so that a training on the same CPU comes before it; 0: the same priority")
     board: BoardAppearance = BoardAppearance()
     board_recipes: list[Path] = Field(
         default_factory=list, description="recipes whose footprints the simulated PCB carries"

@@ -19,13 +19,16 @@ def reported_position(actual: Vector, arm: ArmNoise, rng: np.random.Generator) -
 
 
 def add_sensor_noise(image: NDArray[np.uint8], sensor: SensorNoise, rng: np.random.Generator) -> NDArray[np.uint8]:
-    """Shot noise (Poisson in electrons), read noise (normal, in electrons) and 8-bit quantisation,
-    with the rendered value taken as the mean signal of each pixel."""
+    """Shot noise and read noise (normal, in electrons) and 8-bit quantisation, with the rendered value
+    taken as the mean signal of each pixel. The shot noise is the Poisson's normal approximation (its
+    variance is the signal): one digital number is some 41 electrons at the IMX264's full well, where
+    the two agree to well under a digital number, and it costs a fifth of the Poisson's draw."""
     if not sensor.enabled:
         return image
-    per_dn = sensor.electrons_per_dn
-    electrons = rng.poisson(image.astype(np.float64) * per_dn).astype(np.float64)
-    electrons += rng.normal(0.0, sensor.read_noise_e, size=image.shape)
+    per_dn = np.float32(sensor.electrons_per_dn)
+    electrons = image.astype(np.float32) * per_dn
+    spread = np.sqrt(electrons + np.float32(sensor.read_noise_e**2))
+    electrons += spread * rng.standard_normal(size=image.shape, dtype=np.float32)
     return np.clip(np.rint(electrons / per_dn), 0, 255).astype(np.uint8)
 
 

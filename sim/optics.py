@@ -94,22 +94,32 @@ def lens_map(intrinsics: Intrinsics, window: PixelWindow, distortion: tuple[floa
 
 def blur_by_depth(image: NDArray[np.float32], sigma_px: NDArray[np.float64]) -> NDArray[np.float32]:
     """Each pixel blurred by its own Gaussian: the blurred copies at the two levels around its sigma,
-    weighted linearly (one copy at a time in memory, beside the sum)."""
-    sigma = np.clip(sigma_px, 0.0, BLUR_LEVELS_PX[-1]).astype(np.float32)
-    top = int(np.searchsorted(BLUR_LEVELS_PX, float(sigma.max()), side="left"))
-    levels = BLUR_LEVELS_PX[: top + 1]
-    if len(levels) == 1:
+    weighted linearly. Each level is blurred only over the box of the pixels that use it (with the
+    kernel's reach around it), which gives the same pixels as blurring the whole image."""
+    levels = np.asarray(BLUR_LEVELS_PX, dtype=np.float32)
+    sigma = np.clip(sigma_px, 0.0, levels[-1]).astype(np.float32)
+    if float(sigma.max()) == 0.0:
         return image
+    upper = np.clip(np.searchsorted(levels, sigma, side="left"), 1, len(levels) - 1)
+    lower = upper - 1
+    upper_weight = (sigma - levels[lower]) / (levels[upper] - levels[lower])
+    height, width = sigma.shape
     out = np.zeros_like(image, dtype=np.float32)
-    for k, level in enumerate(levels):
-        below = levels[k] - levels[k - 1] if k > 0 else 1.0
-        above = levels[k + 1] - levels[k] if k + 1 < len(levels) else 1.0
-        weight = np.where(sigma < level, 1.0 - (level - sigma) / below, 1.0 - (sigma - level) / above)
-        weight = np.clip(weight, 0.0, 1.0).astype(np.float32)
-        if not weight.any():
+    for k in range(int(lower.min()), int(upper.max()) + 1):
+        weight = np.where(upper == k, upper_weight, 0.0) + np.where(lower == k, 1.0 - upper_weight, 0.0)
+        rows, columns = np.flatnonzero(weight.any(axis=1)), np.flatnonzero(weight.any(axis=0))
+        if rows.size == 0:
             continue
-        copy = image if level == 0.0 else cv2.GaussianBlur(image, (0, 0), level, borderType=cv2.BORDER_REFLECT)
-        out += copy * weight[..., None]
+        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(columns[0]), int(columns[-1]) + 1
+        level = float(levels[k])
+        if level == 0.0:
+            blurred = image[r0:r1, c0:c1]
+        else:
+            reach = math.ceil(4.0 * level) + 2  # OpenCV's float kernel spans 4 sigma each side
+            pr0, pr1, pc0, pc1 = max(r0 - reach, 0), min(r1 + reach, height), max(c0 - reach, 0), min(c1 + reach, width)
+            patch = np.asarray(cv2.GaussianBlur(image[pr0:pr1, pc0:pc1], (0, 0), level, borderType=cv2.BORDER_REFLECT), dtype=np.float32)
+            blurred = patch[r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0]
+        out[r0:r1, c0:c1] += blurred * weight[r0:r1, c0:c1, None].astype(np.float32)
     return out
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,7 @@ GRIPPER = (0.55, 0.57, 0.60)
 TABLE = (0.45, 0.45, 0.47)
 PAD_THICKNESS = 0.035 * MM
 PARKED = Pose(np.array([0.0, 0.0, -5.0]))
+SHADERS_DIR = Path(__file__).with_name("shaders")  # SAPIEN's minimal shaders with a 3x3 shadow filter
 
 
 def _sapien_pose(pose: Pose) -> Any:
@@ -61,7 +63,7 @@ class FixtureScene:
         self._settings = settings
         self._board_size_m = tuple(v * MM for v in board_size_mm)
         try:
-            sapien.render.set_camera_shader_dir(settings.shader)
+            sapien.render.set_camera_shader_dir(str(SHADERS_DIR / "minimal") if settings.shader == "minimal" else settings.shader)
             self.scene = sapien.Scene()
         except RuntimeError as exc:
             raise BackendError(
@@ -93,10 +95,12 @@ class FixtureScene:
     def _add_key_light(self, direction: Sequence[float], rgb: Sequence[float]) -> Any:
         if not self._settings.optics.shadows:
             return self.scene.add_directional_light(list(direction), list(rgb))
-        # a shadow map over the board alone (~60 um a texel, finer than a lamp's penumbra), not the 10 m SAPIEN assumes
+        # a shadow map over the board alone, not the 10 m SAPIEN assumes: ~120 um a texel on the default
+        # board, filtered over 3 x 3 texels (sim/shaders), a penumbra of ~0.35 mm: a lamp of ~4 degrees
+        # seen from a lead's tip 5 mm above the board
         half = 0.6 * math.hypot(self._board_size_m[0], self._board_size_m[1])
         return self.scene.add_directional_light(list(direction), list(rgb), shadow=True, position=self._board_centre_m.tolist(),
-                                                shadow_scale=half, shadow_near=-0.3, shadow_far=0.3, shadow_map_size=2048)
+                                                shadow_scale=half, shadow_near=-0.3, shadow_far=0.3, shadow_map_size=1024)
 
     def _textured_quad(self, image: NDArray[np.uint8], corners: NDArray[np.float32], normal: Sequence[float], roughness: float) -> Any:
         """An entity showing `image` (RGBA, row 0 at the first corner's edge) on the quad `corners`
@@ -258,13 +262,19 @@ class FixtureScene:
 
     def place(self, tool: str | None, cell_from_tcp: Pose, parts: dict[str, Pose], calibration_board: Pose | None = None) -> None:
         """Show the gripper `tool` at the TCP, each listed part at its pose and the calibration
-        board, if shown, at its pose; park the rest."""
+        board, if shown, at its pose; park the rest, out of the renderer's passes."""
         for name, actor in self._grippers.items():
-            actor.set_pose(_sapien_pose(cell_from_tcp if name == tool else PARKED))
+            self._show(actor, cell_from_tcp if name == tool else None)
         for name, actor in self._parts.items():
-            actor.set_pose(_sapien_pose(parts.get(name, PARKED)))
+            self._show(actor, parts.get(name))
         if self._calibration_board is not None:
-            self._calibration_board.set_pose(_sapien_pose(calibration_board or PARKED))
+            self._show(self._calibration_board, calibration_board)
+
+    def _show(self, actor: Any, pose: Pose | None) -> None:
+        actor.set_pose(_sapien_pose(PARKED if pose is None else pose))
+        body = actor.find_component_by_type(self._sapien.render.RenderBodyComponent)
+        if body is not None and body.is_enabled != (pose is not None):
+            body.enable() if pose is not None else body.disable()
 
     def add_lamp(self, direction: Sequence[float], rgb: Sequence[float]) -> None:
         self.scene.add_directional_light(list(direction), list(rgb))

@@ -13,7 +13,7 @@ from core.cameras import window_around
 from core.cell_config import Intrinsics, load_cell_config
 from core.recipe import load_recipe
 from sim.board_print import PRINT_PX_PER_MM, board_print
-from sim.optics import Optics, blur_by_depth
+from sim.optics import BLUR_LEVELS_PX, Optics, blur_by_depth
 from tests.conftest import COMPONENTS, sim_cell_copy
 from tests.sim_helpers import sim_backend
 
@@ -97,6 +97,26 @@ def test_the_blur_grows_with_the_distance_from_focus_and_holds_the_diffraction_f
     assert spread.sum() == pytest.approx(3000.0, rel=1e-3)
     rows = spread[:, 20, 0] / spread[:, 20, 0].sum()
     assert np.sqrt(np.sum(rows * (np.arange(41) - 20) ** 2)) == pytest.approx(2.0, abs=0.05)
+
+
+def test_each_pixel_is_blurred_between_the_whole_image_blurs_at_the_levels_around_its_sigma() -> None:
+    rng = np.random.default_rng(5)
+    image = rng.uniform(0.0, 255.0, size=(70, 90, 3)).astype(np.float32)
+    rows, columns = np.mgrid[0:70, 0:90]
+    sigma = 7.0 * columns / 89.0  # in focus at the left edge, 7 px at the right
+    sigma[30:40, 10:20] = 11.0  # a far-off patch, between the two top levels
+    sigma[0, 0] = 20.0  # beyond the last level: blurred at it
+    levels = np.asarray(BLUR_LEVELS_PX)
+    whole = [image if level == 0 else cv2.GaussianBlur(image, (0, 0), level, borderType=cv2.BORDER_REFLECT) for level in levels]
+    clipped = np.minimum(sigma, levels[-1])
+    upper = np.clip(np.searchsorted(levels, clipped), 1, len(levels) - 1)
+    t = (clipped - levels[upper - 1]) / (levels[upper] - levels[upper - 1])
+    expected = np.empty_like(image)
+    for r, c in zip(rows.ravel(), columns.ravel(), strict=True):
+        k = upper[r, c]
+        expected[r, c] = (1 - t[r, c]) * whole[k - 1][r, c] + t[r, c] * whole[k][r, c]
+    assert np.allclose(blur_by_depth(image, sigma), expected, atol=1e-3)
+    assert np.array_equal(blur_by_depth(image, np.zeros((70, 90))), image)
 
 
 @pytest.mark.slow
