@@ -49,7 +49,7 @@ def predict(model: nn.Module, images: torch.Tensor, batch_size: int = 64, input_
     outputs = []
     with torch.inference_mode():
         for start in range(0, images.shape[0], batch_size):
-            x = to_input(images[start : start + batch_size], input_px).to(device)
+            x = to_input(images[start : start + batch_size], input_px).to(device).contiguous(memory_format=torch.channels_last)
             outputs.append(model(x).squeeze(1).cpu() * Y_SCALE)
     return torch.cat(outputs)
 
@@ -133,7 +133,8 @@ def _fit_member(
             if config.augment:
                 images = augment(images, generator)
             target = (train_set.y[index] / Y_SCALE).to(device)
-            loss = functional.mse_loss(model(to_input(images, config.training.input_px).to(device)).squeeze(1), target)
+            x = to_input(images, config.training.input_px).to(device).contiguous(memory_format=torch.channels_last)
+            loss = functional.mse_loss(model(x).squeeze(1), target)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -230,12 +231,12 @@ def train(
     model = build_regressor(config.training.architecture, config.training.weights, new_count)  # type: ignore[arg-type]
     if config.init_from is not None:
         _warm_start(model, init_checkpoint or Path(config.init_from), config)
-    model = model.to(device)
+    model = model.to(device).to(memory_format=torch.channels_last)  # a quarter faster on the CPU (oneDNN)
     new_networks = list(model.members) if isinstance(model, Ensemble) else [model]
     started = time.monotonic()
     fitted: list[_Member] = []
     for network in existing:
-        network.to(device)
+        network.to(device).to(memory_format=torch.channels_last)
         judged = rmse(predict(network, val_set.images, input_px=config.training.input_px), val_set.y)
         fitted.append(_Member(copy.deepcopy(network.state_dict()), {"val_rmse_y": judged, "epoch": None}, [], "extended"))
     for network in new_networks:
