@@ -219,6 +219,27 @@ def configuration_command(
         console.print(f"written to {doc}", highlight=False)
 
 
+@app.command(name="render")
+def render_command(
+    recipe: RecipeArg = Path("configs/components/led.yaml"),
+    cell: CellOpt = DEFAULT_CELL,
+    pairs: Annotated[int, typer.Option(min=1, help="frame pairs timed per variant")] = 30,
+) -> None:
+    """What a frame pair of the crop windows costs the simulator, each part of the cell's picture
+    (shadows, depth of field, distortion, board print) alone and all of it, sensor noise included."""
+    configure_logging(False)
+    from benchmarks.render import measure_render_costs
+
+    try:
+        costs = measure_render_costs(recipe, cell, pairs)
+    except CellError as exc:
+        fail(str(exc))
+        return
+    out.print("| picture | ms a pair | window |\n|---|---|---|", highlight=False, markup=False)
+    for cost in costs:
+        out.print(f"| {cost.variant} | {cost.ms_per_pair:.0f} | {cost.window_px[0]} x {cost.window_px[1]} px |", highlight=False, markup=False)
+
+
 def main() -> None:  # pragma: no cover
     app()
 
