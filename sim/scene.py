@@ -273,8 +273,12 @@ class FixtureScene:
     def _show(self, actor: Any, pose: Pose | None) -> None:
         actor.set_pose(_sapien_pose(PARKED if pose is None else pose))
         body = actor.find_component_by_type(self._sapien.render.RenderBodyComponent)
-        if body is not None and body.is_enabled != (pose is not None):
-            body.enable() if pose is not None else body.disable()
+        if body is None or body.is_enabled == (pose is not None):
+            return
+        if pose is None:
+            body.disable()
+        else:
+            body.enable()
 
     def add_lamp(self, direction: Sequence[float], rgb: Sequence[float]) -> None:
         self.scene.add_directional_light(list(direction), list(rgb))
