@@ -10,7 +10,7 @@ from behaviors.context import LearningLeaf
 from core.drift import Observation, judge, judge_provisional
 from core.geometry import MM, inplane_distance
 from core.plan import CyclePlan
-from core.servo_state import provisional_limit_mm
+from core.servo_state import FINAL, confirm_from_servoing, count_servoed, make_final, provisional_limit_mm
 
 
 class MonitorServo(LearningLeaf):
@@ -45,6 +45,7 @@ class MonitorServo(LearningLeaf):
         number = state.monitor[-1]["cycle"] + 1 if state.monitor else 0
         observation = Observation(number, round(offset, 5), int(self.blackboard.get(keys.ATTEMPTS)) == 1, without)
         state.monitor = [*state.monitor, observation.__dict__][-recipe.monitor.window :]
+        count_servoed(state, observation.first_point)
         provisional = not context.final
         observations = [Observation(**o) for o in state.monitor]
         if provisional:
@@ -64,6 +65,15 @@ class MonitorServo(LearningLeaf):
                 context.disable_for_drift(figures)
                 context.event("drift_detected", insertions=context.collected, required=state.required_insertions, **figures)
                 self.feedback_message = f"{verdict.reason}: servoing off, collecting {recipe.monitor.recollect_insertions} more"
+            elif provisional and (confirmed := confirm_from_servoing(state, recipe)) is not None:
+                make_final(state, confirmed)
+                state.save(context.component_dir)
+                if context.tracker is not None and state.model is not None:
+                    context.tracker.switched_on(recipe.name, (context.component_dir / state.model).parent, FINAL,
+                                                "confirmed by its servoed insertions", confirmed)
+                model_dir = None if state.model is None else str((context.component_dir / state.model).parent)
+                context.event("servo_confirmed", insertions=context.collected, model_dir=model_dir, **confirmed)
+                self.feedback_message = f"final: {confirmed['why']}"
             else:
                 state.save(context.component_dir)
         except OSError as exc:

@@ -8,6 +8,7 @@ from py_trees.common import Status
 
 from behaviors.context import LearningLeaf
 from core.servo_state import (
+    confirmable,
     extension_config,
     judge_extension,
     judge_training,
@@ -94,6 +95,10 @@ class TrainingGate(LearningLeaf):
         if not ready:
             queue.withdraw(name)
             servoing = f"servoing provisionally (validation RMSE {state.val_rmse_mm:.4f} mm), " if context.servoing else ""
+            if context.servoing and confirmable(state, context.recipe):
+                hits, servoed = state.servoed.get("first_points", 0), state.servoed.get("insertions", 0)
+                servoing = (f"servoing provisionally (validation RMSE {state.val_rmse_mm:.4f} mm, not with "
+                            f"{context.recipe.training.final_confidence:.0%} confidence; {hits} of {servoed} servoed at the first point), ")
             early = f" (a first model at {train_at})" if train_at < state.required_insertions else ""
             self.feedback_message = f"{servoing}collecting: {count}/{state.required_insertions} insertions{early}"
             return

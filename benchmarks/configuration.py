@@ -87,7 +87,9 @@ def configure_one(recipe_path: Path, cell: Path, root: Path, seed: int) -> Confi
     component_dir = Workspace(workspace).component_dir(recipe.name)
     run_dir = sorted(Workspace(workspace).component(recipe.name).runs.iterdir())[-1]
     events = read_event_log(RunDir(run_dir).events)
-    first = {name: next((e for e in events if e["event"] == name), None) for name in ("servo_provisional", "servo_enabled")}
+    first = {"servo_provisional": next((e for e in events if e["event"] == "servo_provisional"), None),
+             # final by its held-out bound, or confirmed final by its servoed insertions
+             "servo_enabled": next((e for e in events if e["event"] in ("servo_enabled", "servo_confirmed")), None)}
     trained = [Path(e["model_dir"]) for e in events if e["event"] == "training_started"]
     trained = [path for path in trained if (path / METRICS_FILE).is_file()]
     early = _model_figures(component_dir, trained[0], recipe) if trained else (None, None, None)

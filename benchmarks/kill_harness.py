@@ -32,7 +32,7 @@ QUICK_LEARNING: dict[str, Any] = {
     "servo": {"crop_size_px": 32, "crop_span_mm": 5.0, "max_correction_mm": 1.5},
     "collection": {"insertions": 3, "samples_per_insertion": 8, "refine_steps": 2, "more_insertions": 1},
     # a threshold no model passes: the cell keeps collecting, training and updating servo.json
-    "training": {"max_epochs": 2, "batch_size": 8, "validation_insertions": 1, "rmse_threshold_mm": 1e-6, "max_minutes": 1.0},
+    "training": {"max_epochs": 2, "batch_size": 8, "validation_insertions": 1, "rmse_threshold_mm": 1e-6, "max_minutes": 1.0, "final_confidence": None},
     "monitor": {"min_first_point_ratio": 0.0, "max_mean_offset_mm": 100.0},
 }
 

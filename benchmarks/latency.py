@@ -52,7 +52,7 @@ def servo_latency(recipe: Recipe, recipe_path: Path, cell: CellConfig, cell_path
             path = Path(tmp) / "untrained.pt"
             metadata = {"architecture": recipe.training.architecture, "y_scale": Y_SCALE, "recipe_hash": recipe.appearance_hash(),
                         "crop": CropParameters.of(recipe).as_dict()}
-            torch.save({"metadata": metadata, "state_dict": build_regressor(recipe.training.architecture).state_dict()}, path)
+            torch.save({"metadata": metadata, "state_dict": build_regressor(recipe.training.architecture, "none", 1, recipe.training.input_px).state_dict()}, path)
             model = load_for_recipe(path, recipe)
     worker = BackendWorker(backend)
     worker.start()

@@ -140,11 +140,12 @@ class Collection(StrictModel):
 
 
 class Training(StrictModel):
-    architecture: Literal["resnet18", "resnet50", "smallcnn"] = "smallcnn"
+    architecture: Literal["resnet18", "resnet50", "smallcnn", "keypoints"] = "smallcnn"
     weights: Literal["none", "imagenet"] = "none"
     input_px: Annotated[int | None, Field(ge=32, description="the network's input size, the crops scaled to it (none: the crop size)")] = 48
     ensemble_members: Annotated[int, Field(ge=1, le=8, description="networks a training on the full collection trains from different seeds, one after the other, each within max_minutes, served as the mean of their outputs; the gate judges the ensemble's held-out error (an early training trains one)")] = 2
     learning_rate: LearningRate = 1e-3
+    weight_decay: Annotated[float, Field(ge=0, description="AdamW's decoupled weight decay (0: plain Adam)")] = 0.0
     batch_size: Annotated[int, Field(ge=1)] = 32
     max_epochs: Annotated[int, Field(ge=1)] = 30
     patience: Annotated[int | None, Field(ge=1, description="stop after this many epochs without a better held-out error, counted in the second half of the schedule (none: run the schedule out; with the cosine decay the best epochs come last)")] = None
@@ -152,6 +153,7 @@ class Training(StrictModel):
     max_minutes: Annotated[PositiveMinutes, Field(description="each network's budget of wall time; its cosine schedule spans the epochs that fit, measured from the first")] = 5.0
     seed: Annotated[int, Field(ge=0)] = 0
     rmse_threshold_mm: PositiveMm = 0.05
+    final_confidence: Annotated[float | None, Field(ge=0.5, lt=1.0, description="a model is final when its held-out error is within rmse_threshold_mm with this confidence (an upper bound over the held-out insertions, or over its servoed insertions' first-point hits: core/error_estimate.py); none: the held-out figure alone")] = 0.9
     provisional_rmse_mm: Annotated[float | None, Field(gt=0, description="servo provisionally below this held-out error (default: four spiral pitches, at most half the search radius)")] = None
     continue_epochs: Annotated[int | None, Field(ge=1, description="a training on the full collection starts from the early model in use and runs this many epochs, at most max_epochs (none: from scratch, max_epochs)")] = None
     provisional_insertions: Annotated[int | None, Field(ge=2, description="train a first model after this many insertions, one held out, that can only servo provisionally (none, or not below collection.insertions: the first training waits for collection.insertions)")] = 3
@@ -189,6 +191,15 @@ class Recipe(StrictModel):
     collection: Collection = Collection()
     training: Training = Training()
     monitor: Monitor = Monitor()
+
+    @model_validator(mode="after")
+    def _a_bound_needs_two_held_out_insertions(self) -> Recipe:
+        training = self.training
+        if training.final_confidence is not None and training.validation_insertions < 2:
+            raise ValueError(f"training.final_confidence {training.final_confidence} needs training.validation_insertions of at "
+                             "least 2 (one held-out insertion bounds nothing, so no model would ever be final); set "
+                             "validation_insertions: 2, or final_confidence: null to judge the held-out figure alone")
+        return self
 
     @model_validator(mode="after")
     def _geometry_is_possible(self) -> Recipe:

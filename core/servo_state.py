@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from core.error_estimate import Cluster, HeldOutEstimate, held_out_estimate, servoed_upper_mm
 from core.errors import ModelError
 from core.predictor import ModelLoader, Predictor
 from core.recipe import Recipe
@@ -39,6 +40,7 @@ class ServoState:
     registered: dict[str, Any] | None = None  # the registry's version of the model in use (name, version, alias)
     model_networks: int | None = None  # the networks the model in use averages (None: written before this was kept)
     extension_tried: str | None = None  # the final model last extended towards the recipe's ensemble (done or not)
+    servoed: dict[str, int] = field(default_factory=dict)  # the model in use's servoed insertions and first-point hits, all of them
     history: list[dict[str, Any]] = field(default_factory=list)
 
     @classmethod
@@ -132,19 +134,45 @@ def training_reason(state: ServoState) -> str:
     return "first model of the component" if state.model is None else "retrained (servoing was off)"
 
 
+def held_out_of(metrics: dict[str, Any], recipe: Recipe) -> HeldOutEstimate | None:
+    """The training's held-out error with its bound (None: a training from before the per-insertion
+    figures were kept, or a recipe that gates on the figure alone)."""
+    clusters = metrics.get("val_clusters")
+    confidence = recipe.training.final_confidence
+    if not clusters or confidence is None:
+        return None
+    return held_out_estimate([Cluster.of(cluster) for cluster in clusters], confidence)
+
+
+def why_final(val_rmse_mm: float, estimate: HeldOutEstimate | None, threshold_mm: float) -> tuple[bool, str]:
+    """Whether a model on the full collection is final, and the reason in words."""
+    if estimate is None:
+        return val_rmse_mm <= threshold_mm, f"held-out RMSE {val_rmse_mm:.4f} mm {'<=' if val_rmse_mm <= threshold_mm else '>'} {threshold_mm} mm"
+    if estimate.within(threshold_mm):
+        return True, f"{estimate.describe()} <= {threshold_mm} mm"
+    if val_rmse_mm <= threshold_mm:
+        return False, f"{estimate.describe()}: within {threshold_mm} mm, but not with {estimate.confidence:.0%} confidence"
+    return False, f"{estimate.describe()} > {threshold_mm} mm"
+
+
 def _apply_training_result(
     state: ServoState, component_dir: Path, insertions: int, val_rmse_mm: float, recipe: Recipe, checkpoint: Path,
+    estimate: HeldOutEstimate | None = None,
 ) -> str:
     """The gate's decision on a finished training: 'enabled' (final), 'provisional', 'kept' (a
     retrain no better than the provisional model in use) or 'more_data'. Updates `state`."""
     threshold, limit = recipe.training.rmse_threshold_mm, provisional_limit_mm(recipe)
     more_insertions = recipe.collection.more_insertions
     state.trained_on_insertions = insertions
-    entry = {"insertions": insertions, "val_rmse_mm": val_rmse_mm, "threshold_mm": threshold,
-             "provisional_limit_mm": limit, "model": str(checkpoint)}
-    in_use = comparable_in_use_rmse(state, recipe)
     final_allowed = not is_early(recipe, insertions)  # an early model is validated on one insertion only
-    if final_allowed and val_rmse_mm <= threshold and (in_use is None or state.stage != FINAL or val_rmse_mm <= in_use):
+    confident, why = why_final(val_rmse_mm, estimate, threshold)
+    if not final_allowed:
+        why = f"an early model (trained before collection.insertions): {why}"
+    entry = {"insertions": insertions, "val_rmse_mm": val_rmse_mm, "threshold_mm": threshold,
+             "provisional_limit_mm": limit, "model": str(checkpoint), "why": why,
+             **({} if estimate is None else {"estimate": estimate.as_dict()})}
+    in_use = comparable_in_use_rmse(state, recipe)
+    if final_allowed and confident and (in_use is None or state.stage != FINAL or val_rmse_mm <= in_use):
         _use(state, component_dir, checkpoint, val_rmse_mm, FINAL, insertions)
         state.history.append({"event": "servo_enabled", **entry})
         return "enabled"
@@ -176,8 +204,45 @@ def _use(state: ServoState, component_dir: Path, checkpoint: Path, val_rmse_mm: 
     state.model = str(checkpoint.relative_to(component_dir))
     state.registered = None  # until the registry numbers this one
     state.extension_tried = None
+    state.servoed = {}
     state.validation_from = None
     state.monitor, state.monitor_verdict = [], None
+
+
+def count_servoed(state: ServoState, first_point: bool) -> None:
+    state.servoed = {"insertions": state.servoed.get("insertions", 0) + 1,
+                     "first_points": state.servoed.get("first_points", 0) + int(first_point)}
+
+
+def confirmable(state: ServoState, recipe: Recipe) -> bool:
+    """A provisional model on the full collection whose held-out figure is inside the threshold, but
+    not with the recipe's confidence: its servoed insertions can still show that it is."""
+    return (state.enabled and state.stage == PROVISIONAL and recipe.training.final_confidence is not None
+            and state.model_insertions is not None and not is_early(recipe, state.model_insertions)
+            and state.val_rmse_mm is not None and state.val_rmse_mm <= recipe.training.rmse_threshold_mm)
+
+
+def confirm_from_servoing(state: ServoState, recipe: Recipe) -> dict[str, Any] | None:
+    """The figures that make a confirmable model final from its servoed first-point hits, or None
+    while they do not bound its error inside the threshold."""
+    if not confirmable(state, recipe) or recipe.training.final_confidence is None:
+        return None
+    n, hits = state.servoed.get("insertions", 0), state.servoed.get("first_points", 0)
+    confidence, threshold = recipe.training.final_confidence, recipe.training.rmse_threshold_mm
+    upper = servoed_upper_mm([True] * hits + [False] * (n - hits), recipe.insertion_tolerance_mm / 2, confidence)
+    if upper is None or upper > threshold:
+        return None
+    return {"servoed_insertions": n, "first_points": hits, "servoed_upper_mm": round(upper, 5), "confidence": confidence,
+            "threshold_mm": threshold, "val_rmse_mm": state.val_rmse_mm,
+            "why": f"{hits} of {n} servoed insertions at the first point: {confidence:.0%} upper bound {upper:.4f} mm "
+                   f"<= {threshold} mm"}
+
+
+def make_final(state: ServoState, figures: dict[str, Any]) -> None:
+    """The provisional model in use becomes final on its servoed evidence: the collection stops there."""
+    state.stage = FINAL
+    state.required_insertions = state.model_insertions or state.required_insertions
+    state.history.append({"event": "servo_confirmed", "model": state.model, **figures})
 
 
 def disable_for_drift(state: ServoState, insertions: int, recollect: int, verdict: dict[str, Any]) -> None:
@@ -236,21 +301,26 @@ def judge_training(
             state.history.append({"event": "model_rejected", "message": str(exc), **figures})
             state.save(component_dir)
             return GateDecision("rejected", insertions, str(exc), figures=figures)
-    decision = _apply_training_result(state, component_dir, insertions, rmse, recipe, checkpoint)
+    estimate = held_out_of(outcome.metrics, recipe)
+    if estimate is not None:
+        figures["val_rmse_upper_mm"], figures["confidence"] = estimate.upper_mm, estimate.confidence
+    decision = _apply_training_result(state, component_dir, insertions, rmse, recipe, checkpoint, estimate)
+    why = str(state.history[-1]["why"])
+    figures["why"] = why
     if decision in ("enabled", "provisional"):
         state.model_networks = int(outcome.metrics.get("ensemble_members", 1))
     state.save(component_dir)
     if decision == "enabled":
-        return GateDecision("enabled", insertions, f"validation RMSE {rmse:.4f} mm <= {threshold} mm", predictor, figures)
+        return GateDecision("enabled", insertions, why, predictor, figures)
     more = f"collecting up to {state.required_insertions} insertions"
     if decision == "provisional":
         return GateDecision("provisional", insertions,
-                            f"validation RMSE {rmse:.4f} mm <= provisional limit {limit:.3f} mm: servoing provisionally, {more}",
+                            f"{why}; <= provisional limit {limit:.3f} mm: servoing provisionally, {more}",
                             predictor, figures)
     if decision == "kept":
         return GateDecision("kept", insertions, f"validation RMSE {rmse:.4f} mm is no better than the model in use "
                                                 f"({in_use:.4f} mm): keeping it, {more}", figures=figures)
-    return GateDecision("more_data", insertions, f"validation RMSE {rmse:.4f} mm > {threshold} mm: {more}", figures=figures)
+    return GateDecision("more_data", insertions, f"{why}: {more}", figures=figures)
 
 
 def judge_extension(state: ServoState, component_dir: Path, recipe: Recipe, outcome: TrainingOutcome,

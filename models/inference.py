@@ -79,7 +79,7 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
 
 def _network(path: Path, metadata: dict[str, Any], state: dict[str, Any]) -> torch.nn.Module:
     try:
-        model = build_regressor(metadata["architecture"], "none", int(metadata.get("ensemble_members", 1)))
+        model = build_regressor(metadata["architecture"], "none", int(metadata.get("ensemble_members", 1)), metadata.get("input_px"))
         model.load_state_dict(state)
     except (KeyError, RuntimeError) as exc:
         raise ModelError(f"{path}: weights do not fit {metadata.get('architecture')} ({exc})") from None

@@ -11,7 +11,7 @@ from torch.nn import functional
 
 from core.errors import ModelError
 
-Architecture = Literal["resnet18", "resnet50", "smallcnn"]
+Architecture = Literal["resnet18", "resnet50", "smallcnn", "keypoints"]
 Weights = Literal["none", "imagenet"]
 
 # Labels are fractions of the crop width (|y| <~ 0.3); the network regresses y / Y_SCALE.
@@ -51,6 +51,48 @@ def _small_cnn() -> nn.Module:
     )
 
 
+class SpatialSoftmax(nn.Module):
+    """Each feature map's expected image position under a softmax over its pixels (Levine et al.,
+    "End-to-End Training of Deep Visuomotor Policies", 2016): (N, C, H, W) -> (N, 2C) in [-1, 1]."""
+
+    def __init__(self, height: int, width: int) -> None:
+        super().__init__()
+        ys, xs = torch.meshgrid(torch.linspace(-1.0, 1.0, height), torch.linspace(-1.0, 1.0, width), indexing="ij")
+        self.grid: torch.Tensor
+        self.register_buffer("grid", torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=1), persistent=False)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        n, c = features.shape[:2]
+        weights = torch.softmax(features.reshape(n, c, -1) / self.log_temperature.exp(), dim=-1)
+        return (weights @ self.grid).reshape(n, 2 * c)
+
+
+class _KeypointNet(nn.Module):
+    """Where things are, not how they look: convolutions at a quarter and an eighth of the input,
+    the coarse features upsampled onto the fine ones, 16 keypoint maps whose expected positions
+    (`SpatialSoftmax`) alone reach the head. A lamp or a board's print changes how pins and holes
+    look; their positions in the crop, which is what the label measures, it does not."""
+
+    def __init__(self, input_px: int, keypoints: int = 16) -> None:
+        super().__init__()
+
+        def conv(c_in: int, c_out: int, stride: int = 1) -> list[nn.Module]:
+            return [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+
+        self.fine = nn.Sequential(*conv(3, 16), *conv(16, 32, 2), *conv(32, 32), *conv(32, 32, 2))
+        self.coarse = nn.Sequential(*conv(32, 64, 2), *conv(64, 64))
+        self.maps = nn.Conv2d(32 + 64, keypoints, 1)
+        side = (input_px + 3) // 4
+        self.softmax = SpatialSoftmax(side, side)
+        self.head = nn.Sequential(nn.Linear(2 * keypoints, 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        fine = self.fine(x)
+        coarse = functional.interpolate(self.coarse(fine), size=fine.shape[-2:], mode="bilinear", align_corners=False)
+        return self.head(self.softmax(self.maps(torch.cat([fine, coarse], dim=1))))
+
+
 class Ensemble(nn.Module):
     """Networks trained apart on the same data, served as one: the mean of their outputs."""
 
@@ -62,11 +104,18 @@ class Ensemble(nn.Module):
         return torch.stack([member(x) for member in self.members]).mean(dim=0)
 
 
-def build_regressor(architecture: Architecture = "resnet18", weights: Weights = "none", members: int = 1) -> nn.Module:
-    """One network, or with `members` > 1 an `Ensemble` of that many."""
+def build_regressor(
+    architecture: Architecture = "resnet18", weights: Weights = "none", members: int = 1, input_px: int | None = None,
+) -> nn.Module:
+    """One network, or with `members` > 1 an `Ensemble` of that many; `input_px` sizes a keypoint network's maps."""
     if members > 1:
-        return Ensemble([build_regressor(architecture, weights) for _ in range(members)])
+        return Ensemble([build_regressor(architecture, weights, 1, input_px) for _ in range(members)])
     from torchvision import models
+
+    if architecture == "keypoints":
+        if weights != "none" or input_px is None:
+            raise ModelError("keypoints has no pretrained weights and needs training.input_px: set weights: none and an input size")
+        return _KeypointNet(input_px)
 
     if architecture == "smallcnn":
         if weights != "none":

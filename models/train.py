@@ -18,6 +18,7 @@ from torch import nn
 from torch.nn import functional
 
 from core.dataset import Dataset, DatasetError
+from core.error_estimate import Cluster
 from core.errors import ModelError
 from core.training import CHECKPOINT, METRICS, TrainConfig, add_training_job_arguments, training_job_config
 from core.workspace import write_atomic, write_json_atomic
@@ -105,7 +106,7 @@ def _fit_member(
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
     device = next(model.parameters()).device
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.training.learning_rate)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.training.learning_rate, weight_decay=config.training.weight_decay)
     # From scratch, Adam at 1e-3 learns fast but its validation error jumps by 3x between epochs;
     # a cosine decay to zero over the planned epochs settles it (docs/learning.md, "Training defaults").
     planned_epochs = config.training.max_epochs
@@ -179,6 +180,18 @@ def _fit_member(
     return _Member(best_state, best, history, stop_reason)
 
 
+def held_out_clusters(errors_mm: torch.Tensor, val_set: TensorSet) -> list[Cluster]:
+    """The held-out errors by insertion and camera (the gate's independent figures)."""
+    groups: dict[tuple[int, str], list[int]] = {}
+    for index, sample in enumerate(val_set.samples):
+        groups.setdefault((sample.insertion, sample.camera), []).append(index)
+    clusters = []
+    for (insertion, camera), indices in sorted(groups.items()):
+        errors = errors_mm[torch.tensor(indices)].double()
+        clusters.append(Cluster(insertion, camera, len(indices), float(errors.mean()), float((errors**2).mean())))
+    return clusters
+
+
 MEMBER_LEARNT_FACTOR = 1.5
 
 
@@ -195,7 +208,7 @@ def _networks_to_extend(checkpoint: Path, config: TrainConfig) -> tuple[list[nn.
     count = int(metadata.get("ensemble_members", 1))
     if count >= config.training.ensemble_members:
         raise ModelError(f"{checkpoint}: already {count} networks; nothing to add for an ensemble of {config.training.ensemble_members}")
-    model = build_regressor(config.training.architecture, config.training.weights, count)  # type: ignore[arg-type]
+    model = build_regressor(config.training.architecture, config.training.weights, count, config.training.input_px)  # type: ignore[arg-type]
     model.load_state_dict(state)
     return (list(model.members) if isinstance(model, Ensemble) else [model]), [int(i) for i in metadata["validation_insertions"]]
 
@@ -228,7 +241,7 @@ def train(
     val_set: TensorSet = load_tensors(dataset, [s for s in samples if s.insertion in split.validation_ids], crop)
     device = compute_device()
     new_count = config.training.ensemble_members - len(existing)
-    model = build_regressor(config.training.architecture, config.training.weights, new_count)  # type: ignore[arg-type]
+    model = build_regressor(config.training.architecture, config.training.weights, new_count, config.training.input_px)  # type: ignore[arg-type]
     if config.init_from is not None:
         _warm_start(model, init_checkpoint or Path(config.init_from), config)
     model = model.to(device).to(memory_format=torch.channels_last)  # a quarter faster on the CPU (oneDNN)
@@ -249,8 +262,9 @@ def train(
     if len(kept) < len(fitted):
         learnt = [network for network, member in zip(networks, fitted, strict=True) if member in kept]
         model = learnt[0] if len(learnt) == 1 else Ensemble(learnt)
-    val_rmse_y = kept[0].best["val_rmse_y"] if len(kept) == 1 else rmse(
-        predict(model, val_set.images, input_px=config.training.input_px), val_set.y)
+    predicted = predict(model, val_set.images, input_px=config.training.input_px)
+    val_rmse_y = kept[0].best["val_rmse_y"] if len(kept) == 1 else rmse(predicted, val_set.y)
+    clusters = held_out_clusters((predicted - val_set.y) * config.crop.span_mm, val_set)
     model.cpu()
     out_dir.mkdir(parents=True, exist_ok=True)
     metadata = {
@@ -268,6 +282,7 @@ def train(
         "y_scale": Y_SCALE,
         "val_rmse_y": val_rmse_y,
         "val_rmse_mm": val_rmse_y * config.crop.span_mm,
+        "val_clusters": [cluster.as_dict() for cluster in clusters],  # what the gate's confidence rests on (core.error_estimate)
         "member_val_rmse_mm": [m.best["val_rmse_y"] * config.crop.span_mm for m in fitted],
         "members_kept": [fitted.index(m) for m in kept],
         "best_epoch": fitted[-1].best["epoch"],

@@ -118,7 +118,8 @@ SMALL_LEARNING = {
     "servo": {"crop_size_px": 64, "crop_span_mm": 5.0, "max_correction_mm": 1.5},
     "collection": {"insertions": 6, "samples_per_insertion": 30, "refine_steps": 4, "more_insertions": 1},
     "training": {"max_epochs": 10, "batch_size": 16, "validation_insertions": 1, "rmse_threshold_mm": 0.2, "max_minutes": 3.0,
-                 "ensemble_members": 1},  # one network: the shared fixtures' models (the extension: test_staged_gate, test_evaluate)
+                 "ensemble_members": 1,  # one network: the shared fixtures' models (the extension: test_staged_gate, test_evaluate)
+                 "final_confidence": None},  # one held-out insertion bounds nothing (the bound: test_gate_on_hard_data)
     "monitor": {"min_first_point_ratio": 0.0, "max_mean_offset_mm": 100.0},
 }
 

@@ -20,7 +20,7 @@ TINY = {
     # A threshold any model passes and a monitor that never declares drift: these tests are about the
     # gate's plumbing (training in the background, the switch, a restart, bad files); whether what the
     # cell learns is any good is test_a_model_trained_on_collected_data_reduces_the_true_error_of_the_approach.
-    "training": {"max_epochs": 1, "batch_size": 8, "validation_insertions": 1, "rmse_threshold_mm": 50.0},
+    "training": {"max_epochs": 1, "batch_size": 8, "validation_insertions": 1, "rmse_threshold_mm": 50.0, "final_confidence": None},
     "monitor": {"min_first_point_ratio": 0.0, "max_mean_offset_mm": 100.0},
 }
 

@@ -48,3 +48,12 @@ def test_without_a_final_model_every_cycle_counts() -> None:
     assert not cost["final"] and cost["cycles"] == 5 and cost["trainings"] == 1
     line = cost_lines({"led": cost})[1]
     assert line.split()[-3:] == ["cycle", "4", "-"], "provisional after its fourth cycle, no final"
+
+
+def test_a_provisional_model_confirmed_final_by_its_servoed_insertions_ends_the_configuration_there() -> None:
+    confirmed = [*events()[:7], cycle(5, 2.0, 30.0, 5, servo=True),
+                 {"event": "servo_confirmed", "component": "led", "insertions": 6, "wall_time": 260.0},
+                 cycle(6, 2.0, 4.0, None, servo=True)]
+    cost = configuration_costs(confirmed)["led"]
+    assert cost["final"] and cost["final_after_cycles"] == 6 and cost["cycles"] == 6
+    assert cost["trainings"] == 1 and cost["training_wall_s"] == pytest.approx(15.0), "the provisional model's training"

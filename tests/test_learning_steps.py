@@ -4,6 +4,7 @@ against the real simulator, and the rule that a failed learning step never undoe
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,7 @@ from core.geometry import MM, Pose
 from core.servo_state import FINAL, PROVISIONAL, provisional_limit_mm
 from sim.backend import SimBackend
 from tests.conftest import SIM_CELL
-from tests.learning_helpers import FixedModel, make_context
+from tests.learning_helpers import FixedModel, add_insertions, make_context
 from tests.sim_helpers import sim_backend
 
 
@@ -308,3 +309,53 @@ def test_samples_are_visited_nearest_first_the_same_positions_on_a_shorter_path(
     assert sorted(map(tuple, ordered)) == sorted(map(tuple, drawn))
     assert path_length(ordered) < path_length(drawn) / 2
     assert np.allclose(ordered[0], min(drawn, key=lambda p: float(np.linalg.norm(p - start))))
+
+
+def confirmable_model(tmp_path: Path, cycle: py_trees.blackboard.Client, insertions: int, val_rmse_mm: float) -> tuple[MonitorServo, Any, Any]:
+    """A provisional model trained on `insertions`, the collection going on to 15."""
+    leaf, context, plan = monitored(tmp_path, cycle, stage=PROVISIONAL)
+    context.state.model, context.state.model_insertions, context.state.val_rmse_mm = "models/n/model.pt", insertions, val_rmse_mm
+    context.state.required_insertions = 15
+    add_insertions(context, 12)
+    cycle.set(keys.SERVO_ITERATIONS, [{"iteration": 1, "model": "models/n/model.pt"}])
+    return leaf, context, plan
+
+
+def hits_needed(clearance_mm: float, threshold_mm: float, confidence: float) -> int:
+    """How many first-point hits in a row rule out, with `confidence`, an error above the threshold."""
+    rate_at_threshold = 1 - math.exp(-(clearance_mm**2) / (2 * threshold_mm**2))
+    return math.ceil(math.log(1 - confidence) / math.log(rate_at_threshold))
+
+
+def test_a_provisional_model_inside_the_threshold_becomes_final_once_its_servoed_hits_show_it_with_confidence(
+    tmp_path: Path, cycle: py_trees.blackboard.Client
+) -> None:
+    leaf, context, plan = confirmable_model(tmp_path, cycle, insertions=10, val_rmse_mm=0.03)
+    recipe = context.recipe
+    needed = hits_needed(recipe.insertion_tolerance_mm / 2, recipe.training.rmse_threshold_mm, 0.9)
+    assert needed > recipe.monitor.window, "more than the drift window holds: every servoed insertion of the model counts"
+    for hit in range(needed):
+        assert context.state.stage == PROVISIONAL and context.needs_data, f"final after {hit} hits"
+        servoed_insertion(cycle, plan, 0.0, attempts=1)
+        cycle.set(keys.SERVO_ITERATIONS, [{"iteration": 1, "model": "models/n/model.pt"}])
+        leaf.tick_once()
+        assert leaf.status == Status.SUCCESS and context.servoing
+    assert context.final and not context.needs_data, "final: the collection stops"
+    saved = json.loads((tmp_path / "servo.json").read_text())
+    confirmed = saved["history"][-1]
+    assert confirmed["event"] == "servo_confirmed" and confirmed["first_points"] == confirmed["servoed_insertions"] == needed
+    assert confirmed["servoed_upper_mm"] <= recipe.training.rmse_threshold_mm and f"{needed} of {needed}" in confirmed["why"]
+    assert leaf.feedback_message.startswith("final:")
+
+
+@pytest.mark.parametrize(("insertions", "val_rmse_mm", "why"), [(3, 0.03, "an early model"), (10, 0.06, "outside the threshold")])
+def test_servoed_hits_never_make_an_early_model_or_one_outside_the_threshold_final(
+    tmp_path: Path, cycle: py_trees.blackboard.Client, insertions: int, val_rmse_mm: float, why: str
+) -> None:
+    leaf, context, plan = confirmable_model(tmp_path, cycle, insertions, val_rmse_mm)
+    for _ in range(3 * hits_needed(context.recipe.insertion_tolerance_mm / 2, context.recipe.training.rmse_threshold_mm, 0.9)):
+        servoed_insertion(cycle, plan, 0.0, attempts=1)
+        cycle.set(keys.SERVO_ITERATIONS, [{"iteration": 1, "model": "models/n/model.pt"}])
+        leaf.tick_once()
+    assert context.servoing and context.state.stage == PROVISIONAL, why
+    assert all(entry["event"] != "servo_confirmed" for entry in context.state.history)

@@ -186,16 +186,16 @@ def test_training_and_serving_use_the_gpu_only_where_there_is_one() -> None:
     assert compute_device() == torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-@pytest.mark.parametrize("input_px", [48, 64])
-def test_a_model_exported_to_onnx_predicts_what_torch_predicts(tmp_path: Path, input_px: int) -> None:
+@pytest.mark.parametrize(("architecture", "input_px"), [("smallcnn", 48), ("smallcnn", 64), ("keypoints", 48)])
+def test_a_model_exported_to_onnx_predicts_what_torch_predicts(tmp_path: Path, architecture: str, input_px: int) -> None:
     pytest.importorskip("onnxruntime", reason="the onnx extra (installed with the test extra)")
     import torch
 
     from models.export import OnnxServoModel, export_onnx
 
     torch.manual_seed(0)
-    network = build_regressor("smallcnn", "none")
-    metadata = {"architecture": "smallcnn", "input_px": input_px, "y_scale": 0.5}
+    network = build_regressor(architecture, "none", 1, input_px)  # type: ignore[arg-type]
+    metadata = {"architecture": architecture, "input_px": input_px, "y_scale": 0.5}
     served = ServoModel(network, metadata, tmp_path / "model.pt")
     path = export_onnx(served, tmp_path / "model.onnx", crop_px=128)
     exported = OnnxServoModel(path, metadata)

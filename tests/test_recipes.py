@@ -127,3 +127,11 @@ def test_a_new_component_on_top_of_another_footprint_is_refused(write_recipe: Ca
     assert code_result.exit_code == 2
     assert f"{clash}: target.board_position_mm: a pad of 'resistor'" in code_result.output
     assert "overlaps a pad of 'led'" in code_result.output
+
+
+def test_a_confidence_gate_with_one_held_out_insertion_is_refused_before_any_data_is_collected(write_recipe: Callable[..., Path]) -> None:
+    single = write_recipe("led", {"training": {"validation_insertions": 1}}, name="single.yaml")
+    with pytest.raises(ConfigError, match=r"final_confidence 0.9 needs training.validation_insertions of at least 2") as info:
+        load_recipe(single)
+    assert info.value.path == single and "final_confidence: null" in str(info.value)
+    assert load_recipe(write_recipe("led", {"training": {"validation_insertions": 1, "final_confidence": None}}, name="figure.yaml"))

@@ -237,3 +237,48 @@ def test_an_extension_that_ends_after_drift_switched_servoing_off_is_dropped(tmp
     extend(gate, context, supervisor, tmp_path, rmse * 0.5)
     assert not context.servoing and context.state.history[-1]["event"] == "extension_dropped"
     assert models.loaded == [tmp_path / "models/n10/model.pt"], "the extension was never loaded"
+
+
+def held_out_views(biases_mm: list[float], scatter_mm: float) -> list[dict[str, Any]]:
+    """A training's held-out figures as `models.train` writes them: two camera views per insertion."""
+    return [{"insertion": 6 + i // 2, "camera": ("cam_left", "cam_right")[i % 2], "crops": 100, "mean_mm": bias,
+             "mse_mm2": bias**2 + scatter_mm**2} for i, bias in enumerate(biases_mm)]
+
+
+def train_with_views(gate: TrainingGate, context: Any, supervisor: ScriptedSupervisor, insertions: int,
+                     views: list[dict[str, Any]], tmp_path: Path) -> None:
+    add_insertions(context, insertions)
+    gate.tick_once()
+    gate.tick_once()
+    assert supervisor.started[-1] == insertions, gate.feedback_message
+    mse = sum(view["mse_mm2"] for view in views) / len(views)
+    supervisor.outcome = TrainingOutcome(True, tmp_path / f"models/n{insertions}", {"val_rmse_mm": mse**0.5, "val_clusters": views}, "")
+    gate.tick_once()
+
+
+def test_a_model_inside_the_threshold_by_its_figure_but_not_with_confidence_servoes_provisionally_and_says_why(tmp_path: Path) -> None:
+    """Two held-out insertions whose errors are each one view's bias: 0.035 mm by the figure, inside
+    the LED's 0.05 mm, but four biases bound it only to about 0.07 mm."""
+    gate, context, supervisor, _ = gate_for(tmp_path)
+    train_with_views(gate, context, supervisor, 10, held_out_views([0.035, -0.035, 0.035, -0.035], 0.0), tmp_path)
+    assert context.servoing and context.state.stage == PROVISIONAL and context.needs_data
+    entry = context.state.history[-1]
+    assert entry["event"] == "servo_provisional" and entry["val_rmse_mm"] <= context.recipe.training.rmse_threshold_mm
+    assert entry["estimate"]["upper_mm"] > context.recipe.training.rmse_threshold_mm
+    assert "not with 90% confidence" in entry["why"]
+    assert "not with 90% confidence; 0 of 0 servoed at the first point" in gate.feedback_message
+
+
+def test_the_same_figure_from_views_that_agree_is_final_and_the_decision_records_its_bound(tmp_path: Path) -> None:
+    gate, context, supervisor, _ = gate_for(tmp_path)
+    train_with_views(gate, context, supervisor, 10, held_out_views([0.004, -0.003, 0.002, -0.004], 0.035), tmp_path)
+    assert context.final
+    entry = context.state.history[-1]
+    assert entry["event"] == "servo_enabled" and entry["estimate"]["upper_mm"] <= context.recipe.training.rmse_threshold_mm
+    assert entry["why"].startswith("held-out RMSE 0.035") and "90% upper bound" in entry["why"]
+
+
+def test_without_a_confidence_the_gate_judges_the_figure_alone(tmp_path: Path) -> None:
+    gate, context, supervisor, _ = gate_for(tmp_path, final_confidence=None)
+    train_with_views(gate, context, supervisor, 10, held_out_views([0.035, -0.035, 0.035, -0.035], 0.0), tmp_path)
+    assert context.final and "estimate" not in context.state.history[-1]

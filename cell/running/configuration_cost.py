@@ -26,6 +26,8 @@ def configuration_costs(events: list[dict[str, Any]], component: str | None = No
         entry = costs.setdefault(name, {"cycles": [], "trainings": [], "provisional_at": None, "final_at": None})
         if kind == "cycle_finished":
             entry["cycles"].append(event)
+        elif kind == "servo_confirmed" and entry["final_at"] is None:  # the provisional model in use, final by its servoed insertions
+            entry["final_at"] = {"cycles": len(entry["cycles"]), "insertions": event.get("insertions")}
         elif kind == "training_started":
             started[name] = float(event["wall_time"])
         elif kind in JUDGED and name in started:
@@ -48,7 +50,7 @@ def _summarise(entry: dict[str, Any]) -> dict[str, Any]:
         counted = cycles
     trainings = list(entry["trainings"])
     if final is not None:
-        until = next(i for i, t in enumerate(trainings) if t["verdict"] == "servo_enabled")
+        until = next((i for i, t in enumerate(trainings) if t["verdict"] == "servo_enabled"), len(trainings) - 1)
         trainings = trainings[: until + 1]
     cycles_s = sum(float(c.get("cycle_time_s") or 0.0) for c in counted)
     collection_s = sum(float(c.get("cycle_time_s") or 0.0) - float(c.get("time_s") or 0.0)
