@@ -150,7 +150,7 @@ class Training(StrictModel):
     max_epochs: Annotated[int, Field(ge=1)] = 30
     patience: Annotated[int | None, Field(ge=1, description="stop after this many epochs without a better held-out error, counted in the second half of the schedule (none: run the schedule out; with the cosine decay the best epochs come last)")] = None
     validation_insertions: Annotated[int, Field(ge=1)] = 2
-    max_minutes: Annotated[PositiveMinutes, Field(description="each network's budget of wall time; its cosine schedule spans the epochs that fit, measured from the first")] = 5.0
+    max_minutes: Annotated[PositiveMinutes, Field(description="each network's budget of wall time; its cosine schedule spans the epochs that fit, measured from the first (5: about four times the default schedule alone on a 2-core CPU, 70-90 s, so that a training sharing its controller still runs its schedule out; a longer one would miss the 5 minutes a new component is given to configure itself anyway)")] = 5.0
     seed: Annotated[int, Field(ge=0)] = 0
     rmse_threshold_mm: PositiveMm = 0.05
     final_confidence: Annotated[float | None, Field(ge=0.5, lt=1.0, description="a model is final when its held-out error is within rmse_threshold_mm with this confidence (an upper bound over the held-out insertions, or over its servoed insertions' first-point hits: core/error_estimate.py); none: the held-out figure alone")] = 0.9
