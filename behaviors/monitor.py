@@ -68,11 +68,11 @@ class MonitorServo(LearningLeaf):
             elif provisional and (confirmed := confirm_from_servoing(state, recipe)) is not None:
                 make_final(state, confirmed)
                 state.save(context.component_dir)
-                if context.tracker is not None and state.model is not None:
-                    context.tracker.switched_on(recipe.name, (context.component_dir / state.model).parent, FINAL,
-                                                "confirmed by its servoed insertions", confirmed)
-                model_dir = None if state.model is None else str((context.component_dir / state.model).parent)
-                context.event("servo_confirmed", insertions=context.collected, model_dir=model_dir, **confirmed)
+                model_dir = None if state.model is None else (context.component_dir / state.model).parent
+                if context.tracker is not None and model_dir is not None:
+                    context.tracker.switched_on(recipe.name, model_dir, FINAL, "confirmed by its servoed insertions", confirmed)
+                context.event("servo_confirmed", insertions=context.collected, model_dir=None if model_dir is None else str(model_dir),
+                              **confirmed)
                 self.feedback_message = f"final: {confirmed['why']}"
             else:
                 state.save(context.component_dir)

@@ -94,11 +94,14 @@ class TrainingGate(LearningLeaf):
         ready = count >= train_at and count > state.trained_on_insertions and (crashed_at is None or count > crashed_at)
         if not ready:
             queue.withdraw(name)
-            servoing = f"servoing provisionally (validation RMSE {state.val_rmse_mm:.4f} mm), " if context.servoing else ""
-            if context.servoing and confirmable(state, context.recipe):
-                hits, servoed = state.servoed.get("first_points", 0), state.servoed.get("insertions", 0)
-                servoing = (f"servoing provisionally (validation RMSE {state.val_rmse_mm:.4f} mm, not with "
-                            f"{context.recipe.training.final_confidence:.0%} confidence; {hits} of {servoed} servoed at the first point), ")
+            servoing = ""
+            if context.servoing:
+                pending = ""
+                if confirmable(state, context.recipe):
+                    hits, servoed = state.servoed.get("first_points", 0), state.servoed.get("insertions", 0)
+                    pending = (f", not with {context.recipe.training.final_confidence:.0%} confidence; "
+                               f"{hits} of {servoed} servoed at the first point")
+                servoing = f"servoing provisionally (validation RMSE {state.val_rmse_mm:.4f} mm{pending}), "
             early = f" (a first model at {train_at})" if train_at < state.required_insertions else ""
             self.feedback_message = f"{servoing}collecting: {count}/{state.required_insertions} insertions{early}"
             return

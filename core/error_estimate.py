@@ -80,13 +80,12 @@ def held_out_estimate(clusters: Sequence[Cluster], confidence: float) -> HeldOut
     return HeldOutEstimate(math.sqrt(mse), upper, confidence, insertions, len(clusters))
 
 
-def servoed_upper_mm(first_points: Sequence[bool], clearance_mm: float, confidence: float) -> float | None:
-    """An upper bound on the per-axis error of the servoed position from first-point hits alone (None
-    before the first observation or while every one missed)."""
-    n, hits = len(first_points), sum(1 for hit in first_points if hit)
-    if n == 0 or hits == 0:
+def servoed_upper_mm(hits: int, servoed: int, clearance_mm: float, confidence: float) -> float | None:
+    """An upper bound on the per-axis error of the servoed position from `hits` first-point hits in
+    `servoed` servoed insertions (None before the first observation or while every one missed)."""
+    if servoed == 0 or hits == 0:
         return None
-    rate_lower = float(stats.beta.ppf(1.0 - confidence, hits, n - hits + 1))
+    rate_lower = float(stats.beta.ppf(1.0 - confidence, hits, servoed - hits + 1))
     if rate_lower >= 1.0:
         return 0.0
     return clearance_mm / math.sqrt(-2.0 * math.log(1.0 - rate_lower))

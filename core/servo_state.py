@@ -225,11 +225,11 @@ def confirmable(state: ServoState, recipe: Recipe) -> bool:
 def confirm_from_servoing(state: ServoState, recipe: Recipe) -> dict[str, Any] | None:
     """The figures that make a confirmable model final from its servoed first-point hits, or None
     while they do not bound its error inside the threshold."""
-    if not confirmable(state, recipe) or recipe.training.final_confidence is None:
+    confidence, threshold = recipe.training.final_confidence, recipe.training.rmse_threshold_mm
+    if confidence is None or not confirmable(state, recipe):
         return None
     n, hits = state.servoed.get("insertions", 0), state.servoed.get("first_points", 0)
-    confidence, threshold = recipe.training.final_confidence, recipe.training.rmse_threshold_mm
-    upper = servoed_upper_mm([True] * hits + [False] * (n - hits), recipe.insertion_tolerance_mm / 2, confidence)
+    upper = servoed_upper_mm(hits, n, recipe.insertion_tolerance_mm / 2, confidence)
     if upper is None or upper > threshold:
         return None
     return {"servoed_insertions": n, "first_points": hits, "servoed_upper_mm": round(upper, 5), "confidence": confidence,

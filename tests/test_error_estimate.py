@@ -62,11 +62,11 @@ def test_the_bound_holds_its_confidence_on_views_that_differ_as_the_cells_do(bia
 
 def test_servoed_hits_bound_the_error_by_the_first_point_rate_they_show() -> None:
     clearance = 0.1
-    assert servoed_upper_mm([], clearance, 0.9) is None and servoed_upper_mm([False] * 4, clearance, 0.9) is None
-    ten = servoed_upper_mm([True] * 10, clearance, 0.9)
+    assert servoed_upper_mm(0, 0, clearance, 0.9) is None and servoed_upper_mm(0, 4, clearance, 0.9) is None
+    ten = servoed_upper_mm(10, 10, clearance, 0.9)
     assert ten is not None
     # 10 of 10 rule out, at 90 %, a first-point rate below 0.1 ** (1/10): the error at which the rate is that
     assert expected_first_point_rate(ten, 2 * clearance) == pytest.approx(0.1 ** (1 / 10), rel=1e-6)
-    twenty = servoed_upper_mm([True] * 20, clearance, 0.9)
-    with_misses = servoed_upper_mm([True] * 18 + [False] * 2, clearance, 0.9)
+    twenty = servoed_upper_mm(20, 20, clearance, 0.9)
+    with_misses = servoed_upper_mm(18, 20, clearance, 0.9)
     assert twenty is not None and with_misses is not None and twenty < ten < with_misses
