@@ -21,7 +21,15 @@ from core.crops import CropGeometry, cut_crop
 from core.dataset import CropParameters, Dataset
 from core.predictor import ModelLoader, Predictor
 from core.recipe import Recipe
-from core.servo_state import FINAL, GateDecision, ServoState, disable_for_drift, wants_extension, withdraw_provisional
+from core.servo_state import (
+    FINAL,
+    GateDecision,
+    ServoState,
+    disable_for_drift,
+    make_final,
+    wants_extension,
+    withdraw_provisional,
+)
 from core.tracking import Tracker
 from core.training import Trainer
 from core.training_queue import TrainingQueue
@@ -122,6 +130,17 @@ class ServoContext:
         withdraw_provisional(self.state, verdict)
         self.predictor = None
         self.state.save(self.component_dir)
+
+    def confirm_final(self, figures: dict[str, Any], evidence: str) -> None:
+        """The provisional model in use becomes final on what was learnt of it since it trained (the
+        state is saved; `evidence` is what the registry records)."""
+        make_final(self.state, figures)
+        self.state.save(self.component_dir)
+        model_dir = None if self.state.model is None else (self.component_dir / self.state.model).parent
+        if self.tracker is not None and model_dir is not None:
+            self.tracker.switched_on(self.recipe.name, model_dir, FINAL, evidence, figures)
+        self.event("servo_confirmed", insertions=self.collected, model_dir=None if model_dir is None else str(model_dir),
+                   evidence=evidence, **figures)
 
     def capture_crops(self, backend: CellBackend, settle_to_mm: float | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any], float]:
         """Expose all cameras once (at rest, after the vibration has decayed below `settle_to_mm`, or

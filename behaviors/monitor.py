@@ -10,7 +10,7 @@ from behaviors.context import LearningLeaf
 from core.drift import Observation, judge, judge_provisional
 from core.geometry import MM, inplane_distance
 from core.plan import CyclePlan
-from core.servo_state import FINAL, confirm_from_servoing, count_servoed, make_final, provisional_limit_mm
+from core.servo_state import confirm_from_servoing, count_servoed, provisional_limit_mm
 
 
 class MonitorServo(LearningLeaf):
@@ -66,13 +66,7 @@ class MonitorServo(LearningLeaf):
                 context.event("drift_detected", insertions=context.collected, required=state.required_insertions, **figures)
                 self.feedback_message = f"{verdict.reason}: servoing off, collecting {recipe.monitor.recollect_insertions} more"
             elif provisional and (confirmed := confirm_from_servoing(state, recipe)) is not None:
-                make_final(state, confirmed)
-                state.save(context.component_dir)
-                model_dir = None if state.model is None else (context.component_dir / state.model).parent
-                if context.tracker is not None and model_dir is not None:
-                    context.tracker.switched_on(recipe.name, model_dir, FINAL, "confirmed by its servoed insertions", confirmed)
-                context.event("servo_confirmed", insertions=context.collected, model_dir=None if model_dir is None else str(model_dir),
-                              **confirmed)
+                context.confirm_final(confirmed, "confirmed by its servoed insertions")
                 self.feedback_message = f"final: {confirmed['why']}"
             else:
                 state.save(context.component_dir)

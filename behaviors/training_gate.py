@@ -3,15 +3,23 @@
 from __future__ import annotations
 
 import logging
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
 
 from py_trees.common import Status
 
 from behaviors.context import LearningLeaf
+from core.dataset import DatasetError
+from core.error_estimate import Cluster
+from core.later_evidence import held_out_and_later
 from core.servo_state import (
+    confirm_from_later,
     confirmable,
     extension_config,
     judge_extension,
     judge_training,
+    look_confidence,
     next_training_at,
     training_config,
     training_reason,
@@ -31,12 +39,29 @@ class TrainingGate(LearningLeaf):
 
     A training whose executor went away (a Ray cluster shut down or unreachable) changes nothing
     about servoing: the cell goes on as it was, says so once, and trains again when the trainer
-    allows (the data was never at fault)."""
+    allows (the data was never at fault).
+
+    Before retraining beside a provisional model that is inside the threshold by its figure, the gate
+    judges that model on the insertions collected since it trained (a forward pass over their crops,
+    on a thread of its own): with its held-out ones they may make it final, and the retraining is
+    not needed."""
 
     def __init__(self, name: str) -> None:
         super().__init__(name)
         self._executor_lost = False
         self._extending = False  # the training running adds the ensemble's other networks to the final model
+        self._checker: ThreadPoolExecutor | None = None
+        self._check: Future[tuple[list[Cluster], list[Cluster]]] | None = None
+        self._checked: tuple[str | None, int] | None = None  # (model, insertions) last judged on later insertions
+
+    def setup(self, **kwargs: Any) -> None:
+        super().setup(**kwargs)
+        self._checker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{self.name}-check")
+
+    def shutdown(self) -> None:
+        if self._checker is not None:
+            self._checker.shutdown(wait=True, cancel_futures=True)
+            self._checker = None
 
     def update(self) -> Status:
         context = self.context
@@ -68,6 +93,8 @@ class TrainingGate(LearningLeaf):
         elif (why := context.trainer.unavailable()) is not None:
             context.training_queue.withdraw(context.recipe.name)
             self.feedback_message = f"{self._going_on()}: {why}"
+        elif self._check is not None:
+            self._judge_on_later_insertions()
         else:
             self._train_when_ready()
         return Status.RUNNING
@@ -99,11 +126,13 @@ class TrainingGate(LearningLeaf):
                 pending = ""
                 if confirmable(state, context.recipe):
                     hits, servoed = state.servoed.get("first_points", 0), state.servoed.get("insertions", 0)
-                    pending = (f", not with {context.recipe.training.final_confidence:.0%} confidence; "
+                    pending = (f", not with {look_confidence(context.recipe) or 0:.0%} confidence; "
                                f"{hits} of {servoed} servoed at the first point")
                 servoing = f"servoing provisionally (validation RMSE {state.val_rmse_mm:.4f} mm{pending}), "
             early = f" (a first model at {train_at})" if train_at < state.required_insertions else ""
             self.feedback_message = f"{servoing}collecting: {count}/{state.required_insertions} insertions{early}"
+            return
+        if confirmable(state, context.recipe) and self._checked != (state.model, count) and self._start_later_check(count):
             return
         if not queue.admit(name):
             busy = ", ".join(sorted(queue.running)) or "-"
@@ -118,6 +147,43 @@ class TrainingGate(LearningLeaf):
         context.event("training_started", insertions=count, model_dir=str(model_dir), init_from=config.init_from)
         continuing = "" if config.init_from is None else f", continuing the model trained on {state.model_insertions}"
         self.feedback_message = f"training on {count} insertions{continuing}"
+
+    def _start_later_check(self, count: int) -> bool:
+        """Judge the model in use on the insertions collected since it trained, in the background
+        (False: nothing to judge it on, train now)."""
+        context, state = self.context, self.context.state
+        self._checked = (state.model, count)
+        if self._checker is None or context.predictor is None or state.model is None:
+            return False
+        model_dir = (context.component_dir / state.model).parent
+        collected = context.dataset.insertion_ids()
+        self._check = self._checker.submit(held_out_and_later, context.predictor, model_dir, Path(context.dataset.root),
+                                           context.crop_parameters, collected)
+        self.feedback_message = f"{count} insertions: judging the model in use on those collected since it trained"
+        return True
+
+    def _judge_on_later_insertions(self) -> None:
+        context, state, name = self.context, self.context.state, self.context.recipe.name
+        check = self._check
+        if check is None or not check.done():
+            self.feedback_message = f"{context.collected} insertions: judging the model in use on those collected since it trained"
+            return
+        self._check = None
+        try:
+            held_out, later = check.result()
+        except (DatasetError, OSError) as exc:
+            logger.warning("%s: could not judge the model in use on the insertions collected since it trained (%s); retraining", name, exc)
+            context.event("later_check_failed", message=str(exc))
+            return
+        confirmed, estimate = confirm_from_later(state, context.recipe, held_out, later)
+        if confirmed is not None:
+            context.confirm_final(confirmed, "confirmed on the insertions collected since it trained")
+            logger.info("%s: final: %s", name, confirmed["why"])
+            self.feedback_message = f"final: {confirmed['why']}"
+        elif estimate is not None:
+            context.event("later_check", model=state.model, estimate=estimate.as_dict(),
+                          why=f"{estimate.describe()}: not within {context.recipe.training.rmse_threshold_mm} mm")
+            logger.info("%s: the model in use on the insertions collected since it trained: %s; retraining", name, estimate.describe())
 
     def _extend_when_admitted(self) -> None:
         context, name, state = self.context, self.context.recipe.name, self.context.state

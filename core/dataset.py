@@ -16,6 +16,7 @@ import json
 import logging
 import os
 import shutil
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -178,10 +179,11 @@ class Dataset:
             raise DatasetError(f"{path}: not a servocell labels file of format {FORMAT_VERSION}")
         return data
 
-    def samples(self, crop: CropParameters | None = None) -> list[Sample]:
-        """Every committed crop; with `crop`, refuses insertions collected with other parameters."""
+    def samples(self, crop: CropParameters | None = None, insertions: Sequence[int] | None = None) -> list[Sample]:
+        """Every committed crop (of `insertions`, where given); with `crop`, refuses insertions
+        collected with other parameters."""
         result: list[Sample] = []
-        for insertion in self.insertion_ids():
+        for insertion in self.insertion_ids() if insertions is None else insertions:
             data = self.labels(insertion)
             if crop is not None and data.get("crop") != crop.as_dict():
                 raise DatasetError(

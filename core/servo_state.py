@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -134,11 +135,22 @@ def training_reason(state: ServoState) -> str:
     return "first model of the component" if state.model is None else "retrained (servoing was off)"
 
 
+HELD_OUT_LOOKS = 2  # the training's own held-out insertions, then those collected after it (`confirm_from_later`)
+
+
+def look_confidence(recipe: Recipe) -> float | None:
+    """The confidence of each of the gate's bounds: its two looks at a model's held-out error together
+    err at most as often as `training.final_confidence` allows (Bonferroni). The servoed hits' bound
+    uses it too, and charges every miss to the model."""
+    confidence = recipe.training.final_confidence
+    return None if confidence is None else 1.0 - (1.0 - confidence) / HELD_OUT_LOOKS
+
+
 def held_out_of(metrics: dict[str, Any], recipe: Recipe) -> HeldOutEstimate | None:
     """The training's held-out error with its bound (None: a training from before the per-insertion
     figures were kept, or a recipe that gates on the figure alone)."""
     clusters = metrics.get("val_clusters")
-    confidence = recipe.training.final_confidence
+    confidence = look_confidence(recipe)
     if not clusters or confidence is None:
         return None
     return held_out_estimate([Cluster.of(cluster) for cluster in clusters], confidence)
@@ -225,7 +237,7 @@ def confirmable(state: ServoState, recipe: Recipe) -> bool:
 def confirm_from_servoing(state: ServoState, recipe: Recipe) -> dict[str, Any] | None:
     """The figures that make a confirmable model final from its servoed first-point hits, or None
     while they do not bound its error inside the threshold."""
-    confidence, threshold = recipe.training.final_confidence, recipe.training.rmse_threshold_mm
+    confidence, threshold = look_confidence(recipe), recipe.training.rmse_threshold_mm
     if confidence is None or not confirmable(state, recipe):
         return None
     n, hits = state.servoed.get("insertions", 0), state.servoed.get("first_points", 0)
@@ -236,6 +248,22 @@ def confirm_from_servoing(state: ServoState, recipe: Recipe) -> dict[str, Any] |
             "threshold_mm": threshold, "val_rmse_mm": state.val_rmse_mm,
             "why": f"{hits} of {n} servoed insertions at the first point: {confidence:.0%} upper bound {upper:.4f} mm "
                    f"<= {threshold} mm"}
+
+
+def confirm_from_later(state: ServoState, recipe: Recipe, held_out: Sequence[Cluster], later: Sequence[Cluster]) -> tuple[dict[str, Any] | None, HeldOutEstimate | None]:
+    """The figures that make a confirmable model final from its held-out insertions together with
+    those collected since it trained (None while that bound is not inside the threshold), and the
+    estimate they rest on (None without any insertion collected since)."""
+    confidence, threshold = look_confidence(recipe), recipe.training.rmse_threshold_mm
+    if confidence is None or not later or not held_out or not confirmable(state, recipe):
+        return None, None
+    estimate = held_out_estimate([*held_out, *later], confidence)
+    since = len({cluster.insertion for cluster in later})
+    if not estimate.within(threshold):
+        return None, estimate
+    return {"later_insertions": since, "estimate": estimate.as_dict(), "confidence": recipe.training.final_confidence,
+            "threshold_mm": threshold, "val_rmse_mm": state.val_rmse_mm,
+            "why": f"{estimate.describe()}, {since} of them collected after it trained, <= {threshold} mm"}, estimate
 
 
 def make_final(state: ServoState, figures: dict[str, Any]) -> None:

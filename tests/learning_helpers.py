@@ -80,3 +80,24 @@ class FixedModel:
         return np.full(len(crops), self.y)
 
 
+
+
+def add_labelled_insertions(context: ServoContext, biases_mm: list[tuple[float, float]], scatter_mm: float, samples: int = 20,
+                            seed: int = 0) -> list[int]:
+    """Committed insertions with crops and labels: a model that predicts y = 0 errs on each camera
+    view by its (left, right) bias plus a per-sample scatter (mm). Returns their ids."""
+    from core.dataset import CropParameters
+
+    crop = CropParameters.of(context.recipe)
+    rng = np.random.default_rng(seed)
+    blank = np.zeros((crop.size_px, crop.size_px, 3), dtype=np.uint8)
+    ids = []
+    for left, right in biases_mm:
+        pending = context.dataset.begin({"crop": crop.as_dict()})
+        for sample in range(samples):
+            for camera, bias in zip(context.crops, (left, right), strict=False):
+                error = bias + rng.normal(0.0, scatter_mm)
+                pending.add(sample, camera, blank, -error / crop.span_mm, -error, np.zeros(3), {})
+        pending.commit()
+        ids.append(pending.insertion)
+    return ids

@@ -72,4 +72,4 @@ def test_held_out_insertions_under_a_lighting_no_training_insertion_shares_widen
     threshold = recipe.training.rmse_threshold_mm
     assert (hard == "enabled") == (hard_figures["upper"] <= threshold), hard_figures
     if hard_figures["rmse"] <= threshold < hard_figures["upper"]:
-        assert hard == "provisional" and "not with 90% confidence" in hard_figures["why"], hard_figures
+        assert hard == "provisional" and "not with 95% confidence" in hard_figures["why"], hard_figures

@@ -332,7 +332,7 @@ def test_a_provisional_model_inside_the_threshold_becomes_final_once_its_servoed
 ) -> None:
     leaf, context, plan = confirmable_model(tmp_path, cycle, insertions=10, val_rmse_mm=0.03)
     recipe = context.recipe
-    needed = hits_needed(recipe.insertion_tolerance_mm / 2, recipe.training.rmse_threshold_mm, 0.9)
+    needed = hits_needed(recipe.insertion_tolerance_mm / 2, recipe.training.rmse_threshold_mm, 0.95)
     assert needed > recipe.monitor.window, "more than the drift window holds: every servoed insertion of the model counts"
     for hit in range(needed):
         assert context.state.stage == PROVISIONAL and context.needs_data, f"final after {hit} hits"
@@ -353,7 +353,7 @@ def test_servoed_hits_never_make_an_early_model_or_one_outside_the_threshold_fin
     tmp_path: Path, cycle: py_trees.blackboard.Client, insertions: int, val_rmse_mm: float, why: str
 ) -> None:
     leaf, context, plan = confirmable_model(tmp_path, cycle, insertions, val_rmse_mm)
-    for _ in range(3 * hits_needed(context.recipe.insertion_tolerance_mm / 2, context.recipe.training.rmse_threshold_mm, 0.9)):
+    for _ in range(3 * hits_needed(context.recipe.insertion_tolerance_mm / 2, context.recipe.training.rmse_threshold_mm, 0.95)):
         servoed_insertion(cycle, plan, 0.0, attempts=1)
         cycle.set(keys.SERVO_ITERATIONS, [{"iteration": 1, "model": "models/n/model.pt"}])
         leaf.tick_once()

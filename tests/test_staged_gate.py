@@ -4,7 +4,9 @@ a better model."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import json
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +16,7 @@ import pytest
 from behaviors.training_gate import TrainingGate
 from core.servo_state import FINAL, PROVISIONAL, provisional_limit_mm
 from core.training import TrainingOutcome
-from tests.learning_helpers import FixedModel, ScriptedSupervisor, add_insertions, make_context
+from tests.learning_helpers import FixedModel, ScriptedSupervisor, add_insertions, add_labelled_insertions, make_context
 from tests.sim_helpers import sim_backend
 
 
@@ -265,8 +267,8 @@ def test_a_model_inside_the_threshold_by_its_figure_but_not_with_confidence_serv
     entry = context.state.history[-1]
     assert entry["event"] == "servo_provisional" and entry["val_rmse_mm"] <= context.recipe.training.rmse_threshold_mm
     assert entry["estimate"]["upper_mm"] > context.recipe.training.rmse_threshold_mm
-    assert "not with 90% confidence" in entry["why"]
-    assert "not with 90% confidence; 0 of 0 servoed at the first point" in gate.feedback_message
+    assert "not with 95% confidence" in entry["why"]
+    assert "not with 95% confidence; 0 of 0 servoed at the first point" in gate.feedback_message
 
 
 def test_the_same_figure_from_views_that_agree_is_final_and_the_decision_records_its_bound(tmp_path: Path) -> None:
@@ -275,10 +277,59 @@ def test_the_same_figure_from_views_that_agree_is_final_and_the_decision_records
     assert context.final
     entry = context.state.history[-1]
     assert entry["event"] == "servo_enabled" and entry["estimate"]["upper_mm"] <= context.recipe.training.rmse_threshold_mm
-    assert entry["why"].startswith("held-out RMSE 0.035") and "90% upper bound" in entry["why"]
+    assert entry["why"].startswith("held-out RMSE 0.035") and "95% upper bound" in entry["why"]
 
 
 def test_without_a_confidence_the_gate_judges_the_figure_alone(tmp_path: Path) -> None:
     gate, context, supervisor, _ = gate_for(tmp_path, final_confidence=None)
     train_with_views(gate, context, supervisor, 10, held_out_views([0.035, -0.035, 0.035, -0.035], 0.0), tmp_path)
     assert context.final and "estimate" not in context.state.history[-1]
+
+
+def provisional_then_collected(tmp_path: Path, later_biases_mm: list[tuple[float, float]]) -> tuple[TrainingGate, Any, ScriptedSupervisor]:
+    """A model on 10 insertions, inside the LED's 0.05 mm by its figure (0.035) but not with
+    confidence, servoing provisionally; then the 5 more insertions the gate asked for, labelled."""
+    gate, context, supervisor, _ = gate_for(tmp_path)
+    add_labelled_insertions(context, [(0.0, 0.0)] * 10, scatter_mm=0.0, samples=1)
+    views = held_out_views([0.035, -0.035, 0.035, -0.035], 0.0)
+    train_with_views(gate, context, supervisor, 10, views, tmp_path)
+    assert context.servoing and context.state.stage == PROVISIONAL and context.state.required_insertions == 15
+    model_dir = tmp_path / "models/n10"
+    model_dir.mkdir(parents=True)
+    (model_dir / "metrics.json").write_text(json.dumps({"train_insertions": [0, 1, 2, 3, 4, 5, 8, 9], "validation_insertions": [6, 7],
+                                                        "val_clusters": views}))
+    assert add_labelled_insertions(context, later_biases_mm, scatter_mm=0.005) == [10, 11, 12, 13, 14]
+    return gate, context, supervisor
+
+
+def tick_until(gate: TrainingGate, done: Callable[[], bool]) -> None:
+    for _ in range(500):
+        gate.tick_once()
+        if done():
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"not done: {gate.feedback_message}")
+
+
+def test_a_provisional_model_is_final_once_the_insertions_collected_since_it_trained_bound_its_error(tmp_path: Path) -> None:
+    gate, context, supervisor = provisional_then_collected(tmp_path, [(0.01, -0.008), (-0.012, 0.006), (0.004, 0.01), (-0.006, -0.01), (0.008, 0.0)])
+    gate.tick_once()
+    assert "judging the model in use on those collected since it trained" in gate.feedback_message
+    tick_until(gate, lambda: context.final)
+    assert supervisor.started == [10], "no retraining: the model in use is final"
+    assert not context.needs_data
+    entry = context.state.history[-1]
+    assert entry["event"] == "servo_confirmed" and entry["later_insertions"] == 5
+    assert entry["estimate"]["insertions"] == 7 and entry["estimate"]["clusters"] == 14
+    assert entry["estimate"]["upper_mm"] <= context.recipe.training.rmse_threshold_mm
+    assert "5 of them collected after it trained" in entry["why"] and "95% upper bound" in entry["why"]
+    saved = json.loads((tmp_path / "servo.json").read_text())
+    assert saved["stage"] == FINAL and saved["history"][-1]["event"] == "servo_confirmed"
+
+
+def test_later_insertions_on_which_the_model_errs_as_on_its_held_out_ones_leave_it_provisional_and_it_retrains(tmp_path: Path) -> None:
+    gate, context, supervisor = provisional_then_collected(tmp_path, [(0.04, -0.035), (-0.04, 0.03), (0.035, 0.04), (-0.03, -0.04), (0.04, 0.035)])
+    tick_until(gate, lambda: supervisor.started[-1] == 15)
+    assert context.servoing and context.state.stage == PROVISIONAL
+    assert all(entry["event"] != "servo_confirmed" for entry in context.state.history)
+    assert gate.feedback_message == "training on 15 insertions"

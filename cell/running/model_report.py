@@ -4,6 +4,7 @@ know) and, where the simulator left its truth beside the labels, against the tru
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,14 +21,16 @@ def _rmse(values: list[float]) -> float | None:
     return float(np.sqrt(np.mean(np.square(values)))) if values else None
 
 
-def evaluate_checkpoint(component_dir: Path, checkpoint: Path, recipe: Recipe) -> dict[str, Any]:
+def evaluate_checkpoint(component_dir: Path, checkpoint: Path, recipe: Recipe, insertions: Sequence[int] | None = None) -> dict[str, Any]:
+    """On the model's held-out insertions, or on `insertions` (say, the ones collected after it trained)."""
     crop = CropParameters.of(recipe)
     model = load_for_recipe(checkpoint, recipe)
     dataset = Dataset(component_dir / DATASET_DIR)
-    held_out = [int(i) for i in model.metadata["validation_insertions"]]
+    held_out = [int(i) for i in model.metadata["validation_insertions"]] if insertions is None else [int(i) for i in insertions]
     samples = [s for s in dataset.samples(crop) if s.insertion in held_out]
     if not samples:
-        raise DatasetError(f"{dataset.root}: the model's validation insertions {held_out} are not in the dataset")
+        which = "the model's validation insertions" if insertions is None else "insertions"
+        raise DatasetError(f"{dataset.root}: {which} {held_out} are not in the dataset")
     tensors = load_tensors(dataset, samples, crop)
     predictions: list[float] = []
     for start in range(0, len(samples), 64):
