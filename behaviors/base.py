@@ -19,6 +19,7 @@ from py_trees.common import Access, Status
 from behaviors import keys
 from core.backend import CellBackend
 from core.backend_worker import BackendWorker
+from core.errors import FaultLatched
 
 logger = logging.getLogger(__name__)
 
@@ -40,6 +41,7 @@ class BackendAction(py_trees.behaviour.Behaviour):
         self._outcome: Status | None = None
         self.blackboard = self.attach_blackboard_client(name=name)
         self.blackboard.register_key(keys.FAILURE_REASON, access=Access.WRITE)
+        self.blackboard.register_key(keys.FAILURE_FOLLOW_UPS, access=Access.WRITE)
 
     def setup(self, **kwargs: Any) -> None:
         worker = kwargs.get("worker")
@@ -101,7 +103,11 @@ class BackendAction(py_trees.behaviour.Behaviour):
             logger.debug("%s: traceback", self.name, exc_info=exc)
             self._steps = None
             steps.close()
-            self.fail(f"{self.name}: {type(exc).__name__}: {exc}")
+            reason = f"{self.name}: {type(exc).__name__}: {exc}"
+            if isinstance(exc, FaultLatched):
+                self.follow_from(exc.fault, reason)
+            else:
+                self.fail(reason)
             return Status.FAILURE
         self._advance(lambda: steps.send(result))
         return self._outcome if self._outcome is not None else Status.RUNNING
@@ -109,6 +115,16 @@ class BackendAction(py_trees.behaviour.Behaviour):
     def fail(self, reason: str) -> None:
         self.feedback_message = reason
         self.blackboard.set(keys.FAILURE_REASON, reason)
+
+    def follow_from(self, fault: str, refusal: str) -> None:
+        """A command refused because `fault` is latched: the cycle's cause stays the failure that met
+        the fault (or, where none did, the fault itself), and this refusal is kept after it."""
+        self.feedback_message = refusal
+        cause = self.blackboard.get(keys.FAILURE_REASON)
+        if cause is None or fault not in cause:
+            cause = fault
+        self.blackboard.set(keys.FAILURE_REASON, cause)
+        self.blackboard.set(keys.FAILURE_FOLLOW_UPS, [*(self.blackboard.get(keys.FAILURE_FOLLOW_UPS) or []), refusal])
 
     def terminate(self, new_status: Status) -> None:
         steps, future = self._steps, self._future

@@ -16,7 +16,8 @@ INSERTED_S = f"{CYCLE}/inserted_s"
 SEARCH_ENDED_S = f"{CYCLE}/search_ended_s"  # cell clock when the spiral gave up
 ATTEMPTS = f"{CYCLE}/attempts"
 GRASP_ATTEMPTS = f"{CYCLE}/grasp_attempts"
-FAILURE_REASON = f"{CYCLE}/failure_reason"
+FAILURE_REASON = f"{CYCLE}/failure_reason"  # the cycle's first cause
+FAILURE_FOLLOW_UPS = f"{CYCLE}/failure_follow_ups"  # refusals the cause led to after it (a latched fault's)
 FRAMES_SAVED = f"{CYCLE}/frames_saved"
 LABEL_ORIGIN = f"{CYCLE}/label_origin"  # TCP position (m, hover height) the collected labels refer to
 COLLECTED = f"{CYCLE}/collected_insertion"
@@ -41,6 +42,7 @@ CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
     ATTEMPTS: 0,
     GRASP_ATTEMPTS: 0,
     FAILURE_REASON: None,
+    FAILURE_FOLLOW_UPS: None,
     FRAMES_SAVED: None,
     LABEL_ORIGIN: None,
     COLLECTED: None,

@@ -24,5 +24,14 @@ class BackendError(CellError):
     """A backend (robot, gripper, camera, simulator) failed or is misconfigured."""
 
 
+class FaultLatched(BackendError):
+    """A command refused because an earlier fault is latched: `fault`, that fault, is the cause and
+    this refusal one of its consequences."""
+
+    def __init__(self, message: str, fault: str) -> None:
+        super().__init__(message)
+        self.fault = fault
+
+
 class ModelError(CellError):
     """A servoing model cannot be built, loaded or used; the message says what to do."""

@@ -70,3 +70,33 @@ def test_servoed_hits_bound_the_error_by_the_first_point_rate_they_show() -> Non
     twenty = servoed_upper_mm(20, 20, clearance, 0.9)
     with_misses = servoed_upper_mm(18, 20, clearance, 0.9)
     assert twenty is not None and with_misses is not None and twenty < ten < with_misses
+
+
+def test_the_gates_two_looks_at_held_out_insertions_together_keep_its_confidence() -> None:
+    """A model whose true error is at the threshold (views mostly bias, the hard case): the gate looks
+    at its two held-out insertions, and, when that does not make it final but its figure is inside,
+    again with the five insertions collected after it trained. Each look at 90 % would make such a
+    model final in about 17 % of draws; at 95 % each, together at most about 10 %."""
+    from core.servo_state import HELD_OUT_LOOKS
+
+    rng = np.random.default_rng(1)
+    bias_std, scatter_std = 0.025, 0.01
+    threshold = math.sqrt(bias_std**2 + scatter_std**2)
+
+    def view(index: int) -> Cluster:
+        errors = rng.normal(0, bias_std) + rng.normal(0, scatter_std, 100)
+        return Cluster(index // 2, str(index % 2), 100, float(errors.mean()), float(np.mean(errors**2)))
+
+    def final_rate(confidence: float, draws: int = 1500) -> float:
+        final = 0
+        for _ in range(draws):
+            held_out = [view(i) for i in range(4)]
+            first = held_out_estimate(held_out, confidence)
+            if first.within(threshold):
+                final += 1
+            elif first.rmse_mm <= threshold:
+                final += held_out_estimate(held_out + [view(4 + i) for i in range(10)], confidence).within(threshold)
+        return final / draws
+
+    assert final_rate(0.9) > 0.14
+    assert final_rate(1 - 0.1 / HELD_OUT_LOOKS) <= 0.11

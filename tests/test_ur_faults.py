@@ -278,3 +278,25 @@ def test_a_lost_connection_is_reconnected_with_backoff_when_the_controller_comes
     assert summary["complete"] and len(summary["recoveries"]) == 1
     assert "connection lost" in summary["recoveries"][0]["fault"] and "reconnected at attempt" in summary["recoveries"][0]["actions"]
     assert summary["records"][-1]["success"]
+
+
+@pytest.mark.timeout(120, method="thread")
+@pytest.mark.slow
+def test_a_cycle_record_names_the_fault_that_failed_it_and_keeps_the_refusals_that_followed(
+    ur_cell: Callable[..., Path], tmp_path: Path
+) -> None:
+    """A protective stop while the part is lifted from the feeder: the grasp's retry is refused
+    (the fault is latched) until the cell recovers after the cycle. The record's cause is the stop."""
+    cell_path = ur_cell("127.78.1.20")
+    world = {**stopping_world(cell_path), "protective_stop_in_move": 3}  # MoveToFeeder, DescendToPart, LiftFromFeeder
+    with LoopbackController("127.78.1.20", world, log_dir=tmp_path / "ctl"):
+        run = start_run(cell_path, tmp_path / "ws", "--insertions", "2")
+        code, stderr = finish(run, within_s=90)
+    assert code == 0, stderr
+    summary = summary_of(tmp_path / "ws")
+    failed, after = summary["records"]
+    assert not failed["success"] and failed["outcome"] == "grasp_failed"
+    assert failed["failure_reason"].startswith("LiftFromFeeder: ") and "protective stop" in failed["failure_reason"]
+    assert failed["failure_follow_ups"], "the grasp's retry was refused"
+    assert all("(latched" in refusal and not refusal.startswith("LiftFromFeeder") for refusal in failed["failure_follow_ups"])
+    assert "protective stop" in summary["recoveries"][0]["fault"] and after["success"]

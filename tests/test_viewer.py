@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 
 from benchmarks.cell_process import CellProcess, get_json
 from cell.cli.main import app
+from cell.viewer.hosts import host_name, served_names
 from cell.viewer.pytrees_js import to_pytrees_js
 from cell.viewer.run_log import RunLog
 
@@ -182,6 +183,61 @@ def test_the_server_draws_plots_serves_crops_and_nothing_outside_the_workspace(s
         with pytest.raises(urllib.error.HTTPError) as refused:
             urllib.request.urlopen(url + "api/file?" + urllib.parse.urlencode({"path": outside}), timeout=10)
         assert refused.value.code in (403, 404)
+
+
+def answer(url: str, host: str, origin: str | None = None) -> tuple[int, dict[str, str], str]:
+    """Status, headers and body of GET `url` with this Host header."""
+    headers = {"Host": host, **({"Origin": origin} if origin else {})}
+    try:
+        with urllib.request.urlopen(urllib.request.Request(url, headers=headers), timeout=10) as response:
+            return response.status, dict(response.headers), response.read().decode()
+    except urllib.error.HTTPError as refused:
+        return refused.code, dict(refused.headers), refused.read().decode()
+
+
+@pytest.fixture
+def bare_workspace(tmp_path: Path) -> Path:
+    """A workspace with one component and nothing run yet: enough to serve."""
+    (tmp_path / "ws" / "led").mkdir(parents=True)
+    (tmp_path / "ws" / "led" / "servo.json").write_text(json.dumps({"enabled": False}))
+    return tmp_path / "ws"
+
+
+def test_the_viewer_answers_only_the_names_of_the_address_it_serves_and_sends_no_cors_headers(bare_workspace: Path) -> None:
+    """A page elsewhere whose name resolves to 127.0.0.1 (DNS rebinding) sends its own name as Host."""
+    with CellProcess("view", str(bare_workspace), "--port", "0") as process:
+        url = process.wait_for_url()
+        assert_served_hosts_only(url)
+
+
+def assert_served_hosts_only(url: str) -> None:
+    port = urllib.parse.urlsplit(url).port
+    api = url + "api/start"
+    for own in (f"127.0.0.1:{port}", f"localhost:{port}", f"LOCALHOST:{port}", f"[::1]:{port}"):
+        status, headers, _ = answer(api, own, origin="http://attacker.example")
+        assert status == 200, own
+        assert not any(name.lower().startswith("access-control-") for name in headers), headers
+    for other in (f"attacker.example:{port}", "attacker.example", f"127.0.0.1.attacker.example:{port}", ""):
+        status, headers, body = answer(api, other)
+        assert status == 403, other
+        assert "is not one this viewer serves" in body and "--allow-host" in body
+        assert not any(name.lower().startswith("access-control-") for name in headers), headers
+
+
+def test_a_host_name_the_user_allows_is_answered_and_no_other(bare_workspace: Path) -> None:
+    with CellProcess("view", str(bare_workspace), "--port", "0", "--allow-host", "cell-7.plant.example") as process:
+        url = process.wait_for_url()
+        port = urllib.parse.urlsplit(url).port
+        assert answer(url + "api/start", f"cell-7.plant.example:{port}")[0] == 200
+        assert answer(url + "api/start", f"cell-8.plant.example:{port}")[0] == 403
+
+
+def test_host_names_are_read_without_port_or_case_and_a_wildcard_address_serves_this_machines_names() -> None:
+    assert host_name("Example.COM:8765") == "example.com" and host_name("[::1]:8765") == "::1" and host_name("::1") == "::1"
+    assert served_names("127.0.0.1") == {"127.0.0.1", "localhost", "::1"}
+    assert served_names("192.168.3.7") == {"192.168.3.7"}
+    everywhere = served_names("0.0.0.0", ["Viewer.Plant:80"])
+    assert {"localhost", socket.gethostname().lower(), "viewer.plant"} <= everywhere and "attacker.example" not in everywhere
 
 
 def test_another_address_than_localhost_is_served_with_a_warning(viewer_run: Path) -> None:

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from core.backend_worker import leave_behind
-from core.errors import BackendError
+from core.errors import BackendError, FaultLatched
 from core.geometry import MM, Pose, Vector
 from core.pose_stream import PoseStreamError
 from ur.config import RobotSettings
@@ -86,6 +86,10 @@ def call_bounded(function: Callable[..., T], *args: Any, timeout_s: float, what:
 
 class ArmFault(BackendError):
     """The arm cannot go on (connection lost, protective or emergency stop, force limit)."""
+
+
+class ArmFaultLatched(ArmFault, FaultLatched):
+    """A command refused while the arm's fault is latched."""
 
 
 class MotionStopped(BackendError):
@@ -270,7 +274,7 @@ class URArm:
         """Raise ArmFault unless no fault is latched, the robot is connected, its data is fresh and
         it may move."""
         if self.fault is not None:
-            raise ArmFault(f"{self.fault} (latched: nothing moves until a recovery clears it)")
+            raise ArmFaultLatched(f"{self.fault} (latched: nothing moves until a recovery clears it)", self.fault)
         receive = self._receive
         if receive is None or self._control is None:
             raise ArmFault(f"{self.name}: not connected")

@@ -13,7 +13,7 @@ import numpy as np
 from core.backend import BackendRequest, Frame, InsertionAttempt, PixelWindow
 from core.cell_config import CellConfig
 from core.charuco import CharucoBoardSpec
-from core.errors import BackendError, ConfigError
+from core.errors import BackendError, ConfigError, FaultLatched
 from core.geometry import MM, Pose, Vector, project_inplane, rotation_from_axis_angle, rotation_z
 from core.plan import plan_for
 from core.recipe import Recipe
@@ -165,7 +165,7 @@ class URBackend:
         """A gripper move, refused while a fault is latched; a gripper failure latches one."""
         fault = self.fault()
         if fault is not None:
-            raise BackendError(f"gripper command refused: {fault} (latched)")
+            raise FaultLatched(f"gripper command refused: {fault} (latched)", fault)
         gripper = self._settings.gripper
         try:
             return self._gripper.move(position, gripper.speed, gripper.force)

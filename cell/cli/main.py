@@ -54,6 +54,7 @@ def run(
     view: Annotated[bool, typer.Option("--view", help="serve the viewer on this run while it runs (see `cell view`)")] = False,
     view_host: Annotated[str, typer.Option(help="with --view: the address to serve on")] = "127.0.0.1",
     view_port: Annotated[int, typer.Option(min=0, max=65535, help="with --view: the port (0: any free one)")] = 8765,
+    view_allow_host: Annotated[list[str] | None, typer.Option(help="with --view: answer requests that name this host too (see `cell view --allow-host`)")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Run N cell cycles of one component, or a board job's boards, and write RUN_DIR/summary.json."""
@@ -86,7 +87,7 @@ def run(
                 TextColumn(f"[bold]{loaded_recipe.name}[/]"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                 TextColumn("{task.fields[last]}"), console=console,
             )
-            viewer = _start_viewer(workspace, view_host, view_port, loaded_recipe.name) if view else None
+            viewer = _start_viewer(workspace, view_host, view_port, loaded_recipe.name, tuple(view_allow_host or ())) if view else None
             with progress, ExitStack() as viewing:
                 if viewer is not None:
                     viewing.callback(viewer)
@@ -243,7 +244,7 @@ def _print_pytrees_js(run_dir: Path, tick: int | None, failures: bool, cycle: in
             out.print(json.dumps(to_pytrees_js(log.snapshot(index), log.structure)), highlight=False, markup=False, soft_wrap=True)
 
 
-def _viewer_server(path: Path, host: str, port: int, live_component: str | None) -> Any:
+def _viewer_server(path: Path, host: str, port: int, live_component: str | None, allow_hosts: tuple[str, ...] = ()) -> Any:
     try:
         from cell.viewer.app import ViewerState
     except ImportError as exc:
@@ -256,7 +257,7 @@ def _viewer_server(path: Path, host: str, port: int, live_component: str | None)
         target = ViewTarget("workspace", path.resolve(), path.resolve()) if live_component else classify(path)
     except ViewerInputError as exc:
         fail(str(exc))
-    server = ViewerServer(ViewerState(target, live_component), host, port)
+    server = ViewerServer(ViewerState(target, live_component), host, port, allow_hosts)
     try:
         server.bind()
     except OSError as exc:
@@ -266,12 +267,12 @@ def _viewer_server(path: Path, host: str, port: int, live_component: str | None)
     return server
 
 
-def _start_viewer(workspace: Path, host: str, port: int, component: str) -> Any:
+def _start_viewer(workspace: Path, host: str, port: int, component: str, allow_hosts: tuple[str, ...] = ()) -> Any:
     """The viewer of a live run, in a child process; returns what stops it."""
     from cell.viewer.server import stop_child
 
     workspace.mkdir(parents=True, exist_ok=True)
-    server = _viewer_server(workspace, host, port, component)
+    server = _viewer_server(workspace, host, port, component, allow_hosts)
     url = server.url
     child = server.spawn(workspace, component)
     console.print(f"viewer: {url} (follows this run)", highlight=False)
@@ -283,6 +284,7 @@ def view(
     path: Annotated[Path, typer.Argument(help="a run directory, a workspace or an evaluation directory", show_default=False)] = DEFAULT_WORKSPACE,
     host: Annotated[str, typer.Option(help="the address to serve on (another than 127.0.0.1 exposes the data)")] = "127.0.0.1",
     port: Annotated[int, typer.Option(min=0, max=65535, help="the port (0: any free one)")] = 8765,
+    allow_host: Annotated[list[str] | None, typer.Option(help="answer requests that name this host too (the address served and, on loopback, localhost are answered; '*': any, which lets other sites' pages read the data)")] = None,
     follow: Annotated[str | None, typer.Option(hidden=True, help="`cell run --view`: follow this component's new run")] = None,
     follow_since: Annotated[float | None, typer.Option(hidden=True, help="`cell run --view`: a run begun at or after this time")] = None,
     socket_fd: Annotated[int | None, typer.Option(hidden=True, help="`cell run --view`: serve on this inherited socket")] = None,
@@ -298,11 +300,12 @@ def view(
         from cell.viewer.workspace_index import ViewTarget
 
         workspace = path.resolve()
-        child = ViewerServer(ViewerState(ViewTarget("workspace", workspace, workspace), follow, follow_since), host)
+        child = ViewerServer(ViewerState(ViewTarget("workspace", workspace, workspace), follow, follow_since), host,
+                             allow_hosts=tuple(allow_host or ()))
         child.adopt(socket_fd)
         child.serve_forever(parent_pid)
         return
-    server = _viewer_server(path, host, port, None)
+    server = _viewer_server(path, host, port, None, tuple(allow_host or ()))
     if server.state.target.kind == "run":
         from cell.viewer.run_log import RunLog
 

@@ -27,7 +27,8 @@ class CycleRecord:
     index: int
     success: bool
     outcome: str  # inserted | rejected | grasp_failed
-    failure_reason: str | None
+    failure_reason: str | None  # the first cause
+    failure_follow_ups: list[str]  # what the cause led to after it (commands refused while its fault was latched)
     time_s: float | None  # cell clock, TCP above the hole to inserted
     attempts: int
     servo_used: bool
@@ -73,6 +74,7 @@ def cycle_record(
         success=success,
         outcome="inserted" if success else ("grasp_failed" if approach is None else "rejected"),
         failure_reason=None if success else get(keys.FAILURE_REASON),
+        failure_follow_ups=[] if success else list(get(keys.FAILURE_FOLLOW_UPS) or []),
         time_s=round(inserted_s - started_s, 4) if success else None,
         attempts=attempts,
         servo_used=bool(iterations),

@@ -11,12 +11,14 @@ from typing import Any
 
 from starlette.applications import Starlette
 from starlette.exceptions import HTTPException
+from starlette.middleware import Middleware
 from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
 from cell.viewer import plots
+from cell.viewer.hosts import LOOPBACK_NAMES, ServedHostsOnly
 from cell.viewer.pytrees_js import to_pytrees_js
 from cell.viewer.run_log import RunLog, is_run_dir
 from cell.viewer.workspace_index import (
@@ -194,8 +196,9 @@ def api_evaluation(request: Request) -> Response:
     })
 
 
-def create_app(state: ViewerState) -> Starlette:
-    app = Starlette(routes=[
+def create_app(state: ViewerState, hosts: frozenset[str] = LOOPBACK_NAMES) -> Starlette:
+    """The viewer's routes, answering only requests whose Host header names one of `hosts`."""
+    app = Starlette(middleware=[Middleware(ServedHostsOnly, names=hosts)], routes=[
         Route("/", index),
         Route("/api/start", api_start),
         Route("/api/workspace", api_workspace),

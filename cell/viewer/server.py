@@ -34,6 +34,7 @@ class ViewerServer:
     state: ViewerState
     host: str = LOCALHOST
     port: int = 8765
+    allow_hosts: tuple[str, ...] = ()  # host names answered beside the served address's own ('*': any)
     _socket: socket.socket | None = field(default=None, repr=False)
 
     @property
@@ -60,8 +61,9 @@ class ViewerServer:
         import uvicorn
 
         from cell.viewer.app import create_app
+        from cell.viewer.hosts import served_names
 
-        config = uvicorn.Config(create_app(self.state), log_level="warning", access_log=False, lifespan="off")
+        config = uvicorn.Config(create_app(self.state, served_names(self.host, self.allow_hosts)), log_level="warning", access_log=False, lifespan="off")
         return uvicorn.Server(config)
 
     def adopt(self, fd: int) -> None:
@@ -87,7 +89,8 @@ class ViewerServer:
         assert self._socket is not None
         fd = self._socket.fileno()
         command = [sys.executable, "-c", "from cell.cli.main import main; main()", "view", str(workspace), "--follow", component,
-                   "--follow-since", repr(self.state.live_since), "--socket-fd", str(fd), "--parent-pid", str(os.getpid())]
+                   "--follow-since", repr(self.state.live_since), "--socket-fd", str(fd), "--parent-pid", str(os.getpid()),
+                   "--host", self.host, *(option for name in self.allow_hosts for option in ("--allow-host", name))]
         # its own session: a Ctrl-C at the terminal reaches the run, which then stops the viewer
         child = subprocess.Popen(command, pass_fds=(fd,), stdin=subprocess.DEVNULL, start_new_session=True)
         self._socket.close()

@@ -97,6 +97,7 @@ class Controller(ControlScriptMixin, GripperMixin):
             self.commanded = self.motion.pose(t)
             self.velocity = self.motion.velocity(t)
             self._maybe_die(t)
+            self._maybe_stop(t)
         else:
             self.velocity = [0.0] * 6
         self.actual, self.raw_force = self._contact(self.commanded, self.actual)
@@ -113,6 +114,14 @@ class Controller(ControlScriptMixin, GripperMixin):
             logger.warning("dying halfway through move %d as configured", motion.move_number)
             logging.shutdown()
             os._exit(17)
+
+    def _maybe_stop(self, t: float) -> None:
+        motion = self.motion
+        if motion is None or motion.is_stop or self.world.protective_stop_in_move != motion.move_number:
+            return
+        if t - motion.t0 >= motion.profile.duration / 2 and self.safety_mode == SAFETY_NORMAL:
+            logger.warning("protective stop halfway through move %d as configured", motion.move_number)
+            self.protective_stop()
 
     def _contact(self, cmd: list[float], prev: list[float]) -> tuple[list[float], list[float]]:
         """Where the TCP really is for a commanded pose, and the force the world puts on it."""

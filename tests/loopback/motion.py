@@ -39,6 +39,7 @@ class WorldConfig:
     feeder_z_tolerance: float = 0.002
     part_contact_pos: int = 227
     max_output_hz: float = 500.0
+    protective_stop_in_move: int = 0  # > 0: a protective stop halfway through that move (counted from 1)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> WorldConfig:
@@ -54,6 +55,7 @@ class WorldConfig:
             "feeder_z_tolerance": float,
             "part_contact_pos": int,
             "max_output_hz": float,
+            "protective_stop_in_move": int,
         }
         unknown = set(data) - set(scalars) - {"initial_tcp", "holes", "feeders"}
         if unknown:

@@ -371,6 +371,9 @@ class RunPage {
     const iterations = record ? record.servo_iterations : (Object.entries(s.blackboard_state).find(([k]) => k.endsWith("/servo_iterations"))?.[1].value || []);
     const parts = [el("h3", {}, `Cycle ${s.cycle}` + (record ? `: ${record.outcome}, ${fmt(record.time_s)} s, ${record.attempts} attempt(s) (the whole cycle's record)` : " (in progress: the iterations so far)"))];
     if (record && record.failure_reason) parts.push(el("p", { class: "failure" }, "failed: " + record.failure_reason));
+    if (record && record.failure_follow_ups && record.failure_follow_ups.length) {
+      parts.push(el("p", { class: "failure-follow-ups muted" }, "then, while its fault was latched: " + record.failure_follow_ups.join("; ")));
+    }
     if (!iterations || !iterations.length) parts.push(el("p", { class: "muted" }, "no servo iterations in this cycle"));
     const component = this.run.split("/runs/")[0];
     const geometry = this.geometry[component.split("/").pop()] || {};
