@@ -14,6 +14,7 @@ from py_trees.behaviour import Behaviour
 from py_trees.common import Status
 
 from core.geometry import Pose
+from core.retention import open_snapshots, snapshot_file
 from core.workspace import SNAPSHOT_FILE
 
 _RECORDED_ACTIVITIES = {"INITIALISED", "WRITE", "UNSET"}
@@ -151,9 +152,10 @@ def expand(structure: list[dict[str, Any]], compact: dict[str, Any]) -> dict[str
 
 
 def load_snapshots(run_dir: Path) -> Iterator[dict[str, Any]]:
-    path = run_dir / SNAPSHOT_FILE
+    """Every recorded tick, from the snapshots as written or as archived (`core.retention`)."""
+    path = snapshot_file(run_dir) or run_dir / SNAPSHOT_FILE
     structure: list[dict[str, Any]] | None = None
-    with path.open(encoding="utf-8") as stream:
+    with open_snapshots(path) as stream:
         for line_number, line in enumerate(stream, start=1):
             if not line.strip():
                 continue

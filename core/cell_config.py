@@ -139,6 +139,19 @@ class Tracking(StrictModel):
     alias: str = Field(default="servo", pattern=r"^[A-Za-z0-9_-]+$", description="the alias of the version a cell servoes with")
 
 
+class RecordsPolicy(StrictModel):
+    """What the cell keeps of its runs (core/retention.py): summaries and event logs always, datasets
+    and models always; tree snapshots, crops and frames of the newest runs whole, of older ones those
+    of failed cycles and a sample."""
+
+    keep_full_runs: Annotated[int, Field(ge=1, description="per component or board job, the newest runs kept whole")] = 5
+    sample_every_cycles: Annotated[int, Field(ge=1, description="of an older run's cycles that went well (a job's: boards), every n-th keeps its snapshots and crops")] = 10
+    budget_mb: Annotated[float | None, Field(gt=0, description=(
+        "the runs of one component or board job; over it, the oldest runs lose their snapshots, crops and frames (summaries "
+        "and event logs stay); none: no budget"))] = 2000.0
+    min_free_mb: Annotated[float, Field(ge=0, description="a run does not start, and stops after the cycle in progress, with less free disk than this")] = 500.0
+
+
 class CellConfig(StrictModel):
     """A cell as the controller knows it. The file may build on others (`extends`: a path or a list,
     merged in order under its own keys), as the simulated cells build on a hardware profile."""
@@ -163,6 +176,7 @@ class CellConfig(StrictModel):
     )
     trainer: TrainingExecution = TrainingExecution()
     tracking: Tracking | None = Field(default=None, description="MLflow tracking and registry; none: nothing is tracked")
+    records: RecordsPolicy = RecordsPolicy()
     backend: dict[str, Any] = Field(description="type: the backend's registered name, plus its own settings")
 
     @model_validator(mode="before")

@@ -33,5 +33,9 @@ class FaultLatched(BackendError):
         self.fault = fault
 
 
+class DiskSpaceError(CellError):
+    """Too little free disk to record a run: raised before one starts, or after a cycle."""
+
+
 class ModelError(CellError):
     """A servoing model cannot be built, loaded or used; the message says what to do."""

@@ -432,9 +432,11 @@ def snapshots_command(
 ) -> None:
     """Show recorded tree snapshots: one tick, every failure, or the last tick of each cycle."""
     from behaviors.snapshots import SNAPSHOT_FILE, is_failure, load_snapshots, render_snapshot
+    from core.retention import snapshot_file
 
-    if not (run_dir / SNAPSHOT_FILE).is_file():
-        fail(f"{run_dir}: no {SNAPSHOT_FILE} here (was the run started with --no-snapshots?)")
+    if snapshot_file(run_dir) is None:
+        fail(f"{run_dir}: no {SNAPSHOT_FILE} here (was the run started with --no-snapshots, or were its records dropped "
+             "over the cell's records.budget_mb?)")
     if py_trees_js:
         _print_pytrees_js(run_dir, tick, failures, cycle)
         return
@@ -545,7 +547,7 @@ def status(
     if not rows:
         fail(f"{workspace}: no components here yet (run `cell run RECIPE --workspace {workspace}`)")
     table = Table(Column("component", no_wrap=True, min_width=max(len(row.name) for row in rows)),
-                  "servoing", "data", "model", "registry", "val RMSE", "monitor", "last decision", "writing now")
+                  "servoing", "data", "model", "registry", "val RMSE", "monitor", "last decision", "disk", "writing now")
     for row in rows:
         table.add_row(*row.cells())
     print_table(table)

@@ -226,7 +226,7 @@ class _JobRun:
             logger.warning("board %d, %s failed: %s", index, name, record["failure_reason"])
         if self.runner.on_component is not None:
             self.runner.on_component(index, name, record)
-        session.after_fault(
+        session.after_cycle(
             {"board": index, "after_component": name}, "job_stopped",
             lambda message: f"{message}; the job stopped on board {index} after {name}, everything finished is recorded "
                             f"in {self.result.run_dir} (`cell run {self.runner.job_path}` resumes it)",

@@ -178,7 +178,7 @@ class _Run:
             logger.warning("cycle %d: inserted, but learning failed: %s", record["index"], record["learning_failure"])
         if self.runner.on_cycle is not None:
             self.runner.on_cycle(record, failed_snapshot)
-        session.after_fault(
+        session.after_cycle(
             {"after_cycle": record["index"]}, "run_stopped",
             lambda message: f"{message}; the run stopped after {len(result.records)} cycles, all recorded in {result.run_dir}",
         )

@@ -28,9 +28,10 @@ from core.backend_worker import BackendWorker
 from core.cell_config import CellConfig
 from core.crop_log import CropLog
 from core.crops import servo_views
-from core.errors import BackendError
+from core.errors import BackendError, DiskSpaceError
 from core.plan import plan_for
 from core.recipe import Recipe
+from core.retention import check_free_disk, enforce, policy_of
 from core.tracking import Tracker
 from core.training_queue import TrainingQueue
 from core.truth import ProvidesTruth
@@ -77,6 +78,7 @@ class SessionPlan:
 class RunSession:
     def __init__(self, plan: SessionPlan) -> None:
         self.plan, cell, seed = plan, plan.cell, plan.seed
+        check_free_disk(plan.workspace.root, cell.records.min_free_mb, f"the {plan.kind} was not started")
         self.slots: dict[str, ComponentSlot] = {}
         for path, recipe in plan.recipes.items():
             cycle_plan = plan_for(recipe, cell)
@@ -87,6 +89,11 @@ class RunSession:
         self.approach_rng = np.random.default_rng([seed, 1, *plan.rng_key])
         self.run_dir = RunDir(plan.new_run_dir())
         self.events = EventLog(self.run_dir.events)
+        retention = enforce(self.run_dir.path.parent, policy_of(cell.records), running=self.run_dir.path)
+        if retention.archived or retention.dropped or retention.over_budget:
+            self.events.write("records_retained", archived=[run.name for run in retention.archived],
+                              dropped=[run.name for run in retention.dropped], used_mb=round(retention.used_mb, 1),
+                              over_budget=retention.over_budget)
         self.crop_log = CropLog(self.run_dir.path) if plan.record_snapshots else None
         self.tracker: Tracker | None = open_tracker(cell.tracking, cell.name) if plan.learning else None
         try:
@@ -179,6 +186,18 @@ class RunSession:
         assert context is not None
         return {"enabled": context.servoing, "model": context.state.model, "val_rmse_mm": context.state.val_rmse_mm,
                 "dataset_insertions": len(context.dataset.insertion_ids())}
+
+    def after_cycle(self, where: Mapping[str, Any], stopped_event: str, stopped_message: Callable[[str], str]) -> None:
+        """After every cycle: a fault (below), then the disk: with less free than the cell's
+        `records.min_free_mb`, the run stops here, everything finished recorded."""
+        self.after_fault(where, stopped_event, stopped_message)
+        try:
+            check_free_disk(self.run_dir.path, self.plan.cell.records.min_free_mb, f"the {self.plan.kind} stopped")
+        except DiskSpaceError as exc:
+            self.summary["stopped"] = str(exc)
+            self.write_summary()
+            self.events.write(stopped_event, reason=str(exc), **where)
+            raise DiskSpaceError(stopped_message(str(exc))) from None
 
     def after_fault(self, where: Mapping[str, Any], stopped_event: str, stopped_message: Callable[[str], str]) -> None:
         """After a cycle: a recovered fault is recorded and the run goes on; one the cell cannot

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from core.workspace import DATASET_DIR, SERVO_STATE_FILE, current_writer
+from core.retention import MB, directory_bytes
+from core.workspace import DATASET_DIR, MODELS_DIR, RUNS_DIR, SERVO_STATE_FILE, current_writer
 
 
 @dataclass(frozen=True)
@@ -22,6 +23,7 @@ class ComponentStatus:
     last_event: dict[str, Any] | None
     writer: str | None = None
     registered: dict[str, Any] | None = None
+    disk_mb: dict[str, float] | None = None  # runs, dataset, models
 
     @property
     def registry(self) -> str:
@@ -46,8 +48,14 @@ class ComponentStatus:
             last = f"{self.last_event.get('event')} at {self.last_event.get('insertions')} insertions"
         return [
             self.name, self.servoing, f"{self.insertions}/{self.required}", Path(self.model).parent.name if self.model else "-",
-            self.registry, "-" if self.val_rmse_mm is None else f"{self.val_rmse_mm:.4f} mm", monitor, last, self.writer or "-",
+            self.registry, "-" if self.val_rmse_mm is None else f"{self.val_rmse_mm:.4f} mm", monitor, last, self.disk(),
+            self.writer or "-",
         ]
+
+    def disk(self) -> str:
+        if not self.disk_mb:
+            return "-"
+        return ", ".join(f"{part} {size:.0f} MB" if size >= 1 else f"{part} {size:.1f} MB" for part, size in self.disk_mb.items())
 
 
 def component_status(component_dir: Path) -> ComponentStatus:
@@ -75,6 +83,8 @@ def component_status(component_dir: Path) -> ComponentStatus:
         name=component_dir.name, servoing=servoing, insertions=count, required=int(state.get("required_insertions", 0) or 0),
         model=state.get("model"), val_rmse_mm=state.get("val_rmse_mm"), monitor=state.get("monitor_verdict"),
         last_event=history[-1] if history else None, writer=current_writer(component_dir), registered=state.get("registered"),
+        disk_mb={part: directory_bytes(component_dir / directory) / MB
+                 for part, directory in (("runs", RUNS_DIR), ("data", DATASET_DIR), ("models", MODELS_DIR))},
     )
 
 

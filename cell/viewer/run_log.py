@@ -7,6 +7,7 @@ that is not JSON is skipped with a warning (a run killed mid-write leaves a torn
 from __future__ import annotations
 
 import bisect
+import gzip
 import json
 import logging
 import threading
@@ -15,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from behaviors.snapshots import SNAPSHOT_FILE, expand
+from core.retention import snapshot_file
 from core.workspace import EVENTS_FILE
 
 logger = logging.getLogger(__name__)
@@ -35,8 +37,8 @@ class _Tail:
     def read(self) -> list[dict[str, Any]]:
         if not self.path.exists():
             return []
-        with self.path.open("rb") as stream:
-            stream.seek(self.offset)
+        with gzip.open(self.path, "rb") if self.path.suffix == ".gz" else self.path.open("rb") as stream:
+            stream.seek(self.offset)  # an archive is whole: read once, from its start
             data = stream.read()
         end = data.rfind(b"\n")
         if end < 0:
@@ -55,8 +57,8 @@ class _Tail:
 
     def torn_tail(self) -> str | None:
         """The unfinished last line, if there is one (a run still writing it, or one killed mid-write)."""
-        if not self.path.exists() or self.path.stat().st_size <= self.offset:
-            return None
+        if self.path.suffix == ".gz" or not self.path.exists() or self.path.stat().st_size <= self.offset:
+            return None  # an archive is written whole
         return f"{self.path}: line {self.line_number + 1} is incomplete (the run was interrupted or is still writing it); skipped"
 
     def skip(self, message: str) -> None:
@@ -69,7 +71,7 @@ class RunLog:
 
     def __init__(self, run_dir: Path) -> None:
         self.run_dir = run_dir
-        self._snapshots = _Tail(run_dir / SNAPSHOT_FILE)
+        self._snapshots = _Tail(snapshot_file(run_dir) or run_dir / SNAPSHOT_FILE)
         self._events_tail = _Tail(run_dir / EVENTS_FILE)
         self._lock = threading.Lock()
         self.structure: list[dict[str, Any]] | None = None
@@ -204,4 +206,4 @@ def _event_detail(event: dict[str, Any]) -> str:
 
 
 def is_run_dir(path: Path) -> bool:
-    return (path / SNAPSHOT_FILE).exists() or (path / EVENTS_FILE).exists()
+    return snapshot_file(path) is not None or (path / EVENTS_FILE).exists()

@@ -1,0 +1,146 @@
+"""What the cell keeps of its runs: older runs archived to their failed and sampled cycles, the oldest
+runs' records dropped over the budget, summaries and event logs never touched, and a run that does
+not start (or stops after its cycle) when the disk is nearly full."""
+
+from __future__ import annotations
+
+import gzip
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from behaviors.snapshots import load_snapshots
+from cell.cli.main import app
+from cell.viewer.run_log import RunLog
+from core.errors import DiskSpaceError
+from core.retention import (
+    RETENTION_FILE,
+    SNAPSHOT_ARCHIVE,
+    RetentionPolicy,
+    archive_run,
+    check_free_disk,
+    directory_bytes,
+    enforce,
+)
+from core.workspace import SNAPSHOT_FILE
+from tests.conftest import ROOT
+
+LED = ROOT / "configs" / "components" / "led.yaml"
+
+TREE = [{"name": "Cycle", "type": "Sequence", "kind": "sequence", "depth": 0, "memory": True}]
+
+
+def write_run(run_dir: Path, cycles: int, failed: set[int], ticks_per_cycle: int = 5, crop_bytes: int = 2000) -> None:
+    """A finished run as the cell writes it: its tree snapshots, event log, summary and crops (one
+    servo iteration per cycle); the learning state changes in the middle of every cycle."""
+    (run_dir / "crops").mkdir(parents=True)
+    snapshots, events, records = [json.dumps({"type": "tree", "nodes": TREE})], [], []
+    tick = 0
+    for cycle in range(cycles):
+        for step in range(ticks_per_cycle):
+            line = {"type": "tick", "tick": tick, "cycle": cycle, "sim_time_s": tick * 0.1, "wall_time_s": tick * 0.01,
+                    "root_status": "RUNNING" if step < ticks_per_cycle - 1 else ("FAILURE" if cycle in failed else "SUCCESS"),
+                    "status": "R", "feedback": {}, "blackboard": []}
+            if step == 2:
+                line["components"] = {"led": {"insertions": cycle}}
+            snapshots.append(json.dumps(line))
+            tick += 1
+        crops = {camera: f"crops/led-{cycle:06d}_{camera}.jpg" for camera in ("cam_left", "cam_right")}
+        for path in crops.values():
+            (run_dir / path).write_bytes(b"\xff" * crop_bytes)
+        record = {"index": cycle, "success": cycle not in failed, "learning_failure": None, "servo_iterations": [{"crops": crops}]}
+        records.append(record)
+        events.append(json.dumps({"event": "cycle_finished", **record}))
+    (run_dir / SNAPSHOT_FILE).write_text("\n".join(snapshots) + "\n")
+    (run_dir / "events.jsonl").write_text("\n".join(events) + "\n")
+    (run_dir / "summary.json").write_text(json.dumps({"records": records}))
+
+
+def test_an_archived_run_keeps_its_failed_and_sampled_cycles_and_every_record(tmp_path: Path) -> None:
+    run = tmp_path / "runs" / "20261201-080000-seed0"
+    write_run(run, cycles=30, failed={7, 21})
+    summary, events = (run / "summary.json").read_bytes(), (run / "events.jsonl").read_bytes()
+    before = directory_bytes(run)
+    freed = archive_run(run, sample_every=10)
+    assert 0 < freed < before and not (run / SNAPSHOT_FILE).exists() and (run / SNAPSHOT_ARCHIVE).is_file()
+    assert (run / "summary.json").read_bytes() == summary and (run / "events.jsonl").read_bytes() == events
+    kept = {0, 7, 10, 20, 21}
+    ticks = list(load_snapshots(run))
+    assert {t["cycle"] for t in ticks} == kept and len(ticks) == 5 * len(kept)
+    assert sorted(p.name for p in (run / "crops").iterdir()) == sorted(f"led-{c:06d}_{cam}.jpg" for c in kept for cam in ("cam_left", "cam_right"))
+    note = json.loads((run / RETENTION_FILE).read_text())
+    assert note["cycles_kept"] == sorted(kept) and note["ticks"] == {"kept": 25, "dropped": 125}
+    assert archive_run(run, sample_every=10) == 0, "an archive is archived once"
+    log = RunLog(run)
+    log.refresh()
+    assert len(log.ticks) == 25 and log.structure == TREE and log.torn_tail() is None
+
+
+def test_the_learning_state_a_dropped_span_changed_reaches_the_next_kept_tick(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    write_run(run, cycles=12, failed=set(), ticks_per_cycle=2)  # the state changes at step 2: never, with 2 ticks
+    lines = (run / SNAPSHOT_FILE).read_text().splitlines()
+    changed = json.loads(lines[4])  # cycle 1's first tick: a change inside a cycle that will be dropped
+    changed["components"] = {"led": {"insertions": 99}}
+    lines[4] = json.dumps(changed)
+    (run / SNAPSHOT_FILE).write_text("\n".join(lines) + "\n")
+    archive_run(run, sample_every=10)
+    with gzip.open(run / SNAPSHOT_ARCHIVE, "rt") as stream:
+        ticks = [json.loads(line) for line in stream if '"tick"' in line]
+    first_of_cycle_10 = next(t for t in ticks if t["cycle"] == 10)
+    assert first_of_cycle_10["components"] == {"led": {"insertions": 99}}
+    assert "components" not in next(t for t in ticks if t["cycle"] == 0)
+
+
+def test_the_newest_runs_stay_whole_and_over_the_budget_the_oldest_lose_their_records_first(tmp_path: Path) -> None:
+    runs = tmp_path / "led" / "runs"
+    names = [f"2026120{day}-080000-seed0" for day in range(1, 6)]
+    for name in names:
+        write_run(runs / name, cycles=20, failed={3}, crop_bytes=20000)
+    whole = directory_bytes(runs / names[-1])
+    report = enforce(runs, RetentionPolicy(keep_full_runs=2, sample_every_cycles=10, budget_mb=None))
+    assert [run.name for run in report.archived] == names[:3] and report.dropped == [] and report.over_budget is None
+    assert all((runs / name / SNAPSHOT_FILE).is_file() for name in names[3:])
+    archived = directory_bytes(runs / names[0])
+    budget_mb = (2 * whole + 1.5 * archived) / 2**20  # room for the two whole runs and one and a half archives
+    report = enforce(runs, RetentionPolicy(keep_full_runs=2, sample_every_cycles=10, budget_mb=budget_mb))
+    assert [run.name for run in report.dropped] == names[:2] and report.used_mb <= budget_mb
+    for name in names[:2]:
+        assert sorted(p.name for p in (runs / name).iterdir()) == sorted([RETENTION_FILE, "events.jsonl", "summary.json"])
+        assert json.loads((runs / name / RETENTION_FILE).read_text())["records_dropped"] is True
+    assert (runs / names[2] / SNAPSHOT_ARCHIVE).is_file()
+    tight = enforce(runs, RetentionPolicy(keep_full_runs=2, sample_every_cycles=10, budget_mb=whole / 2**20))
+    assert tight.over_budget is not None and "records.budget_mb" in tight.over_budget and "keep_full_runs" in tight.over_budget
+    assert (runs / names[-1] / SNAPSHOT_FILE).is_file() and (runs / names[-2] / SNAPSHOT_FILE).is_file(), "the newest stay whole"
+
+
+def test_the_run_in_progress_is_never_archived(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    for name in ("a", "b"):
+        write_run(runs / name, cycles=3, failed=set())
+    report = enforce(runs, RetentionPolicy(keep_full_runs=1, sample_every_cycles=10, budget_mb=None), running=runs / "b")
+    assert report.archived == [] and (runs / "b" / SNAPSHOT_FILE).is_file()
+
+
+def test_too_little_free_disk_is_one_clear_line_and_no_run(write_cell: Callable[..., Path], tmp_path: Path) -> None:
+    with pytest.raises(DiskSpaceError, match=r"below records.min_free_mb .*: nothing; free some space"):
+        check_free_disk(tmp_path / "not" / "yet", 1e12, "nothing")
+    cell = write_cell({"records": {"min_free_mb": 1e12}})
+    result = CliRunner().invoke(app, ["run", str(LED), "--cell", str(cell), "--workspace", str(tmp_path / "ws"), "--insertions", "1"])
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert "below records.min_free_mb (1000000000000 MB) in the cell config: the run was not started" in result.output
+    assert not list((tmp_path / "ws").glob("*/runs/*")), "no run was started"
+
+
+def test_cell_status_shows_each_components_disk_use(tmp_path: Path) -> None:
+    component = tmp_path / "ws" / "led"
+    write_run(component / "runs" / "20261201-080000-seed0", cycles=10, failed=set(), crop_bytes=100_000)
+    (component / "dataset" / "insertions" / "000000").mkdir(parents=True)
+    (component / "dataset" / "insertions" / "000000" / "s0000_cam_left.png").write_bytes(b"\0" * 3 * 2**20)
+    (component / "servo.json").write_text(json.dumps({"enabled": False, "required_insertions": 10}))
+    result = CliRunner().invoke(app, ["status", str(tmp_path / "ws")], env={"COLUMNS": "400"})
+    assert result.exit_code == 0, result.output
+    assert "runs 2 MB, data 3 MB, models 0.0 MB" in result.output
