@@ -57,12 +57,14 @@ def _cell_run(recipe: Path, cell: Path, workspace: Path, cycles: int, seed: int,
 
 
 def _gap(metrics: dict[str, Any]) -> float | None:
-    """Held-out over training RMSE at each network's best epoch (the training RMSE is the epoch's
-    running mean over augmented batches), averaged over the ensemble's networks."""
+    """Held-out over training RMSE at the epoch each network kept (its last, or its best where the
+    training kept that: `training.keep_epoch`; the training RMSE is the epoch's running mean over
+    augmented batches), averaged over the ensemble's networks."""
+    keep = metrics.get("config", {}).get("training", {}).get("keep_epoch", "best")
     best: dict[int, dict[str, Any]] = {}
     for entry in metrics.get("history", []):
         member = int(entry.get("member", 0))
-        if member not in best or entry["val_rmse_y"] < best[member]["val_rmse_y"]:
+        if member not in best or keep == "last" or entry["val_rmse_y"] < best[member]["val_rmse_y"]:
             best[member] = entry
     ratios = [entry["val_rmse_y"] / entry["train_rmse_y"] for entry in best.values() if entry["train_rmse_y"] > 0]
     return round(statistics.fmean(ratios), 2) if ratios else None

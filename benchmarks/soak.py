@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from core.retention import MB, directory_bytes
+from core.workspace import EVENTS_FILE, JOBS_DIR, RUNS_DIR
 
 ROOT = Path(__file__).resolve().parents[1]
 POLL_S = 0.5
@@ -91,7 +92,7 @@ def slopes(samples: Sequence[Sample], warmup_boards: int) -> Slopes:
 
 
 def _finished_boards(workspace: Path) -> int:
-    logs = sorted(workspace.glob("jobs/*/runs/*/events.jsonl"), key=lambda p: p.parent.name)
+    logs = sorted(workspace.glob(f"{JOBS_DIR}/*/{RUNS_DIR}/*/{EVENTS_FILE}"), key=lambda p: p.parent.name)
     if not logs:
         return 0
     with logs[-1].open(encoding="utf-8") as stream:

@@ -148,6 +148,9 @@ class Training(StrictModel):
     weight_decay: Annotated[float, Field(ge=0, description="AdamW's decoupled weight decay (0: plain Adam)")] = 0.0
     batch_size: Annotated[int, Field(ge=1)] = 32
     max_epochs: Annotated[int, Field(ge=1)] = 30
+    keep_epoch: Annotated[Literal["best", "last"], Field(description=(
+        "last: the schedule's last epoch, whose held-out figure the held-out insertions chose nothing for; best: the epoch "
+        "with the lowest held-out error, whose figure, a minimum over the epochs, flatters it (docs/learning.md)"))] = "last"
     patience: Annotated[int | None, Field(ge=1, description="stop after this many epochs without a better held-out error, counted in the second half of the schedule (none: run the schedule out; with the cosine decay the best epochs come last)")] = None
     validation_insertions: Annotated[int, Field(ge=1)] = 2
     max_minutes: Annotated[PositiveMinutes, Field(description="each network's budget of wall time; its cosine schedule spans the epochs that fit, measured from the first (5: about four times the default schedule alone on a 2-core CPU, 70-90 s, so that a training sharing its controller still runs its schedule out; a longer one would miss the 5 minutes a new component is given to configure itself anyway)")] = 5.0

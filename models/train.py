@@ -177,6 +177,9 @@ def _fit_member(
             break
         if epoch + 1 == planned_epochs and planned_epochs < config.training.max_epochs:
             stop_reason = "time_budget"
+    if config.training.keep_epoch == "last" and history:
+        return _Member(copy.deepcopy(model.state_dict()), {"val_rmse_y": history[-1]["val_rmse_y"], "epoch": history[-1]["epoch"]},
+                       history, stop_reason)
     return _Member(best_state, best, history, stop_reason)
 
 

@@ -21,9 +21,11 @@ def test_the_table_gives_the_median_and_the_worst_seed_and_counts_those_that_nev
     assert cells[7] == "0.80 / 0.70 (never in 1)", "the worst first-point rate is the lowest"
 
 
-def test_the_gap_is_taken_at_each_networks_best_epoch() -> None:
+def test_the_gap_is_taken_at_the_epoch_each_network_kept() -> None:
     history = [
         {"member": 0, "train_rmse_y": 0.02, "val_rmse_y": 0.05}, {"member": 0, "train_rmse_y": 0.01, "val_rmse_y": 0.03},
         {"member": 1, "train_rmse_y": 0.01, "val_rmse_y": 0.02}, {"member": 1, "train_rmse_y": 0.005, "val_rmse_y": 0.04},
     ]
-    assert _gap({"history": history}) == 2.5  # (0.03 / 0.01 + 0.02 / 0.01) / 2
+    best = {"history": history, "config": {"training": {"keep_epoch": "best"}}}
+    assert _gap(best) == 2.5  # (0.03 / 0.01 + 0.02 / 0.01) / 2
+    assert _gap({**best, "config": {"training": {"keep_epoch": "last"}}}) == 5.5  # (0.03 / 0.01 + 0.04 / 0.005) / 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -71,6 +72,21 @@ def test_early_stopping_ends_training_when_validation_stops_improving(tmp_path: 
     assert 8 <= metadata["epochs_run"] < 16, "not before half the planned schedule, while the learning rate is high"
     history = [h["val_rmse_y"] for h in json.loads((tmp_path / "model" / "metrics.json").read_text())["history"]]
     assert history[-1] >= min(history[:-1]), "it stopped on an epoch without improvement"
+
+
+@pytest.mark.parametrize("keep", ["last", "best"])
+def test_the_kept_epoch_is_the_last_unless_the_best_is_asked_for_and_its_figure_is_that_epochs(tmp_path: Path, keep: str) -> None:
+    dataset = synthetic_dataset(tmp_path / "dataset", random_labels=True)
+    metadata = train(dataset.root, tmp_path / "model", config(max_epochs=6, learning_rate=3e-3, keep_epoch=keep))
+    history = json.loads((tmp_path / "model" / "metrics.json").read_text())["history"]
+    errors = [entry["val_rmse_y"] for entry in history]
+    kept = len(errors) - 1 if keep == "last" else int(np.argmin(errors))
+    assert metadata["best_epoch"] == history[kept]["epoch"] and metadata["val_rmse_y"] == pytest.approx(errors[kept])
+    model = ServoModel.load(tmp_path / "model" / CHECKPOINT, CropParameters(**CROP), "abc")
+    held_out = [s for s in dataset.samples() if s.insertion in metadata["validation_insertions"]]
+    crops = [cv2.cvtColor(cv2.imread(str(dataset.root / s.image)), cv2.COLOR_BGR2RGB) for s in held_out]
+    served = np.sqrt(np.mean((model.predict(crops) - np.array([s.y for s in held_out])) ** 2))
+    assert served == pytest.approx(errors[kept], rel=1e-4), "the figure is the served weights' own"
 
 
 def test_bad_model_files_are_refused_clearly(tmp_path: Path) -> None:

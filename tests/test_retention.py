@@ -8,6 +8,7 @@ import gzip
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from typer.testing import CliRunner
@@ -144,3 +145,31 @@ def test_cell_status_shows_each_components_disk_use(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["status", str(tmp_path / "ws")], env={"COLUMNS": "400"})
     assert result.exit_code == 0, result.output
     assert "runs 2 MB, data 3 MB, models 0.0 MB" in result.output
+
+
+def test_a_run_stops_after_the_cycle_that_leaves_the_disk_too_full_with_everything_finished_recorded(
+    write_cell: Callable[..., Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The disk fills while the run goes on (another writer on it): the run ends after the cycle in
+    progress, one line, its summary holding that cycle and why it stopped."""
+    import shutil
+
+    import core.retention
+
+    real = shutil.disk_usage
+    calls = []
+
+    def filling(path: Path) -> Any:
+        calls.append(path)
+        usage = real(path)
+        return usage._replace(free=usage.free if len(calls) == 1 else 10 * 2**20)  # the start's check passes, then 10 MB
+
+    monkeypatch.setattr(core.retention.shutil, "disk_usage", filling)
+    cell = write_cell({"records": {"min_free_mb": 100}})
+    result = CliRunner().invoke(app, ["run", str(LED), "--cell", str(cell), "--workspace", str(tmp_path / "ws"), "--insertions", "3",
+                                      "--no-learning", "--no-snapshots"])
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert "10 MB free on its disk, below records.min_free_mb (100 MB) in the cell config: the run stopped" in result.output
+    [summary_path] = (tmp_path / "ws").glob("led/runs/*/summary.json")
+    summary = json.loads(summary_path.read_text())
+    assert len(summary["records"]) == 1 and "below records.min_free_mb" in summary["stopped"]
