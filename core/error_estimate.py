@@ -40,6 +40,18 @@ class Cluster:
         return {"insertion": self.insertion, "camera": self.camera, "crops": self.crops, "mean_mm": self.mean_mm, "mse_mm2": self.mse_mm2}
 
 
+def clusters_of(views: Sequence[tuple[int, str]], errors_mm: Sequence[float]) -> list[Cluster]:
+    """Errors (mm) grouped by the (insertion, camera) view each came from, in that order."""
+    groups: dict[tuple[int, str], list[float]] = {}
+    for view, error in zip(views, errors_mm, strict=True):
+        groups.setdefault(view, []).append(float(error))
+    clusters = []
+    for (insertion, camera), values in sorted(groups.items()):
+        mean = math.fsum(values) / len(values)
+        clusters.append(Cluster(insertion, camera, len(values), mean, math.fsum(v * v for v in values) / len(values)))
+    return clusters
+
+
 @dataclass(frozen=True)
 class HeldOutEstimate:
     rmse_mm: float

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from core.dataset import CropParameters, Dataset, DatasetError
-from core.error_estimate import Cluster
+from core.error_estimate import Cluster, clusters_of
 from core.predictor import Predictor
 from core.workspace import METRICS_FILE
 
@@ -38,7 +38,7 @@ def insertion_clusters(predictor: Predictor, dataset_root: Path, crop: CropParam
     if missing:
         raise DatasetError(f"{dataset.insertions_dir}: insertions {missing} are not committed")
     samples = dataset.samples(crop, insertions)
-    errors: dict[tuple[int, str], list[float]] = {}
+    errors: list[float] = []
     for start in range(0, len(samples), BATCH):
         batch = samples[start : start + BATCH]
         crops: list[NDArray[np.uint8]] = []
@@ -49,13 +49,8 @@ def insertion_clusters(predictor: Predictor, dataset_root: Path, crop: CropParam
                 raise DatasetError(f"{path}: missing or unreadable crop")
             crops.append(np.asarray(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), dtype=np.uint8))
         predicted = predictor.predict(crops)
-        for sample, y in zip(batch, predicted, strict=True):
-            errors.setdefault((sample.insertion, sample.camera), []).append((float(y) - sample.y) * crop.span_mm)
-    clusters = []
-    for (insertion, camera), values in sorted(errors.items()):
-        array = np.asarray(values, dtype=np.float64)
-        clusters.append(Cluster(insertion, camera, len(values), float(array.mean()), float(np.mean(array**2))))
-    return clusters
+        errors.extend((float(y) - sample.y) * crop.span_mm for sample, y in zip(batch, predicted, strict=True))
+    return clusters_of([(sample.insertion, sample.camera) for sample in samples], errors)
 
 
 def held_out_and_later(predictor: Predictor, model_dir: Path, dataset_root: Path, crop: CropParameters,

@@ -18,7 +18,7 @@ from torch import nn
 from torch.nn import functional
 
 from core.dataset import Dataset, DatasetError
-from core.error_estimate import Cluster
+from core.error_estimate import Cluster, clusters_of
 from core.errors import ModelError
 from core.training import CHECKPOINT, METRICS, TrainConfig, add_training_job_arguments, training_job_config
 from core.workspace import write_atomic, write_json_atomic
@@ -185,14 +185,7 @@ def _fit_member(
 
 def held_out_clusters(errors_mm: torch.Tensor, val_set: TensorSet) -> list[Cluster]:
     """The held-out errors by insertion and camera (the gate's independent figures)."""
-    groups: dict[tuple[int, str], list[int]] = {}
-    for index, sample in enumerate(val_set.samples):
-        groups.setdefault((sample.insertion, sample.camera), []).append(index)
-    clusters = []
-    for (insertion, camera), indices in sorted(groups.items()):
-        errors = errors_mm[torch.tensor(indices)].double()
-        clusters.append(Cluster(insertion, camera, len(indices), float(errors.mean()), float((errors**2).mean())))
-    return clusters
+    return clusters_of([(sample.insertion, sample.camera) for sample in val_set.samples], errors_mm.double().tolist())
 
 
 MEMBER_LEARNT_FACTOR = 1.5
