@@ -14,8 +14,7 @@ from py_trees.behaviour import Behaviour
 from py_trees.common import Status
 
 from core.geometry import Pose
-from core.retention import open_snapshots, snapshot_file
-from core.workspace import SNAPSHOT_FILE
+from core.retention import open_snapshots, snapshot_files
 
 _RECORDED_ACTIVITIES = {"INITIALISED", "WRITE", "UNSET"}
 _STATUS_SYMBOL = {"SUCCESS": "✓", "FAILURE": "✕", "RUNNING": "*", "INVALID": "-"}
@@ -88,6 +87,13 @@ class SnapshotRecorder:
             stream.write(json.dumps({"type": "tree", "nodes": self._structure}) + "\n")
         self.last: dict[str, Any] | None = None
 
+    def rotate(self, stream: IO[str]) -> None:
+        """Go on writing into `stream`, a new file that starts with the tree's structure and whose
+        first tick carries the learning state whole."""
+        self._stream = stream
+        self._watched = None
+        stream.write(json.dumps({"type": "tree", "nodes": self._structure}) + "\n")
+
     def record(
         self, tick: int, cycle: int, sim_time_s: float, wall_time_s: float, extra: dict[str, Any] | None = None
     ) -> dict[str, Any]:
@@ -152,8 +158,15 @@ def expand(structure: list[dict[str, Any]], compact: dict[str, Any]) -> dict[str
 
 
 def load_snapshots(run_dir: Path) -> Iterator[dict[str, Any]]:
-    """Every recorded tick, from the snapshots as written or as archived (`core.retention`)."""
-    path = snapshot_file(run_dir) or run_dir / SNAPSHOT_FILE
+    """Every recorded tick, from the snapshots as archived (`core.retention`) and as written."""
+    paths = snapshot_files(run_dir)
+    if not paths:
+        raise FileNotFoundError(f"{run_dir}: no tree snapshots (the run was started with --no-snapshots, or they were dropped)")
+    for path in paths:
+        yield from _load_snapshot_file(path)
+
+
+def _load_snapshot_file(path: Path) -> Iterator[dict[str, Any]]:
     structure: list[dict[str, Any]] | None = None
     with open_snapshots(path) as stream:
         for line_number, line in enumerate(stream, start=1):

@@ -150,6 +150,9 @@ class RecordsPolicy(StrictModel):
         "the runs of one component or board job; over it, the oldest runs lose their snapshots, crops and frames (summaries "
         "and event logs stay); none: no budget"))] = 2000.0
     min_free_mb: Annotated[float, Field(ge=0, description="a run does not start, and stops after the cycle in progress, with less free disk than this")] = 500.0
+    rotate_every_cycles: Annotated[int | None, Field(ge=1, description=(
+        "a run still going archives its snapshots, crops and frames every so many cycles (a job's: boards) as an older run's "
+        "are archived, so a run of days stays bounded; none: only once newer runs follow it"))] = 50
 
 
 class CellConfig(StrictModel):

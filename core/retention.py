@@ -7,6 +7,11 @@ event log are never touched: every record, every decision stays. Where the runs 
 the cell's budget, the oldest runs lose their snapshots, crops and frames altogether, oldest first,
 and `retention.json` in each run says what was dropped. Datasets and models are never touched.
 
+A run that goes on for days is archived as it runs: every `records.rotate_every_cycles` cycles (a
+job's: boards) its snapshot file is closed, the kept ticks of its cycles appended to the run's archive
+(a gzip file of one member per part) and the crops and frames of the cycles it drops removed, so a
+running run holds at most that many cycles whole.
+
 A tick's `components` entry is written only when the learning state changed; an archive carries the
 latest one into the first tick it keeps after a span it dropped, so every kept tick still knows it."""
 
@@ -37,6 +42,7 @@ class RetentionPolicy:
     keep_full_runs: int  # per component or job, the newest ones
     sample_every_cycles: int  # of an archived run's cycles that went well, every n-th keeps its ticks and crops
     budget_mb: float | None  # the runs of one component or job; None: no budget
+    rotate_every_cycles: int | None = None  # a running run's snapshots archived after so many cycles; None: at its end
 
 
 @dataclass(frozen=True)
@@ -64,6 +70,12 @@ def snapshot_file(run_dir: Path) -> Path | None:
         if (run_dir / name).is_file():
             return run_dir / name
     return None
+
+
+def snapshot_files(run_dir: Path) -> list[Path]:
+    """Every file of the run's snapshots in the order they were written: the archive (the cycles a
+    long run or its archiving already thinned), then the file still being written."""
+    return [run_dir / name for name in (SNAPSHOT_ARCHIVE, SNAPSHOT_FILE) if (run_dir / name).is_file()]
 
 
 def open_snapshots(path: Path) -> Any:
@@ -99,12 +111,17 @@ def cycles_to_keep(records: Iterable[dict[str, Any]], sample_every: int) -> tupl
 
 
 def _archive_snapshots(source: Path, target: Path, kept: set[int]) -> tuple[int, int]:
-    """Writes the kept ticks of `source` into gzipped `target`; returns (ticks kept, ticks dropped)."""
+    """Appends the kept ticks of `source` to gzipped `target` (a new member of it); returns (ticks
+    kept, ticks dropped)."""
     kept_ticks = dropped_ticks = 0
     components: Any = None
     carry = False
     partial = target.with_name(target.name + ".partial")
-    with open_snapshots(source) as reading, gzip.open(partial, "wt", encoding="utf-8") as writing:
+    if target.is_file():
+        shutil.copyfile(target, partial)
+    else:
+        partial.unlink(missing_ok=True)
+    with open_snapshots(source) as reading, gzip.open(partial, "at", encoding="utf-8") as writing:
         for line in reading:
             try:
                 record = json.loads(line)
@@ -128,10 +145,61 @@ def _archive_snapshots(source: Path, target: Path, kept: set[int]) -> tuple[int,
     return kept_ticks, dropped_ticks
 
 
+def _note(run_dir: Path) -> dict[str, Any]:
+    marker = run_dir / RETENTION_FILE
+    return dict(json.loads(marker.read_text(encoding="utf-8"))) if marker.is_file() else {}
+
+
+def _cycles_in(snapshots: Path) -> set[int]:
+    cycles = set()
+    with open_snapshots(snapshots) as stream:
+        for line in stream:
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a torn last line
+            if record.get("type") == "tick":
+                cycles.add(int(record.get("cycle", -1)))
+    return cycles
+
+
+def archive_running(run_dir: Path, snapshots: Path, sample_every: int) -> int:
+    """Archive the closed snapshot file `snapshots` of a run that goes on: its kept ticks appended to
+    the run's archive, the crops and frames of the cycles it drops removed, the file deleted. Every
+    cycle in it has finished (its record is in the event log). Returns the bytes freed."""
+    before = directory_bytes(run_dir)
+    records = list(_records(run_dir))
+    kept, _ = cycles_to_keep(records, sample_every)
+    cycles = _cycles_in(snapshots)
+    kept_ticks, dropped_ticks = _archive_snapshots(snapshots, run_dir / SNAPSHOT_ARCHIVE, kept)
+    snapshots.unlink()
+    dropped = cycles - kept
+    removed_crops = 0
+    for record in records:
+        if int(record["index"]) not in dropped:
+            continue
+        for iteration in record.get("servo_iterations") or []:
+            for crop in (iteration.get("crops") or {}).values():
+                path = run_dir / str(crop)
+                if path.is_file():
+                    path.unlink()
+                    removed_crops += 1
+    for cycle in dropped:
+        shutil.rmtree(run_dir / FRAMES_DIR / str(cycle), ignore_errors=True)
+    note = _note(run_dir)
+    rotated = note.get("while_running", {"cycles_archived": 0, "cycles_kept": [], "ticks": {"kept": 0, "dropped": 0}, "crops_removed": 0})
+    rotated["cycles_archived"] += len(cycles)
+    rotated["cycles_kept"] = sorted(set(rotated["cycles_kept"]) | (cycles & kept))
+    rotated["ticks"] = {"kept": rotated["ticks"]["kept"] + kept_ticks, "dropped": rotated["ticks"]["dropped"] + dropped_ticks}
+    rotated["crops_removed"] += removed_crops
+    write_json_atomic(run_dir / RETENTION_FILE, {**note, "sample_every_cycles": sample_every, "while_running": rotated})
+    return max(before - directory_bytes(run_dir), 0)
+
+
 def archive_run(run_dir: Path, sample_every: int) -> int:
     """Archive one finished run in place; returns the bytes it freed (0: already archived)."""
-    marker = run_dir / RETENTION_FILE
-    if marker.is_file():
+    note = _note(run_dir)
+    if note.get("archived"):
         return 0
     before = directory_bytes(run_dir)
     kept, crops = cycles_to_keep(_records(run_dir), sample_every)
@@ -152,8 +220,8 @@ def archive_run(run_dir: Path, sample_every: int) -> int:
         for cycle_dir in frames.iterdir():
             if cycle_dir.name.isdigit() and int(cycle_dir.name) not in kept:
                 shutil.rmtree(cycle_dir)
-    write_json_atomic(marker, {"archived": True, "sample_every_cycles": sample_every, "cycles_kept": sorted(kept),
-                               "ticks": ticks, "crops_removed": removed_crops})
+    write_json_atomic(run_dir / RETENTION_FILE, {**note, "archived": True, "sample_every_cycles": sample_every,
+                                                 "cycles_kept": sorted(kept), "ticks": ticks, "crops_removed": removed_crops})
     return max(before - directory_bytes(run_dir), 0)
 
 
@@ -215,4 +283,4 @@ def check_free_disk(path: Path, min_free_mb: float, consequence: str) -> None:
 
 def policy_of(records: Any) -> RetentionPolicy:
     """The policy a cell config's `records:` section asks for."""
-    return RetentionPolicy(records.keep_full_runs, records.sample_every_cycles, records.budget_mb)
+    return RetentionPolicy(records.keep_full_runs, records.sample_every_cycles, records.budget_mb, records.rotate_every_cycles)

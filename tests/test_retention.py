@@ -22,6 +22,7 @@ from core.retention import (
     SNAPSHOT_ARCHIVE,
     RetentionPolicy,
     archive_run,
+    archive_running,
     check_free_disk,
     directory_bytes,
     enforce,
@@ -173,3 +174,56 @@ def test_a_run_stops_after_the_cycle_that_leaves_the_disk_too_full_with_everythi
     [summary_path] = (tmp_path / "ws").glob("led/runs/*/summary.json")
     summary = json.loads(summary_path.read_text())
     assert len(summary["records"]) == 1 and "below records.min_free_mb" in summary["stopped"]
+
+
+def test_a_running_run_archives_the_cycles_it_closed_and_keeps_the_rest_whole(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    write_run(run, cycles=12, failed={5})
+    lines = (run / SNAPSHOT_FILE).read_text().splitlines()
+    closed = run / "snapshots.jsonl.closed"
+    closed.write_text("\n".join(lines[: 1 + 5 * 8]) + "\n")  # the tree and cycles 0-7, closed after cycle 7
+    (run / SNAPSHOT_FILE).write_text("\n".join([lines[0], *lines[1 + 5 * 8:]]) + "\n")  # cycles 8-11, still being written
+    archive_running(run, closed, sample_every=4)
+    assert not closed.exists()
+    ticks = list(load_snapshots(run))
+    assert [t["cycle"] for t in ticks[::5]] == [0, 4, 5, 8, 9, 10, 11], "archived: failed and sampled; the rest whole"
+    crops = {p.name for p in (run / "crops").iterdir()}
+    assert crops == {f"led-{c:06d}_{cam}.jpg" for c in (0, 4, 5, 8, 9, 10, 11) for cam in ("cam_left", "cam_right")}
+    note = json.loads((run / RETENTION_FILE).read_text())
+    assert note["while_running"]["cycles_archived"] == 8 and note["while_running"]["cycles_kept"] == [0, 4, 5]
+    assert archive_run(run, sample_every=4) > 0, "a running run's note is not an archived run's"
+    assert [t["cycle"] for t in load_snapshots(run)][::5] == [0, 4, 5, 8], "its end archives the rest the same way"
+
+
+def test_the_viewer_follows_a_long_run_into_its_new_snapshot_file(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    write_run(run, cycles=4, failed=set())
+    log = RunLog(run)
+    log.refresh()
+    assert len(log.ticks) == 20
+    tree = json.dumps({"type": "tree", "nodes": TREE})
+    (run / SNAPSHOT_FILE).replace(run / "old")
+    tick = {"type": "tick", "tick": 20, "cycle": 4, "sim_time_s": 2.0, "wall_time_s": 0.2, "root_status": "RUNNING",
+            "status": "R", "feedback": {}, "blackboard": []}
+    (run / SNAPSHOT_FILE).write_text(tree + "\n" + json.dumps(tick) + "\n")
+    log.refresh()
+    assert [t["tick"] for t in log.ticks[-2:]] == [19, 20] and not log.warnings
+
+
+def test_a_long_run_of_the_cell_archives_its_snapshots_as_it_goes(write_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell = write_cell({"records": {"rotate_every_cycles": 2, "sample_every_cycles": 2}})
+    result = CliRunner().invoke(app, ["run", str(LED), "--cell", str(cell), "--workspace", str(tmp_path / "ws"), "--insertions", "5",
+                                      "--no-learning"])
+    assert result.exit_code == 0, result.output
+    [run] = (tmp_path / "ws").glob("led/runs/*")
+    records = json.loads((run / "summary.json").read_text())["records"]
+    failed = {r["index"] for r in records if not r["success"]}
+    expected = {0, 2} | ({0, 1, 2, 3} & failed) | {4}
+    ticks = list(load_snapshots(run))
+    assert {t["cycle"] for t in ticks} == expected and (run / SNAPSHOT_ARCHIVE).is_file() and (run / SNAPSHOT_FILE).is_file()
+    assert [t["tick"] for t in ticks] == sorted(t["tick"] for t in ticks)
+    events = [json.loads(line)["event"] for line in (run / "events.jsonl").read_text().splitlines()]
+    assert events.count("records_rotated") == 2
+    assert all("components" not in t or t["components"] for t in ticks)
+    shown = CliRunner().invoke(app, ["snapshots", str(run), "--cycle", "4"])
+    assert shown.exit_code == 0 and "cycle 4" in shown.output, shown.output

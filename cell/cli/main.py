@@ -431,7 +431,8 @@ def snapshots_command(
     py_trees_js: Annotated[bool, typer.Option("--py-trees-js", help="print each selected tick as one line of py_trees_js's snapshot JSON")] = False,
 ) -> None:
     """Show recorded tree snapshots: one tick, every failure, or the last tick of each cycle."""
-    from behaviors.snapshots import SNAPSHOT_FILE, is_failure, load_snapshots, render_snapshot
+    from behaviors.snapshots import is_failure, load_snapshots, render_snapshot
+    from core.workspace import SNAPSHOT_FILE
     from core.retention import snapshot_file
 
     if snapshot_file(run_dir) is None:

@@ -203,6 +203,7 @@ class _JobRun:
         session.events.write("board_finished", **record)
         if self.runner.on_board is not None:
             self.runner.on_board(record)
+        session.cycle_recorded()
         return stopped
 
     def _cycle_done(self, name: str) -> bool:

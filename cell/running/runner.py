@@ -182,6 +182,7 @@ class _Run:
             {"after_cycle": record["index"]}, "run_stopped",
             lambda message: f"{message}; the run stopped after {len(result.records)} cycles, all recorded in {result.run_dir}",
         )
+        session.cycle_recorded()
 
     # -- paired trials ------------------------------------------------------------------------
     def _restart_world(self, rng: np.random.Generator) -> None:

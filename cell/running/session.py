@@ -31,7 +31,7 @@ from core.crops import servo_views
 from core.errors import BackendError, DiskSpaceError
 from core.plan import plan_for
 from core.recipe import Recipe
-from core.retention import check_free_disk, enforce, policy_of
+from core.retention import archive_running, check_free_disk, enforce, policy_of
 from core.tracking import Tracker
 from core.training_queue import TrainingQueue
 from core.truth import ProvidesTruth
@@ -119,6 +119,7 @@ class RunSession:
         self.recorder: SnapshotRecorder | None = None
         self.pacer = TrainingPacer()
         self.wall_start = time.monotonic()
+        self._cycles_since_rotation = 0
 
     # -- what the session holds -------------------------------------------------------------
     @property
@@ -198,6 +199,28 @@ class RunSession:
             self.write_summary()
             self.events.write(stopped_event, reason=str(exc), **where)
             raise DiskSpaceError(stopped_message(str(exc))) from None
+
+    def cycle_recorded(self) -> None:
+        """After each cycle of a run, each board of a job, its records complete: every
+        `records.rotate_every_cycles` of them, the snapshots so far are archived."""
+        self._cycles_since_rotation += 1
+        every = self.plan.cell.records.rotate_every_cycles
+        if every is not None and self._cycles_since_rotation >= every:
+            self.rotate_snapshots()
+
+    def rotate_snapshots(self) -> None:
+        """Archive the cycles recorded so far as an older run's are (`core.retention`) and go on
+        writing snapshots into a new file."""
+        self._cycles_since_rotation = 0
+        if self.snapshot_stream is None or self.recorder is None:
+            return
+        self.snapshot_stream.close()
+        closed = self.run_dir.snapshots.with_name(self.run_dir.snapshots.name + ".closed")
+        self.run_dir.snapshots.replace(closed)
+        self.snapshot_stream = self.run_dir.snapshots.open("w", encoding="utf-8")
+        self.recorder.rotate(self.snapshot_stream)
+        freed = archive_running(self.run_dir.path, closed, self.plan.cell.records.sample_every_cycles)
+        self.events.write("records_rotated", freed_mb=round(freed / 2**20, 2))
 
     def after_fault(self, where: Mapping[str, Any], stopped_event: str, stopped_message: Callable[[str], str]) -> None:
         """After a cycle: a recovered fault is recorded and the run goes on; one the cell cannot

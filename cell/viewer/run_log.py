@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from behaviors.snapshots import SNAPSHOT_FILE, expand
-from core.retention import snapshot_file
-from core.workspace import EVENTS_FILE
+from behaviors.snapshots import expand
+from core.retention import SNAPSHOT_ARCHIVE, snapshot_file
+from core.workspace import EVENTS_FILE, SNAPSHOT_FILE
 
 logger = logging.getLogger(__name__)
 
@@ -33,10 +33,16 @@ class _Tail:
     offset: int = 0
     line_number: int = 0
     skipped: list[str] = field(default_factory=list)
+    inode: int | None = None
 
     def read(self) -> list[dict[str, Any]]:
-        if not self.path.exists():
+        try:
+            inode = self.path.stat().st_ino
+        except FileNotFoundError:
             return []
+        if self.inode is not None and inode != self.inode:  # a long run began a new file (`core.retention`)
+            self.offset = self.line_number = 0
+        self.inode = inode
         with gzip.open(self.path, "rb") if self.path.suffix == ".gz" else self.path.open("rb") as stream:
             stream.seek(self.offset)  # an archive is whole: read once, from its start
             data = stream.read()
@@ -71,7 +77,9 @@ class RunLog:
 
     def __init__(self, run_dir: Path) -> None:
         self.run_dir = run_dir
-        self._snapshots = _Tail(snapshot_file(run_dir) or run_dir / SNAPSHOT_FILE)
+        self._archive = _Tail(run_dir / SNAPSHOT_ARCHIVE)  # read once: what it gains later was read live
+        self._archive_read = False
+        self._snapshots = _Tail(run_dir / SNAPSHOT_FILE)
         self._events_tail = _Tail(run_dir / EVENTS_FILE)
         self._lock = threading.Lock()
         self.structure: list[dict[str, Any]] | None = None
@@ -85,14 +93,16 @@ class RunLog:
 
     @property
     def warnings(self) -> list[str]:
-        return self._snapshots.skipped + self._events_tail.skipped
+        return self._archive.skipped + self._snapshots.skipped + self._events_tail.skipped
 
     def torn_tail(self) -> str | None:
         return self._snapshots.torn_tail()
 
     def refresh(self) -> None:
         with self._lock:
-            for record in self._snapshots.read():
+            archived = [] if self._archive_read else self._archive.read()
+            self._archive_read = True
+            for record in archived + self._snapshots.read():
                 if record.get("type") == "tree":
                     self.structure = record["nodes"]
                     continue
