@@ -239,9 +239,17 @@ def soak_command(
 
     workspace = root / "ws"
     shutil.rmtree(workspace, ignore_errors=True)
-    samples, code, output = run_soak(job, boards, cell, workspace, seed, shift or [],
-                                     lambda s: console.print(f"board {s.board}: {s.rss_mb:.0f} MB, {s.open_files} files, {s.threads} threads, "
-                                                             f"disk {s.disk_mb:.0f} MB", highlight=False))
+    progress = root / "samples.jsonl"  # each board's sample as it comes: a soak cut short still has them
+    progress.parent.mkdir(parents=True, exist_ok=True)
+    progress.write_text("", encoding="utf-8")
+
+    def on_board(sample: Any) -> None:
+        with progress.open("a", encoding="utf-8") as stream:
+            stream.write(json.dumps(sample.__dict__) + "\n")
+        console.print(f"board {sample.board}: {sample.rss_mb:.0f} MB, {sample.open_files} files, {sample.threads} threads, "
+                      f"disk {sample.disk_mb:.0f} MB", highlight=False)
+
+    samples, code, output = run_soak(job, boards, cell, workspace, seed, shift or [], on_board)
     if code != 0:
         fail(f"the soak's `cell run` exited {code} after {len(samples)} boards:\n{output}")
     warmup_boards = int(warmup * len(samples))

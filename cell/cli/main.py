@@ -432,8 +432,8 @@ def snapshots_command(
 ) -> None:
     """Show recorded tree snapshots: one tick, every failure, or the last tick of each cycle."""
     from behaviors.snapshots import is_failure, load_snapshots, render_snapshot
-    from core.workspace import SNAPSHOT_FILE
     from core.retention import snapshot_file
+    from core.workspace import SNAPSHOT_FILE
 
     if snapshot_file(run_dir) is None:
         fail(f"{run_dir}: no {SNAPSHOT_FILE} here (was the run started with --no-snapshots, or were its records dropped "
