@@ -137,7 +137,7 @@ def success_region(
     i, j = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1), indexing="ij")
     shifts = (i.reshape(-1, 1) * step_m) * basis[0] + (j.reshape(-1, 1) * step_m) * basis[1]
     inserted, *_ = probe_many(recipe, cell_from_part, holes, direction, contact, force_threshold_n, leads, hole_diameters, shifts)
-    return shifts[inserted]
+    return shifts[np.asarray(inserted, dtype=bool)]
 
 
 def pins_fit(
