@@ -42,10 +42,29 @@ class Frame:
 
 
 @dataclass(frozen=True)
+class ContactResponse:
+    """What a backend's guarded descent does once the force crosses its threshold."""
+
+    approach_m_s: float  # the descent's speed away from the contact band
+    detect_s: float  # from the crossing to the arm beginning to brake
+    brake_m_s2: float
+
+
+@dataclass(frozen=True)
+class Descent:
+    """A guarded descent as legs along the axis from the attempt's start: each `(until_m, speed_m_s)`
+    one guarded linear move, rest to rest; the last ends at the full depth."""
+
+    legs: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True)
 class InsertionAttempt:
     inserted: bool
-    contact_force_n: float
+    contact_force_n: float  # the peak: a stub's, or what guiding the leads in took
     depth_reached_m: float
+    touch_m: float | None = None  # along the axis from the start, where the force showed the tips touching
+    stiffness_n_per_m: float | None = None  # the force's rise over the travel after the threshold (a stub's)
 
 
 @runtime_checkable
@@ -71,11 +90,17 @@ class CellBackend(Protocol):
         ...
 
     def attempt_insertion(
-        self, start: Pose, direction: Vector, travel_m: float, depth_m: float, force_threshold_n: float
+        self, start: Pose, direction: Vector, travel_m: float, depth_m: float, force_threshold_n: float,
+        descent: Descent | None = None,
     ) -> InsertionAttempt:
         """One guarded attempt: go to `start`, descend along `direction` by up to
-        `travel_m + depth_m` until the contact force exceeds the threshold. Inserted when the
-        full depth is reached; otherwise the TCP is back at `start`."""
+        `travel_m + depth_m` until the contact force exceeds the threshold, at the contact speed
+        through `descent`'s band. Inserted when the full depth is reached; otherwise the TCP is back
+        at `start`."""
+        ...
+
+    def contact_response(self) -> ContactResponse:
+        """The guarded descent's speed, detection time and braking (`core.probing`)."""
         ...
 
     def zero_force_sensor(self) -> None: ...

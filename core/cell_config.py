@@ -155,6 +155,21 @@ class RecordsPolicy(StrictModel):
         "are archived, so a run of days stays bounded; none: only once newer runs follow it"))] = 50
 
 
+class ProbePolicy(StrictModel):
+    """How an insertion attempt descends so that a stubbed lead's peak force stays within a margin of
+    the recipe's threshold, however stiff the fixture (`core/probing.py`)."""
+
+    max_stiffness_n_per_mm: Annotated[float, Field(gt=0, description=(
+        "the stiffest contact expected (leads, part, fingers and board in series) until a probe has measured it"))] = 1000.0
+    peak_margin_n: Annotated[float, Field(gt=0, description="a stub's peak force stays within this of the recipe's force threshold")] = 10.0
+    touch_window_mm: Annotated[float, Field(ge=0, description=(
+        "either side of the nominal contact, where a part's tips may touch before probes have shown the scatter "
+        "(its leads' length and the grasp's height, 3 sigma)"))] = 0.35
+    touch_gap_mm: Annotated[float, Field(ge=0, description=(
+        "either side of where the same part touched before, at least: a UR5e's +-0.03 mm repeatability (ISO 9283) is 0.0083 mm "
+        "per axis, 5 sigma of two moves' difference 0.06 mm; wider where the stubs show more"))] = 0.06
+
+
 class CellConfig(StrictModel):
     """A cell as the controller knows it. The file may build on others (`extends`: a path or a list,
     merged in order under its own keys), as the simulated cells build on a hardware profile."""
@@ -180,6 +195,7 @@ class CellConfig(StrictModel):
     trainer: TrainingExecution = TrainingExecution()
     tracking: Tracking | None = Field(default=None, description="MLflow tracking and registry; none: nothing is tracked")
     records: RecordsPolicy = RecordsPolicy()
+    probe: ProbePolicy = ProbePolicy()
     backend: dict[str, Any] = Field(description="type: the backend's registered name, plus its own settings")
 
     @model_validator(mode="before")

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from core.backend import CellBackend, InsertionAttempt
-from core.cell_config import CellConfig
+from core.cell_config import CellConfig, ProbePolicy
 from core.geometry import MM, Pose, Vector, inplane_basis
+from core.probing import ContactKnowledge
 from core.recipe import Recipe
 
 
@@ -30,12 +31,19 @@ class CyclePlan:
     probe_depth_m: float
     force_threshold_n: float
     pin_offsets: tuple[tuple[float, float], ...] = ()  # each pin's in-plane position from the component origin, in `basis` (m)
+    contact_knowledge: ContactKnowledge = field(default_factory=lambda: ContactKnowledge(ProbePolicy()), compare=False)
 
     def attempt_at(self, backend: CellBackend, start: Pose) -> InsertionAttempt:
-        """One guarded insertion attempt from `start` with this component's probe parameters."""
-        return backend.attempt_insertion(
-            start, self.direction, self.hover_clearance_m, self.probe_depth_m, self.force_threshold_n
+        """One guarded insertion attempt from `start` with this component's probe parameters, its
+        descent slowed through the band where the tips may touch as far as the contact asks
+        (`core.probing`); what it showed of the contact is kept for the next."""
+        knowledge = self.contact_knowledge
+        descent = knowledge.descent(self.hover_clearance_m, self.probe_depth_m, self.force_threshold_n, backend.contact_response())
+        attempt = backend.attempt_insertion(
+            start, self.direction, self.hover_clearance_m, self.probe_depth_m, self.force_threshold_n, descent
         )
+        knowledge.observe(attempt, self.hover_clearance_m)
+        return attempt
 
     def hover_with_offset(self, offset_2d: Vector) -> Pose:
         shift = offset_2d[0] * self.basis[0] + offset_2d[1] * self.basis[1]
@@ -76,6 +84,7 @@ def plan_for(recipe: Recipe, cell: CellConfig) -> CyclePlan:
         probe_depth_m=recipe.spiral.probe_depth_mm * MM,
         force_threshold_n=recipe.spiral.force_threshold_n,
         pin_offsets=_pin_offsets(recipe, component, inplane_basis(direction)),
+        contact_knowledge=ContactKnowledge(cell.probe),
     )
 
 

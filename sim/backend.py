@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from core.backend import BackendRequest, Frame, InsertionAttempt, PixelWindow
+from core.backend import BackendRequest, ContactResponse, Descent, Frame, InsertionAttempt, PixelWindow
 from core.cell_config import CellConfig, Intrinsics
 from core.charuco import CharucoBoardSpec
 from core.errors import BackendError, CellError, ConfigError
@@ -19,7 +19,8 @@ from core.plan import CyclePlan, board_from_component
 from core.recipe import Recipe, check_board_layout
 from sim.board_print import board_print
 from sim.config import Shift, SimBackendConfig, parse_shift
-from sim.contact import LeadGeometry, centering_correction, euler_load_n, hole_centres, probe, success_region
+from sim.contact import LeadGeometry, centering_correction, euler_load_n, hole_centres, pin_tips, probe, success_region
+from sim.descent import DescentProfile, segments
 from sim.motion import LinearMove, trapezoid_time
 from sim.noise import add_sensor_noise, reached_position, reported_position
 from sim.optics import LensMap, lens_map, through_lens
@@ -98,6 +99,7 @@ class SimBackend:
         # the controller's estimate of the arm's clock against the cameras': off by this for the whole run
         self._pose_clock_error_s = float(self._motion_rng.normal(0.0, u.pose_clock_offset_std_s)) if u.pose_clock_offset_std_s > 0 else 0.0
         self.damaged_parts = 0
+        self._fault: str | None = None  # a force above the limit: the cell cannot go on
         self.uninsertable_grasps = 0
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -234,45 +236,68 @@ class SimBackend:
         self._finish_motion()
         self._time_s += 0.05
 
+    def contact_response(self) -> ContactResponse:
+        tm = self._settings.time_model
+        return ContactResponse(tm.probe_speed_mm_s * MM, tm.contact_detect_s, tm.probe_acceleration_mm_s2 * MM)
+
     def attempt_insertion(
-        self, start: Pose, direction: Vector, travel_m: float, depth_m: float, force_threshold_n: float
+        self, start: Pose, direction: Vector, travel_m: float, depth_m: float, force_threshold_n: float,
+        descent: Descent | None = None,
     ) -> InsertionAttempt:
         self.move_linear(start, fine=True)
         at = self._tcp  # where the arm really is when the descent starts
         tm = self._settings.time_model
         speed, accel = tm.probe_speed_mm_s * MM, tm.probe_acceleration_mm_s2 * MM
         axis = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+        profile = DescentProfile(segments(travel_m + depth_m, speed, descent), accel)
         self._time_s += tm.command_latency_s
         if self._held is None or self._board is None:
-            self._time_s += trapezoid_time(travel_m + depth_m, speed, accel)
+            self._time_s += profile.time_to(travel_m + depth_m)
             self._tcp = at.with_position(at.position + axis * (travel_m + depth_m))
             return InsertionAttempt(False, 0.0, travel_m + depth_m)
         recipe, held, board = self._held.recipe, self._held, self._board
         holes = hole_centres(recipe, board.cell_from_board, board.hole_errors[recipe.name])
         diameters = None if board.hole_diameters is None else board.hole_diameters[recipe.name]
-        contact_s = self._time_s + trapezoid_time(travel_m, speed, accel)  # the tips reach the board
+        contact_s = self._time_s + profile.time_to(travel_m)  # the tips reach the board
         vibration = self._vibration.offset_at(contact_s) if self._vibration.active else np.zeros(3)
         part = at.with_position(at.position + vibration - axis * float(vibration @ axis)) @ held.tcp_from_part
         outcome = probe(recipe, part, holes, axis, self._settings.contact, force_threshold_n, held.leads, diameters)
         if outcome.inserted and not held.damaged:
-            self._time_s += trapezoid_time(travel_m + depth_m, speed, accel) + tm.contact_detect_s
+            self._time_s += profile.time_to(travel_m + depth_m) + tm.contact_detect_s
             self._tcp = at.with_position(at.position + axis * (travel_m + depth_m))
             self._motion_end_s = self._time_s
             self._inserted[recipe.name] = self._tcp @ held.tcp_from_part
             return InsertionAttempt(True, outcome.guide_force_n, travel_m + depth_m)
-        self._time_s += trapezoid_time(travel_m, speed, accel) + tm.contact_detect_s
-        self._time_s += tm.command_latency_s + trapezoid_time(travel_m, speed, accel)  # back up to the start
+        tips = part.apply(pin_tips(recipe, held.leads.tip_offsets, held.leads.length_deltas))
+        touch = float(np.min((holes[0] - tips) @ axis))  # the first tip on the board's surface
+        contact = self._settings.contact
+        stiffness = contact.stiffness_n_per_mm * 1000.0
+        crossing = touch + force_threshold_n / stiffness
+        crossing_speed, touch_speed = profile.speed_at(crossing), profile.speed_at(touch)
+        overshoot = crossing_speed * tm.contact_detect_s + crossing_speed**2 / (2 * accel)
+        damping = 2 * contact.damping_ratio * math.sqrt(stiffness * contact.moving_mass_kg)
+        peak = force_threshold_n + stiffness * overshoot + damping * touch_speed
+        stop = crossing + overshoot
+        self._time_s += profile.time_to(crossing) + tm.contact_detect_s
+        self._time_s += crossing_speed / accel  # braking from where it detected
+        self._stub(held, max(outcome.stubbed, 1), peak)
+        if peak > self._settings.max_force_n:
+            self._tcp = at.with_position(at.position + axis * stop)
+            self._motion_end_s = self._time_s
+            self._fault = (f"force {peak:.1f} N above the limit backend.max_force_n = {self._settings.max_force_n} N "
+                           f"(a stub at {crossing_speed / MM:.1f} mm/s against {contact.stiffness_n_per_mm:g} N/mm; not recovered automatically)")
+            raise BackendError(f"sim backend: {self._fault}")
+        self._time_s += tm.command_latency_s + trapezoid_time(stop, speed, accel)  # back up to the start
         self._motion_end_s = self._time_s
-        peak = self._stub(held, max(outcome.stubbed, 1), force_threshold_n, speed, accel)
-        return InsertionAttempt(False, peak, travel_m)
+        return InsertionAttempt(False, peak, stop, touch_m=touch, stiffness_n_per_m=stiffness)
 
-    def _stub(self, held: HeldPart, stubbed: int, threshold_n: float, speed: float, accel: float) -> float:
-        """The probe stopped on the board: the force it peaked at (the threshold, then the stack's
-        stiffness over the travel until the arm has detected it and braked), what that did to the
-        leads that bore it, and the part's slip in the fingers."""
+    def fault(self) -> str | None:
+        return self._fault
+
+    def _stub(self, held: HeldPart, stubbed: int, peak: float) -> None:
+        """The probe stopped on the board at `peak` newtons: what that did to the leads that bore
+        it, and the part's slip in the fingers."""
         contact, u = self._settings.contact, self._settings.uncertainty
-        overshoot_mm = (speed * self._settings.time_model.contact_detect_s + speed * speed / (2 * accel)) / MM
-        peak = threshold_n + contact.stiffness_n_per_mm * overshoot_mm
         if contact.buckling and not held.damaged:
             modulus = contact.modulus_n_per_mm2(held.recipe.name)
             lengths = [pin.length_mm * MM for pin in held.recipe.pins]
@@ -288,7 +313,6 @@ class SimBackend:
             held.tcp_from_part = Pose(held.tcp_from_part.position + slip, held.tcp_from_part.rotation)
             if self._last_centered_tcp is not None:  # the part moved in the fingers: the TCP that centres it moves back
                 self._last_centered_tcp = self._last_centered_tcp - self._tcp.rotation @ slip
-        return peak
 
     # -- gripper ---------------------------------------------------------------------------
     def gripper_close(self) -> bool:

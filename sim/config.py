@@ -215,6 +215,9 @@ class SimBackendConfig(StrictModel):
     uncertainty: Uncertainty = Uncertainty()
     vibration: Vibration = Vibration()
     contact: Contact = Contact()
+    max_force_n: Positive = Field(
+        default=25.0, description="a probe's peak force above this stops the arm, not recovered automatically (the UR "
+        "backend's robot.max_force_n)")
     optics: Optics = Optics()
     tolerance_scale: Annotated[float, Field(ge=0)] = Field(
         default=1.0, description="every figure of `uncertainty` (but the cameras' calibration and misfeeds), the "

@@ -68,6 +68,8 @@ class Contact(StrictModel):
     guide_friction: Annotated[float, Field(ge=0, lt=1)] = 0.3  # lead on the hole's edge, the 45 degree edge break
     lead_modulus_gpa: dict[str, Positive] = Field(default_factory=lambda: {"default": 200.0})
     stiffness_n_per_mm: Positive = 20.0  # fingers, part and fixture in series, when a tip stubs
+    damping_ratio: Annotated[float, Field(ge=0)] = 0.0  # of that stack against the moving mass: a force c v at the touch
+    moving_mass_kg: Positive = 2.0  # what the stack stops: gripper, part and the wrist's share of the arm
     buckling: bool = False  # a lead pushed beyond its Euler load bends: the part is damaged
 
     def modulus_n_per_mm2(self, component: str) -> float:

@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from cell.cli.main import app
 from core.cell_config import load_cell_config
+from core.errors import BackendError
 from core.geometry import MM, Pose
 from core.recipe import load_recipe
 from core.spiral import servoed_offsets, spiral_offsets
@@ -159,6 +160,8 @@ def test_euler_load_of_the_shipped_leads_lies_far_above_the_probe_threshold() ->
 
 
 def test_a_stubbed_led_buckles_only_on_a_stiff_stack(write_cell: Callable[..., Path]) -> None:
+    """At the approach speed all the way (no slower band: what the cell's probing avoids,
+    tests/test_probing.py) a stub's force on a stiff stack buckles a lead."""
     from tests.sim_helpers import sim_backend
 
     for stiffness, damaged in ((20.0, 0), (200.0, 1)):
@@ -169,8 +172,12 @@ def test_a_stubbed_led_buckles_only_on_a_stiff_stack(write_cell: Callable[..., P
         sim.move_linear(plan.feeder_pick)
         assert sim.gripper_close()
         far = plan.hover.with_position(plan.hover.position + np.array([1.0 * MM, 0.0, 0.0]))
-        attempt = plan.attempt_at(sim, far)
-        assert not attempt.inserted and attempt.contact_force_n > recipe.spiral.force_threshold_n
+        probe = (far, plan.direction, plan.hover_clearance_m, plan.probe_depth_m, recipe.spiral.force_threshold_n)
+        if damaged:
+            with pytest.raises(BackendError, match="above the limit backend.max_force_n"):
+                sim.attempt_insertion(*probe)  # and the arm stops on the force limit
+        else:
+            assert sim.attempt_insertion(*probe).contact_force_n > recipe.spiral.force_threshold_n
         assert sim.part_counts()["damaged_parts"] == damaged
         sim.disconnect()
 

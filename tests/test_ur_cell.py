@@ -355,3 +355,25 @@ def test_continuous_servoing_on_the_ur_backend_captures_while_the_arm_moves(
     for i in iterations[1:]:
         exposed = np.asarray(i["cameras"]["cam_left"]["tcp_at_exposure_mm"])
         assert np.allclose(i["tcp_after_mm"], exposed + np.asarray(i["correction_mm"]), atol=2e-5), "applied to the pose at the exposure"
+
+
+@pytest.mark.timeout(240, method="thread")
+@pytest.mark.parametrize("stiffness_n_per_mm", [200.0, 1000.0])
+def test_a_stiff_fixture_is_probed_without_a_force_fault(ur_cell: Callable[..., Path], tmp_path: Path, stiffness_n_per_mm: float) -> None:
+    """The host sees the force a poll late and the arm brakes over a distance: against a stiff stack
+    the descent through the contact band slows so that a stub's peak stays within the margin. The
+    loopback runs 8x faster than the wall clock, so the host's detection takes 8x as long in its time;
+    20 ms of wall time is what the host takes to see the force and stop on a loaded 2-core machine."""
+    time_scale = 8.0
+    cell_path = ur_cell("127.78.0.9", {"contact_detect_s": 0.02 * time_scale})
+    world = world_for(LED, cell_path, HOLE_OFFSET_MM, time_scale, stiffness_n_per_mm=stiffness_n_per_mm)
+    with LoopbackController("127.78.0.9", world):
+        code, output = run_cell(cell_path, tmp_path / "ws", "--insertions", "2", "--no-learning", "--no-snapshots")
+    assert code == 0, output
+    summary = summary_of(tmp_path / "ws")
+    threshold = load_recipe(LED).spiral.force_threshold_n
+    limit = load_cell_config(cell_path).backend["robot"]["max_force_n"]
+    for record in summary["records"]:
+        assert record["success"] and record["attempts"] > 1, "the hole is off: the spiral stubs before it inserts"
+        # at the approach's 10 mm/s the host's 64 ms would let the stack build up some 640 N
+        assert threshold < record["probe_peak_force_n"] < limit, record["probe_forces_n"]

@@ -141,7 +141,8 @@ def test_descent_off_the_hole_pushes_harder_until_stopl(arm: Arm) -> None:
     assert wait_for(lambda: arm.force_z() > 20.0)
     earlier = arm.force_z()
     assert wait_for(lambda: arm.force_z() > earlier + 10.0)
-    assert arm.pose()[2] == pytest.approx(0.0, abs=1e-9)
+    pressed = arm.pose()[2], arm.force_z()
+    assert pressed[0] < 0 and pressed[1] == pytest.approx(20000.0 * -pressed[0], rel=0.2), "the arm holds its path, the stack compresses"
     assert arm.async_running()
     arm.control.stopL(2.0)
     assert not arm.async_running()
@@ -211,7 +212,10 @@ def test_pushing_past_the_force_limit_is_a_protective_stop(own_arm: Arm) -> None
     assert arm.move(0.12, 0.20, 0.001)
     assert not arm.move(0.12, 0.20, -0.05, speed=0.05)
     assert wait_for(lambda: bool(arm.receive.isProtectiveStopped()), 1.0), "receive may trail control by a cycle"
-    assert wait_for(lambda: abs(arm.pose()[2]) < 1e-9, 1.0)
+    stopped_at = arm.pose()[2]
+    assert 20000.0 * -stopped_at > 150.0, "it stopped where the stack's force passed the protective limit"
+    time.sleep(0.1)
+    assert arm.pose()[2] == pytest.approx(stopped_at, abs=1e-9), "and holds there"
 
 
 @pytest.mark.timeout(60, method="thread")

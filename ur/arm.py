@@ -13,6 +13,7 @@ import struct
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import cv2
@@ -82,6 +83,17 @@ def call_bounded(function: Callable[..., T], *args: Any, timeout_s: float, what:
     if error:
         raise error[0]
     return result[0]
+
+
+@dataclass(frozen=True)
+class ContactReading:
+    """A guarded move that met a force: the TCP position (robot base frame, metres) and the force
+    where it crossed the threshold, and where it came to rest."""
+
+    crossed_at: tuple[float, float, float]
+    crossed_force_n: float
+    rest_at: tuple[float, float, float]
+    rest_force_n: float
 
 
 class ArmFault(BackendError):
@@ -324,17 +336,31 @@ class URArm:
         try:
             connected = self._receive is not None and self._receive.isConnected()
             if connected and self._control is not None and self._control.isConnected():
-                self._command(self._control.stopL, 2.0)
+                self._command(self._control.stopL, self.settings.stop_acceleration_mm_s2 / 1000.0)
         except (RuntimeError, TimeoutError) as exc:
             logger.warning("%s: stopL: %s", self.name, exc)
 
     def move_linear(self, target: Pose, speed_m_s: float, acceleration_m_s2: float) -> None:
         self._run_move(target, speed_m_s, acceleration_m_s2, contact_threshold_n=None)
 
-    def guarded_move(self, target: Pose, speed_m_s: float, acceleration_m_s2: float, threshold_n: float) -> float | None:
-        """Move until `target` or until the force exceeds `threshold_n`; returns the contact force
-        (None when the target was reached without contact)."""
-        return self._run_move(target, speed_m_s, acceleration_m_s2, contact_threshold_n=threshold_n)
+    def guarded_move(
+        self, target: Pose, speed_m_s: float, acceleration_m_s2: float, threshold_n: float, within_m: float = 0.0
+    ) -> ContactReading | None:
+        """Move until `target` (within `within_m` of it, still moving: the next move replaces this
+        one) or until the force exceeds `threshold_n`; returns where and at what force it crossed and
+        where it came to rest (None when the target was reached without contact)."""
+        self._send_move(target, speed_m_s, acceleration_m_s2)
+        crossing = self._await_move(target, threshold_n, within_m)
+        if crossing is None:
+            return None
+        rest = self._read_position_and_force()
+        if rest[1] > self.settings.max_force_n:
+            self._fail(f"force {rest[1]:.1f} N above the limit robot.max_force_n = {self.settings.max_force_n} N")
+        return ContactReading(crossing[0], crossing[1], rest[0], rest[1])
+
+    def _read_position_and_force(self) -> tuple[tuple[float, float, float], float]:
+        position = [float(v) for v in self._receive.getActualTCPPose()[:3]]
+        return (position[0], position[1], position[2]), float(np.linalg.norm(self.force()))
 
     def start_move(self, target: Pose, speed_m_s: float, acceleration_m_s2: float) -> None:
         """Command a move and return while the arm is on its way (continuous servoing); one
@@ -376,11 +402,15 @@ class URArm:
         if not accepted:
             self._fail_stalled_or(f"the controller refused a move to {np.round(target.position / MM, 3).tolist()} mm{why}")
 
-    def _run_move(self, target: Pose, speed: float, acceleration: float, contact_threshold_n: float | None) -> float | None:
+    def _run_move(self, target: Pose, speed: float, acceleration: float, contact_threshold_n: float | None) -> None:
         self._send_move(target, speed, acceleration)
-        return self._await_move(target, contact_threshold_n)
+        self._await_move(target, contact_threshold_n)
 
-    def _await_move(self, target: Pose, contact_threshold_n: float | None, within_m: float = 0.0) -> float | None:
+    def _await_move(
+        self, target: Pose, contact_threshold_n: float | None, within_m: float = 0.0
+    ) -> tuple[tuple[float, float, float], float] | None:
+        """Until the target (None), or until the force crossed `contact_threshold_n`: then the
+        position and force read at the crossing, the arm stopped."""
         deadline = time.monotonic() + self.settings.command_timeout_s
         while True:
             time.sleep(POLL_S)
@@ -389,8 +419,9 @@ class URArm:
             if force > self.settings.max_force_n:
                 self._fail(f"force {force:.1f} N above the limit robot.max_force_n = {self.settings.max_force_n} N")
             if contact_threshold_n is not None and force > contact_threshold_n:
+                crossed = [float(v) for v in self._receive.getActualTCPPose()[:3]]
                 self._try_stop()
-                return force
+                return (crossed[0], crossed[1], crossed[2]), force
             if self._stop_requested.is_set():
                 self._try_stop()
                 raise MotionStopped(f"{self.name}: move stopped on request")

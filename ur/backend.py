@@ -10,14 +10,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.backend import BackendRequest, Frame, InsertionAttempt, PixelWindow
+from core.backend import BackendRequest, ContactResponse, Descent, Frame, InsertionAttempt, PixelWindow
 from core.cell_config import CellConfig
 from core.charuco import CharucoBoardSpec
 from core.errors import BackendError, ConfigError, FaultLatched
 from core.geometry import MM, Pose, Vector, project_inplane, rotation_from_axis_angle, rotation_z
 from core.plan import plan_for
 from core.recipe import Recipe
-from ur.arm import URArm, descent_target
+from ur.arm import ContactReading, URArm, descent_target
 from ur.cameras import OpenCVCamera, capture_all
 from ur.config import URBackendConfig
 from ur.driver import ArmProcess
@@ -240,21 +240,41 @@ class URBackend:
     def zero_force_sensor(self) -> None:
         self._arm.zero_force_sensor()
 
-    def attempt_insertion(
-        self, start: Pose, direction: Vector, travel_m: float, depth_m: float, force_threshold_n: float
-    ) -> InsertionAttempt:
+    def contact_response(self) -> ContactResponse:
         robot = self._settings.robot
+        return ContactResponse(robot.probe_speed_mm_s * MM, robot.contact_detect_s, robot.stop_acceleration_mm_s2 * MM)
+
+    def attempt_insertion(
+        self, start: Pose, direction: Vector, travel_m: float, depth_m: float, force_threshold_n: float,
+        descent: Descent | None = None,
+    ) -> InsertionAttempt:
+        """A guarded linear move per speed of the descent (`core.probing`): the approach, the
+        contact band at the contact speed, the rest of the depth."""
+        robot = self._settings.robot
+        axis = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
         bottom = descent_target(start, direction, travel_m + depth_m)
         self._check_travel(bottom)
         self.move_linear(start, fine=True)
-        contact = self._arm.guarded_move(
-            self._to_robot(bottom), robot.probe_speed_mm_s * MM, robot.probe_acceleration_mm_s2 * MM, force_threshold_n
-        )
-        reached = float(np.dot(self.tcp_pose().position - start.position, np.asarray(direction) / np.linalg.norm(direction)))
-        if contact is None:
-            return InsertionAttempt(True, 0.0, reached)
-        self.move_linear(start, fine=True)
-        return InsertionAttempt(False, contact, reached)
+        approach = robot.probe_speed_mm_s * MM
+        legs = [(until, speed) for until, speed in ((descent.legs if descent is not None else ()) + ((travel_m + depth_m, approach),))]
+        legs = [leg for index, leg in enumerate(legs) if leg[0] > (legs[index - 1][0] if index else 0.0)]
+        done, accel = 0.0, robot.probe_acceleration_mm_s2 * MM
+        for index, (until, speed) in enumerate(legs):
+            if until <= done + 1e-9:
+                continue
+            slower_next = index < len(legs) - 1 and legs[index + 1][1] < speed
+            # A slower leg is commanded where this one must begin braking to reach its speed at the
+            # boundary, so the arm does not stop between; a faster one not before the boundary.
+            within = (speed**2 - legs[index + 1][1] ** 2) / (2 * accel) + speed * robot.contact_detect_s if slower_next else 0.0
+            contact = self._arm.guarded_move(
+                self._to_robot(descent_target(start, direction, until)), speed, accel, force_threshold_n, within
+            )
+            done = until
+            if contact is not None:
+                self.move_linear(start, fine=True)
+                return _stub_attempt(contact, start.position, axis)
+        reached = float(np.dot(self.tcp_pose().position - start.position, axis))
+        return InsertionAttempt(True, 0.0, reached)
 
     # -- gripper ---------------------------------------------------------------------------
     def gripper_close(self) -> bool:
@@ -280,3 +300,15 @@ def create_ur_backend(request: BackendRequest) -> URBackend:
     if missing:
         raise ConfigError(request.cell_path, "backend.cameras", f"no source for camera(s) {missing}; give each a device, file or URL")
     return URBackend(cell, settings, list(request.recipes.values()))
+
+
+def _stub_attempt(contact: ContactReading, start: np.ndarray, axis: np.ndarray) -> InsertionAttempt:
+    """What a stop on the board showed: the peak force (at rest), where the tips touched and the
+    stack's stiffness, from the force's rise between the crossing and the rest."""
+    crossed = float(np.dot(np.asarray(contact.crossed_at) - start, axis))
+    rest = float(np.dot(np.asarray(contact.rest_at) - start, axis))
+    peak = max(contact.crossed_force_n, contact.rest_force_n)
+    if rest - crossed < 1e-6 or contact.rest_force_n <= contact.crossed_force_n:
+        return InsertionAttempt(False, peak, rest)
+    stiffness = (contact.rest_force_n - contact.crossed_force_n) / (rest - crossed)
+    return InsertionAttempt(False, peak, rest, touch_m=crossed - contact.crossed_force_n / stiffness, stiffness_n_per_m=stiffness)

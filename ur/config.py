@@ -21,6 +21,10 @@ class RobotSettings(StrictModel):
     connect_timeout_s: Positive = 5.0
     probe_speed_mm_s: Positive = 10.0
     probe_acceleration_mm_s2: Positive = 500.0
+    stop_acceleration_mm_s2: Positive = Field(2000.0, description="the guarded probe's braking (stopL) once the force crossed its threshold")
+    contact_detect_s: Positive = Field(
+        0.008, description="from the force crossing the threshold to the arm braking: RTDE's 2 ms frame, the host's 4 ms poll, "
+        "the stop command's 2 ms cycle (sets the contact speed, core/probing.py)")
     max_force_n: Positive = Field(25.0, description="stop and fail above this force, whatever the recipe says")
     command_timeout_s: Positive = Field(30.0, description="longest any single motion may take")
     stale_data_s: Positive = Field(0.5, description="robot state older than this counts as a lost connection")

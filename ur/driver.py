@@ -18,7 +18,7 @@ from typing import Any
 from core.errors import BackendError
 from core.geometry import Pose
 from core.process import die_with_parent
-from ur.arm import ArmFault, MotionStopped, URArm
+from ur.arm import ArmFault, ContactReading, MotionStopped, URArm
 from ur.config import RobotSettings
 
 logger = logging.getLogger(__name__)
@@ -163,9 +163,11 @@ class ArmProcess:
     def move_linear(self, target: Pose, speed_m_s: float, acceleration_m_s2: float) -> None:
         self._call("move_linear", target, speed_m_s, acceleration_m_s2, timeout_s=self.settings.command_timeout_s)
 
-    def guarded_move(self, target: Pose, speed_m_s: float, acceleration_m_s2: float, threshold_n: float) -> float | None:
-        contact: float | None = self._call("guarded_move", target, speed_m_s, acceleration_m_s2, threshold_n,
-                                           timeout_s=self.settings.command_timeout_s)
+    def guarded_move(
+        self, target: Pose, speed_m_s: float, acceleration_m_s2: float, threshold_n: float, within_m: float = 0.0
+    ) -> ContactReading | None:
+        contact: ContactReading | None = self._call("guarded_move", target, speed_m_s, acceleration_m_s2, threshold_n, within_m,
+                                                    timeout_s=self.settings.command_timeout_s)
         return contact
 
     def start_move(self, target: Pose, speed_m_s: float, acceleration_m_s2: float) -> None:

@@ -51,6 +51,7 @@ class ComponentSlot:
         self.client.set(keys.ON_BOARD, on_board)
         offset = sample_disc(rng, initial_error_mm * MM)
         self.client.set(keys.APPROACH_OFFSET, offset)
+        self.plan.contact_knowledge.new_part()
         self._truth_iterations = 0
         return offset
 
@@ -90,7 +91,8 @@ class ComponentSlot:
     def record(self, index: int, status: Status, worker: BackendWorker, offset_m: np.ndarray, cycle_time_s: float) -> dict[str, Any]:
         """The finished cycle's record (and, in the sim, the true labels of what it collected)."""
         record = cycle_record(
-            index, status, self.get, self.plan.direction, offset_m, cycle_time_s, self._truth_figures(worker)
+            index, status, self.get, self.plan.direction, offset_m, cycle_time_s, self._truth_figures(worker),
+            self.plan.contact_knowledge.part_peaks_n,
         ).as_dict()
         if self.context is not None and record["collected_insertion"] is not None:
             self._write_label_truth(worker, self.context, int(record["collected_insertion"]))

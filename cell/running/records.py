@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -48,6 +48,8 @@ class CycleRecord:
     frames: list[str] | None
     monitor: dict[str, Any] | None
     learning_failure: str | None  # a learning step failed after the insertion (which stands)
+    probe_forces_n: list[float]  # each insertion attempt's peak force (a stub's, or what guiding the leads in took)
+    probe_peak_force_n: float | None  # the highest of them
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -59,7 +61,7 @@ def _round(value: float | None, digits: int = 5) -> float | None:
 
 def cycle_record(
     index: int, status: Status, get: Callable[[str], Any], direction: np.ndarray, offset_m: np.ndarray,
-    cycle_time_s: float, truth: TruthFigures,
+    cycle_time_s: float, truth: TruthFigures, probe_forces_n: Sequence[float] = (),
 ) -> CycleRecord:
     """The record of a finished cycle from the blackboard (`get`) and the runner's own figures."""
     approach: Pose | None = get(keys.APPROACH_START)
@@ -95,6 +97,8 @@ def cycle_record(
         frames=get(keys.FRAMES_SAVED),
         monitor=get(keys.MONITOR_VERDICT),
         learning_failure=get(keys.LEARNING_FAILURE),
+        probe_forces_n=[round(float(f), 2) for f in probe_forces_n],
+        probe_peak_force_n=round(float(max(probe_forces_n)), 2) if probe_forces_n else None,
     )
 
 

@@ -137,7 +137,8 @@ class Controller(ControlScriptMixin, GripperMixin):
                 return actual, force
         if self._hole_at(cmd[0], cmd[1]) is not None:
             return actual, force
-        actual[2] = board_z
+        # A stubbed lead: the arm holds its commanded pose (position control) and the stack of
+        # leads, part, fingers and board takes the difference.
         force[2] = self.world.stiffness_n_per_m * (board_z - cmd[2])
         return actual, force
 

@@ -1,0 +1,125 @@
+"""A guarded descent whose stub stays inside the force margin however stiff the contact: the speed
+that bounds the overshoot, the band it is slowed through and what the probes teach, and the
+simulator's contact against fixtures of 20 to 1000 N/mm."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from cell.cli.main import app
+from core.backend import ContactResponse, Descent, InsertionAttempt
+from core.cell_config import ProbePolicy
+from core.geometry import MM
+from core.probing import ContactKnowledge, overshoot_m, safe_speed_m_s
+from core.recipe import load_recipe
+from sim.descent import DescentProfile, segments
+from sim.motion import trapezoid_time
+from tests.conftest import COMPONENTS
+
+LED = COMPONENTS / "led.yaml"
+RESPONSE = ContactResponse(approach_m_s=0.03, detect_s=0.02, brake_m_s2=1.5)
+
+
+@pytest.mark.parametrize("stiffness_n_per_mm", [50.0, 200.0, 1000.0])
+def test_the_safe_speed_overshoots_by_exactly_the_margin(stiffness_n_per_mm: float) -> None:
+    speed = safe_speed_m_s(stiffness_n_per_mm * 1000.0, 10.0, RESPONSE)
+    assert speed < RESPONSE.approach_m_s
+    assert stiffness_n_per_mm * 1000.0 * overshoot_m(speed, RESPONSE) == pytest.approx(10.0)
+    assert safe_speed_m_s(1.0, 10.0, RESPONSE) == RESPONSE.approach_m_s, "a soft contact needs no slowing"
+
+
+def _band(descent: Descent) -> tuple[float, float]:
+    """Where the first leg slower than the approach starts and where the speed first rises."""
+    legs = descent.legs
+    slow = next(i for i, (_, speed) in enumerate(legs) if speed < RESPONSE.approach_m_s)
+    return legs[slow - 1][0] if slow else 0.0, legs[slow][0]
+
+
+def test_the_band_narrows_from_the_tolerances_to_the_part_and_the_scatter_it_showed() -> None:
+    knowledge = ContactKnowledge(ProbePolicy(max_stiffness_n_per_mm=1000.0, touch_window_mm=0.35, touch_gap_mm=0.03))
+    travel, depth = 0.5 * MM, 1.0 * MM
+    first = knowledge.descent(travel, depth, 5.0, RESPONSE)
+    assert first is not None
+    start, end = _band(first)
+    assert start == pytest.approx(0.15 * MM) and end == pytest.approx(0.86 * MM), "the band, then until a contact as stiff as the bound would have crossed"
+    stub = InsertionAttempt(False, 14.0, 0.56 * MM, touch_m=0.54 * MM, stiffness_n_per_m=1e6)
+    knowledge.observe(stub, travel)
+    start, end = _band(knowledge.descent(travel, depth, 5.0, RESPONSE) or first)
+    assert start == pytest.approx(0.51 * MM) and end == pytest.approx(0.58 * MM)
+    for touch_mm in (0.52, 0.56, 0.50, 0.58, 0.54):  # five more parts, touching 0.0-0.08 mm late
+        knowledge.new_part()
+        knowledge.observe(InsertionAttempt(False, 14.0, touch_mm * MM, touch_m=touch_mm * MM, stiffness_n_per_m=1e6), travel)
+    knowledge.new_part()
+    start, end = _band(knowledge.descent(travel, depth, 5.0, RESPONSE) or first)
+    assert 0.43 * MM < start < 0.5 * MM and 0.59 * MM < end < 0.67 * MM
+    assert knowledge.part_peaks_n == []
+
+
+@settings(max_examples=300, deadline=None)
+@given(touch_mm=st.floats(-0.35, 0.35), stiffness_n_per_mm=st.floats(5.0, 1000.0), known=st.booleans())
+def test_no_contact_in_the_band_and_no_softer_one_overshoots_the_margin(touch_mm: float, stiffness_n_per_mm: float, known: bool) -> None:
+    """Wherever in its band the part touches, and however stiff the contact up to the bound, the
+    leg the force crosses the threshold on is slow enough: the peak stays within the margin."""
+    policy = ProbePolicy(max_stiffness_n_per_mm=1000.0, peak_margin_n=10.0, touch_window_mm=0.35)
+    knowledge = ContactKnowledge(policy)
+    if known:
+        knowledge.observe(InsertionAttempt(False, 14.0, 0.5 * MM, touch_m=0.5 * MM, stiffness_n_per_m=1e6), 0.5 * MM)
+        knowledge.new_part()
+        knowledge.touches_m = [0.0] * 4 + [0.35 * MM, -0.35 * MM]
+    descent = knowledge.descent(0.5 * MM, 1.0 * MM, 5.0, RESPONSE)
+    assert descent is not None
+    moves = segments(1.5 * MM, RESPONSE.approach_m_s, descent)
+    stiffness = stiffness_n_per_mm * 1000.0
+    crossing = 0.5 * MM + touch_mm * MM + 5.0 / stiffness
+    if crossing > 1.5 * MM:
+        return
+    speed = max(m.speed_m_s for m in moves if m.start_m <= crossing <= m.end_m)
+    assert stiffness * overshoot_m(speed, RESPONSE) <= 10.0 + 1e-6
+
+
+def test_a_descent_slows_into_a_slower_leg_and_stops_before_a_faster_one() -> None:
+    moves = segments(1.5 * MM, 0.03, Descent(((0.3 * MM, 0.03), (0.7 * MM, 0.002))))
+    assert [(m.start_m / MM, m.end_m / MM, m.speed_m_s) for m in moves] == [(0.0, 0.3, 0.03), (0.3, 0.7, 0.002), (0.7, 1.5, 0.03)]
+    profile = DescentProfile(moves, 1.5)
+    assert profile.speed_at(0.0) == 0.0 and profile.speed_at(1.5 * MM) == 0.0
+    assert profile.speed_at(0.3 * MM) <= 0.002 + 1e-9 and profile.speed_at(0.5 * MM) == pytest.approx(0.002)
+    assert min(profile.speed_at(x * MM) for x in (0.25, 0.3, 0.5)) > 0.0, "into a slower leg without a stop"
+    assert profile.speed_at(0.7 * MM) == 0.0 and profile.speed_at(0.75 * MM) > 0.0, "a faster leg starts where the last stopped"
+    slow = 0.4 * MM / 0.002
+    assert slow < profile.time_to(1.5 * MM) < slow + trapezoid_time(0.3 * MM, 0.03, 1.5) + trapezoid_time(0.8 * MM, 0.03, 1.5)
+    single = DescentProfile(segments(1.5 * MM, 0.03, None), 1.5)
+    assert single.time_to(1.5 * MM) == pytest.approx(trapezoid_time(1.5 * MM, 0.03, 1.5), rel=1e-3)
+
+
+def _run(cell: Path, workspace: Path) -> tuple[int, str]:
+    result = CliRunner().invoke(app, ["run", str(LED), "--cell", str(cell), "--workspace", str(workspace), "--insertions", "2",
+                                      "--no-learning", "--no-snapshots", "--initial-error-mm", "0.6", "--seed", "3"])
+    return result.exit_code, result.output
+
+
+@pytest.mark.parametrize("stiffness_n_per_mm", [20.0, 200.0, 1000.0])
+def test_the_sims_stiff_fixtures_are_probed_within_the_margin(
+    write_cell: Callable[..., Path], tmp_path: Path, stiffness_n_per_mm: float
+) -> None:
+    cell = write_cell({"backend": {"contact": {"stiffness_n_per_mm": stiffness_n_per_mm}}})
+    code, output = _run(cell, tmp_path / "ws")
+    assert code == 0, output
+    [summary] = [json.loads(p.read_text()) for p in (tmp_path / "ws").glob("led/runs/*/summary.json")]
+    threshold, margin = load_recipe(LED).spiral.force_threshold_n, ProbePolicy().peak_margin_n
+    for record in summary["records"]:
+        assert record["success"] and record["attempts"] > 1, "an approach error the spiral must search"
+        assert threshold < record["probe_peak_force_n"] <= threshold + margin + 1e-6, record["probe_forces_n"]
+
+
+def test_a_cell_that_believes_its_fixture_soft_stops_on_the_force_limit(write_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell = write_cell({"backend": {"contact": {"stiffness_n_per_mm": 1000.0}}, "probe": {"max_stiffness_n_per_mm": 10.0}})
+    code, output = _run(cell, tmp_path / "ws")
+    assert code == 2 and "Traceback" not in output, output
+    assert "above the limit backend.max_force_n = 25.0 N" in output and "not recovered automatically" in output
