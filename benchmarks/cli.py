@@ -229,17 +229,23 @@ def soak_command(
     shift: Annotated[list[str] | None, typer.Option(help="world changes on the way, KIND@N (`cell run --shift`)")] = None,
     warmup: Annotated[float, typer.Option(min=0.0, max=0.9, help="the share of the boards before the slopes are taken")] = 0.2,
     doc: Annotated[Path | None, typer.Option(help="write the figure beside this markdown file and the table into it, between its markers")] = None,
+    from_samples: Annotated[bool, typer.Option("--from-samples", help="run nothing: the slopes, table and figure of ROOT/samples.jsonl (a soak cut short)")] = False,
 ) -> None:
     """A long board job with snapshots on, sampled after every board: the cell's memory, open files,
     threads, its trainings' memory, the workspace's disk; the slopes after the warm-up."""
     import shutil
 
     configure_logging(False)
-    from benchmarks.soak import plot, run_soak, slopes, write_results
+    from benchmarks.soak import load_samples, run_soak
 
     workspace = root / "ws"
-    shutil.rmtree(workspace, ignore_errors=True)
     progress = root / "samples.jsonl"  # each board's sample as it comes: a soak cut short still has them
+    if from_samples:
+        if not progress.is_file():
+            fail(f"{progress}: no samples (run the soak first)")
+        _write_soak(load_samples(progress), warmup, root, doc, f"cut short after {len(load_samples(progress))} of {boards} boards")
+        return
+    shutil.rmtree(workspace, ignore_errors=True)
     progress.parent.mkdir(parents=True, exist_ok=True)
     progress.write_text("", encoding="utf-8")
 
@@ -252,6 +258,12 @@ def soak_command(
     samples, code, output = run_soak(job, boards, cell, workspace, seed, shift or [], on_board)
     if code != 0:
         fail(f"the soak's `cell run` exited {code} after {len(samples)} boards:\n{output}")
+    _write_soak(samples, warmup, root, doc, None)
+
+
+def _write_soak(samples: list[Any], warmup: float, root: Path, doc: Path | None, note: str | None) -> None:
+    from benchmarks.soak import plot, slopes, write_results
+
     warmup_boards = int(warmup * len(samples))
     try:
         result = slopes(samples, warmup_boards)
@@ -265,7 +277,8 @@ def soak_command(
         plot(samples, warmup_boards, figure)
         rows = "\n".join(f"| {s.board} | {s.wall_s:.0f} | {s.rss_mb:.0f} | {s.children_rss_mb:.0f} | {s.open_files} | {s.threads} | {s.disk_mb:.0f} |"
                          for s in samples if s.board % max(len(samples) // 20, 1) == 0 or s is samples[-1])
-        table = (f"![soak]({figure.name})\n\n| board | wall (s) | cell RSS (MB) | trainings' RSS (MB) | open files | threads | disk (MB) |\n"
+        table = (f"![soak]({figure.name})\n\n{'' if note is None else f'The soak was {note}.' + chr(10) + chr(10)}"
+                 f"| board | wall (s) | cell RSS (MB) | trainings' RSS (MB) | open files | threads | disk (MB) |\n"
                  f"|---:|---:|---:|---:|---:|---:|---:|\n{rows}\n\nAfter the first {warmup_boards} boards: RSS "
                  f"{result.rss_mb_per_100_boards:+.2f} MB, open files {result.open_files_per_100_boards:+.2f}, threads "
                  f"{result.threads_per_100_boards:+.2f} per 100 boards; disk {result.disk_mb_per_board:+.3f} MB per board.")

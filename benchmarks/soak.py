@@ -100,11 +100,11 @@ def _finished_boards(workspace: Path) -> int:
 
 
 def run_soak(job: Path, boards: int, cell: Path, workspace: Path, seed: int, shifts: Sequence[str],
-             on_board: Callable[[Sample], None] | None = None) -> tuple[list[Sample], int, str]:
+             on_board: Callable[[Sample], None] | None = None, extra: Sequence[str] = ()) -> tuple[list[Sample], int, str]:
     """`cell run JOB --boards N` with snapshots on, sampled after every board; returns the samples,
     the command's exit status and the tail of its output."""
     command = [sys.executable, "-m", "cell.cli.main", "run", str(job), "--cell", str(cell), "--workspace", str(workspace),
-               "--boards", str(boards), "--seed", str(seed), *(arg for shift in shifts for arg in ("--shift", shift))]
+               "--boards", str(boards), "--seed", str(seed), *(arg for shift in shifts for arg in ("--shift", shift)), *extra]
     log = workspace.parent / "soak-output.txt"
     workspace.parent.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
@@ -128,6 +128,11 @@ def run_soak(job: Path, boards: int, cell: Path, workspace: Path, seed: int, shi
                 process.terminate()
                 process.wait(timeout=30)
     return samples, process.returncode, log.read_text(encoding="utf-8")[-3000:]
+
+
+def load_samples(path: Path) -> list[Sample]:
+    """The samples a soak wrote as it went (`samples.jsonl`)."""
+    return [Sample(**json.loads(line)) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
 
 
 def write_results(samples: Sequence[Sample], result: Slopes, path: Path) -> None:

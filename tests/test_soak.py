@@ -6,11 +6,14 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+import yaml
 
-from benchmarks.soak import Sample, process_sample, slopes
+from benchmarks.soak import Sample, process_sample, run_soak, slopes
+from tests.conftest import COMPONENTS, ROOT
 
 
 def test_a_process_is_sampled_with_its_children(tmp_path: Path) -> None:
@@ -39,3 +42,22 @@ def test_slopes_are_taken_after_the_warm_up_per_hundred_boards() -> None:
     assert result.disk_mb_per_board == pytest.approx(2.5)
     with pytest.raises(ValueError, match="no slope"):
         slopes(samples[:9], warmup_boards=8)
+
+
+@pytest.mark.slow
+def test_a_short_soak_holds_memory_files_threads_and_disk_flat(write_cell: Callable[..., Path], tmp_path: Path) -> None:
+    """40 boards of two components, snapshots on and archived every 5 boards: after a warm-up,
+    no board leaves a file, a thread or memory behind, and the disk grows only by what is kept."""
+    job = yaml.safe_load((ROOT / "configs" / "boards" / "five-components.yaml").read_text())
+    job["components"] = [str(COMPONENTS / "ph.yaml"), str(COMPONENTS / "led.yaml")]
+    job_path = tmp_path / "two.yaml"
+    job_path.write_text(yaml.safe_dump(job))
+    cell = write_cell({"records": {"rotate_every_cycles": 5, "sample_every_cycles": 10}})
+    samples, code, output = run_soak(job_path, 40, cell, tmp_path / "ws", 0, [], extra=["--no-learning"])
+    assert code == 0, output
+    assert len(samples) == 40
+    result = slopes(samples, warmup_boards=10)
+    assert result.open_files_per_100_boards < 3 and result.threads_per_100_boards < 3, result  # one left behind a board: 100
+    assert result.rss_mb_per_100_boards < 30, result  # a leak of 0.3 MB a board fails
+    whole = [s.disk_mb for s in samples]
+    assert result.disk_mb_per_board < 0.5 * (whole[9] - whole[0]) / 9, "archiving keeps a tenth of the boards' ticks"
