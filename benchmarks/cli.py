@@ -308,6 +308,7 @@ def probe_command(
     initial_error_mm: Annotated[float, typer.Option(min=0.0)] = 1.0,
     root: Annotated[Path, typer.Option(help="workspaces and cells go here")] = Path("benchmark-probe"),
     checkout: Annotated[Path | None, typer.Option(help="run another checkout's `cell run` (an earlier commit, to compare)")] = None,
+    fast_all_the_way: Annotated[bool, typer.Option("--fast-all-the-way", help="probe.slow_near_contact false: the approach speed all the way down")] = False,
     doc: Annotated[Path | None, typer.Option(help="write the table into this markdown file, between its markers")] = None,
 ) -> None:
     """Spiral-only cycles against contact stacks of each stiffness: cell-clock time per spiral
@@ -320,7 +321,8 @@ def probe_command(
     rows = []
     for recipe in chosen:
         for k in stiffness or [20.0, 200.0, 1000.0]:
-            row = measure(recipe, cell, k, cycles, seed, initial_error_mm, root.resolve(), (checkout or PROJECT).resolve())
+            row = measure(recipe, cell, k, cycles, seed, initial_error_mm, root.resolve(), (checkout or PROJECT).resolve(),
+                          slow_near_contact=not fast_all_the_way)
             rows.append(row)
             console.print(row, highlight=False)
     lines = ["| component | stiffness (N/mm) | inserted | attempts | s per attempt | peak force median / max (N) | stopped |",

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -31,22 +32,24 @@ class ProbeRow:
     stopped: str | None  # the run's fault, if it stopped
 
 
-def _cell_with_stiffness(cell: Path, stiffness_n_per_mm: float, path: Path) -> Path:
+def _cell_with_stiffness(cell: Path, stiffness_n_per_mm: float, path: Path, slow_near_contact: bool = True) -> Path:
     shipped = (yaml.safe_load(cell.read_text(encoding="utf-8")).get("backend") or {}).get("board_recipes") or []
-    data = {"extends": str(cell.resolve()), "backend": {"contact": {"stiffness_n_per_mm": stiffness_n_per_mm},
+    data: dict[str, Any] = {"extends": str(cell.resolve()), "backend": {"contact": {"stiffness_n_per_mm": stiffness_n_per_mm},
                                                         "time_model": {"charge_compute_time": False},
                                                         "board_recipes": [str((cell.parent / p).resolve()) for p in shipped]}}
+    if not slow_near_contact:
+        data["probe"] = {"slow_near_contact": False}
     path.write_text(yaml.safe_dump(data), encoding="utf-8")
     return path
 
 
 def measure(recipe: Path, cell: Path, stiffness_n_per_mm: float, cycles: int, seed: int, initial_error_mm: float, root: Path,
-            checkout: Path = ROOT) -> ProbeRow:
+            checkout: Path = ROOT, slow_near_contact: bool = True) -> ProbeRow:
     """`cell run` from `checkout` (another commit's working tree, to compare) into an empty workspace."""
     name = recipe.stem
     where = root / f"{name}-{stiffness_n_per_mm:g}"
     where.mkdir(parents=True, exist_ok=True)
-    cell_path = _cell_with_stiffness(cell, stiffness_n_per_mm, where / "cell.yaml")
+    cell_path = _cell_with_stiffness(cell, stiffness_n_per_mm, where / "cell.yaml", slow_near_contact)
     workspace = where / "ws"
     command = [sys.executable, "-m", "cell.cli.main", "run", str(recipe.resolve()), "--cell", str(cell_path), "--workspace", str(workspace),
                "--insertions", str(cycles), "--no-learning", "--no-snapshots", "--seed", str(seed), "--initial-error-mm", str(initial_error_mm)]

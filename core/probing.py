@@ -87,7 +87,7 @@ class ContactKnowledge:
         as the last) until the approach speed is safe."""
         margin = self.policy.peak_margin_n
         stiffness = self.expected_stiffness()
-        if safe_speed_m_s(stiffness, margin, response) >= response.approach_m_s:
+        if not self.policy.slow_near_contact or safe_speed_m_s(stiffness, margin, response) >= response.approach_m_s:
             return None
         total = travel_m + depth_m
         low, high = self.touch_band()
