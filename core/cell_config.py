@@ -159,7 +159,7 @@ class ProbePolicy(StrictModel):
     """How an insertion attempt descends so that a stubbed lead's peak force stays within a margin of
     the recipe's threshold, however stiff the fixture (`core/probing.py`)."""
 
-    slow_near_contact: bool = Field(True, description=(
+    slow_near_contact: bool = Field(default=True, description=(
         "false: every descent at the approach speed all the way, as the cell probed before (only for a stack known to be soft)"))
     max_stiffness_n_per_mm: Annotated[float, Field(gt=0, description=(
         "the stiffest contact expected (leads, part, fingers and board in series) until a probe has measured it"))] = 1000.0
