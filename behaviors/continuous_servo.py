@@ -106,11 +106,11 @@ class ContinuousServo(VisualServo):
                 record["refused"] = True
                 self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
                 self.blackboard.set(keys.SERVO_REFUSED, True)
-                arrive_s, here = yield _arrive
+                arrive_s, _ = yield _arrive
                 record["arrive_s"] = round(float(arrive_s), 5)
-                self.blackboard.set(keys.SEARCH_START, here)
+                self.blackboard.set(keys.SEARCH_START, start)  # the search's guarantee holds from the approach
                 self.fail(f"refused a correction to {total / MM:.3f} mm from the approach (bound "
-                          f"{self._max_correction_m / MM:.3f} mm): spiral search from where the arm came to rest")
+                          f"{self._max_correction_m / MM:.3f} mm): spiral search from the approach")
                 return Status.FAILURE
             commanded = start.with_position(estimate)
             record["tcp_after_mm"] = [round(float(v) / MM, 5) for v in commanded.position]

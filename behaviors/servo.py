@@ -117,13 +117,15 @@ class VisualServo(BackendAction):
         val_rmse_mm, search = self._context.state.val_rmse_mm, self._search
         if search is None or val_rmse_mm is None:
             return
-        if search.servoed_budget_sigmas is None:  # the whole spiral from the aim
+        moved_mm = float(np.linalg.norm(aimed.position - start.position)) / MM
+        if search.servoed_budget_sigmas is None:  # the whole spiral from the aim, then from the approach
+            if moved_mm > search.tolerance_mm / 2:
+                self.blackboard.set(keys.SEARCH_FALLBACK_START, start)
             return
         budget_mm = servoed_search_budget_mm(val_rmse_mm, search.servoed_budget_sigmas, search.tolerance_mm)
         self.blackboard.set(keys.SEARCH_BUDGET, budget_mm * MM)
         if search.servoed_fine_sigmas is not None:
             self.blackboard.set(keys.SEARCH_FINE_RADIUS, model_reach_mm(val_rmse_mm, search.servoed_fine_sigmas) * MM)
-        moved_mm = float(np.linalg.norm(aimed.position - start.position)) / MM
         if moved_mm > self._context.recipe.collection.max_inplane_offset_mm:
             self.blackboard.set(keys.SEARCH_FALLBACK_START, start)
 
@@ -161,10 +163,12 @@ class VisualServo(BackendAction):
                 records.append(record)
                 self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
                 self.blackboard.set(keys.SERVO_REFUSED, True)
-                self.blackboard.set(keys.SEARCH_START, tcp)
+                # Earlier corrections may have carried the arm off the approach; the search's guarantee
+                # (a hole within its radius of the approach) holds only from the approach.
+                self.blackboard.set(keys.SEARCH_START, start)
                 self.fail(
                     f"refused a {magnitude / MM:.3f} mm correction ({total / MM:.3f} mm from the approach; bound "
-                    f"{self._max_correction_m / MM:.3f} mm): spiral search from here"
+                    f"{self._max_correction_m / MM:.3f} mm): spiral search from the approach"
                 )
                 return Status.FAILURE
             target = tcp.with_position(tcp.position + correction)

@@ -97,7 +97,17 @@ class SpiralSearch(BackendAction):
         if budget is None:
             if (yield from self._search(start, self._offsets, 0)):
                 return Status.SUCCESS
-            self.fail(f"spiral search exhausted: {self.pattern_size} attempts within {self._radius_mm} mm, no insertion")
+            fallback = self.blackboard.get(keys.SEARCH_FALLBACK_START)
+            if fallback is not None:  # servoing aimed off the approach: the guarantee holds from the approach
+                if (yield from self._search(fallback, self._offsets, self.pattern_size)):
+                    return Status.SUCCESS
+                self.fail(f"spiral search exhausted: {self.pattern_size} attempts within {self._radius_mm} mm of where servoing "
+                          f"aimed and as many of the approach, no insertion: the part cannot go in within {self._radius_mm} mm "
+                          "of the approach (leads bent beyond the clearance, or the approach error beyond the search radius)")
+                return Status.FAILURE
+            self.fail(f"spiral search exhausted: {self.pattern_size} attempts within {self._radius_mm} mm, no insertion: the part "
+                      f"cannot go in within {self._radius_mm} mm of the approach (leads bent beyond the clearance, or the "
+                      "approach error beyond the search radius)")
             return Status.FAILURE
         budget = min(float(budget), self._radius_mm * MM)  # the covering ring of the budget's disc, a finer pattern within the fine radius first
         offsets = servoed_offsets(self._tolerance_m, 0.0 if fine_radius is None else min(float(fine_radius), budget), budget)

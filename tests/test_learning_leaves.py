@@ -114,7 +114,7 @@ def run_servo(
 
 
 @pytest.mark.slow
-def test_servo_refuses_a_correction_beyond_the_bound_and_hands_over_where_it_is(tmp_path: Path) -> None:
+def test_servo_refuses_a_correction_beyond_the_bound_and_hands_over_at_the_approach(tmp_path: Path) -> None:
     status, leaf, plan, sim = run_servo(tmp_path, y=0.5)  # half a crop width: 2.5 mm per camera
     assert status == Status.FAILURE and "refused" in leaf.feedback_message
     bb = py_trees.blackboard.Blackboard
@@ -122,6 +122,20 @@ def test_servo_refuses_a_correction_beyond_the_bound_and_hands_over_where_it_is(
     scatter = 6 * sim._settings.arm.reached_std_m  # the arm ends its moves within its repeatability
     assert np.allclose(bb.get(keys.SEARCH_START).position, plan.hover.position, atol=scatter)
     assert np.allclose(sim.true_tcp_pose().position, plan.hover.position, atol=scatter), "a refused correction is not executed"
+
+
+@pytest.mark.slow
+def test_a_correction_refused_after_the_arm_moved_hands_the_search_back_to_the_approach(tmp_path: Path) -> None:
+    """The first correction is taken, the second would carry the arm beyond the bound: the spiral
+    starts from the approach, where its guarantee holds, not from where the first correction left it."""
+    status, leaf, plan, sim = run_servo(tmp_path, y=0.2)  # 1 mm per camera and iteration
+    iterations = py_trees.blackboard.Blackboard.get(keys.SERVO_ITERATIONS)
+    assert status == Status.FAILURE and len(iterations) == 2 and iterations[-1]["refused"], iterations
+    moved = float(np.linalg.norm(sim.tcp_pose().position - plan.hover.position))
+    assert moved > 0.5 * MM, "the first correction was executed"
+    scatter = 6 * sim._settings.arm.reached_std_m
+    assert np.allclose(py_trees.blackboard.Blackboard.get(keys.SEARCH_START).position, plan.hover.position, atol=scatter)
+    assert "spiral search from the approach" in leaf.feedback_message
 
 
 @pytest.mark.slow

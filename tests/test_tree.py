@@ -167,7 +167,8 @@ def test_exhausted_spiral_rejects_the_part(write_cell: Callable[..., Path]) -> N
     assert np.allclose(sim.true_tcp_pose().position, plan.reject.position, atol=6 * sim._settings.arm.reached_std_m)
 
 
-def run_servoed_search(sim: SimBackend, recipe: Any, plan: Any, aimed_off_mm: float, fallback: bool) -> tuple[Status, dict[str, Any], Any]:
+def run_servoed_search(sim: SimBackend, recipe: Any, plan: Any, aimed_off_mm: float, fallback: bool,
+                       budget_mm: float | None = 0.2) -> tuple[Status, dict[str, Any], Any]:
     """SpiralSearch alone, the part held above its hole, as servoing would hand over: the aim
     `aimed_off_mm` off the hover pose, a 0.2 mm budget and, with `fallback`, the approach (the hover pose)."""
     from behaviors.spiral_search import SpiralSearch
@@ -182,8 +183,8 @@ def run_servoed_search(sim: SimBackend, recipe: Any, plan: Any, aimed_off_mm: fl
             client.register_key(key, access=Access.WRITE)
             client.set(key, default)
         client.set(keys.SEARCH_START, plan.hover.with_position(plan.hover.position + aimed_off_mm * MM * plan.basis[0]))
-        client.set(keys.SEARCH_BUDGET, 0.2 * MM)
-        client.set(keys.SEARCH_FINE_RADIUS, 0.05 * MM)
+        client.set(keys.SEARCH_BUDGET, None if budget_mm is None else budget_mm * MM)
+        client.set(keys.SEARCH_FINE_RADIUS, None if budget_mm is None else 0.05 * MM)
         client.set(keys.SEARCH_FALLBACK_START, plan.hover if fallback else None)
         tree = py_trees.trees.BehaviourTree(leaf)
         tree.setup(worker=worker)
@@ -207,6 +208,21 @@ def test_a_servoed_search_that_finds_nothing_rejects_unless_servoing_went_beyond
     status, values, leaf = run_servoed_search(sim, recipe, plan, aimed_off_mm=1.2, fallback=True)
     assert status == Status.SUCCESS, values[keys.FAILURE_REASON]
     assert within_budget < values[keys.ATTEMPTS] < within_budget + leaf.pattern_size
+    assert float(np.linalg.norm(values[keys.INSERTED_AT] - plan.hover.position)) < 0.5 * MM, "found from the approach"
+
+
+def test_a_whole_spiral_from_an_aim_off_the_approach_that_finds_nothing_searches_the_approach(write_cell: Callable[..., Path]) -> None:
+    """Servoing carried the aim 2 mm off the approach (the hole is at the approach): the whole spiral
+    around the aim cannot reach it; the search's guarantee holds from the approach, which it then searches."""
+    cell = write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}})
+    sim, recipe, plan = sim_backend("led", cell)
+    status, values, leaf = run_servoed_search(sim, recipe, plan, aimed_off_mm=2.0, fallback=False, budget_mm=None)
+    assert status == Status.FAILURE and values[keys.ATTEMPTS] == leaf.pattern_size
+    assert "cannot go in within" in values[keys.FAILURE_REASON], "a rejected part's record says why"
+    sim, recipe, plan = sim_backend("led", cell)
+    status, values, leaf = run_servoed_search(sim, recipe, plan, aimed_off_mm=2.0, fallback=True, budget_mm=None)
+    assert status == Status.SUCCESS, values[keys.FAILURE_REASON]
+    assert leaf.pattern_size < values[keys.ATTEMPTS] < 2 * leaf.pattern_size
     assert float(np.linalg.norm(values[keys.INSERTED_AT] - plan.hover.position)) < 0.5 * MM, "found from the approach"
 
 
