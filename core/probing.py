@@ -15,6 +15,7 @@ import logging
 import math
 import statistics
 from dataclasses import dataclass, field
+from typing import Any
 
 from core.backend import ContactResponse, Descent, InsertionAttempt
 from core.cell_config import ProbePolicy
@@ -25,6 +26,7 @@ logger = logging.getLogger(__name__)
 MIN_TOUCHES_FOR_SPREAD = 5
 REPEAT_SIGMAS = 5.0  # a band this many standard deviations of the arm's repeat touches wide, either side
 REPEAT_WINDOW = 500
+KEPT_TOUCHES = 200
 
 
 def overshoot_m(speed_m_s: float, response: ContactResponse) -> float:
@@ -113,6 +115,22 @@ class ContactKnowledge:
             else:
                 merged.append((until, speed))
         return Descent(tuple(merged))
+
+    def to_json(self, cell: str) -> dict[str, Any]:
+        """What later runs in the same cell start from (the part in the gripper now counts as a touch)."""
+        touches = self.touches_m + ([self.part_touch_m] if self.part_touch_m is not None else [])
+        return {"cell": cell, "stiffness_n_per_m": self.stiffness_n_per_m, "touches_m": touches[-KEPT_TOUCHES:],
+                "repeat_deviations_m": self.repeat_deviations_m[-REPEAT_WINDOW:]}
+
+    def load(self, data: dict[str, Any], cell: str) -> bool:
+        """Start from what an earlier run in this cell learnt (False: another cell's, ignored)."""
+        if data.get("cell") != cell:
+            return False
+        stiffness = data.get("stiffness_n_per_m")
+        self.stiffness_n_per_m = None if stiffness is None else float(stiffness)
+        self.touches_m = [float(t) for t in data.get("touches_m", [])]
+        self.repeat_deviations_m = [float(d) for d in data.get("repeat_deviations_m", [])]
+        return True
 
     def observe(self, attempt: InsertionAttempt, travel_m: float) -> None:
         self.part_peaks_n.append(attempt.contact_force_n)

@@ -59,6 +59,7 @@ RUNS_DIR = "runs"
 DATASET_DIR = "dataset"
 MODELS_DIR = "models"
 SERVO_STATE_FILE = "servo.json"
+CONTACT_FILE = "contact.json"  # what the probes showed of the contact (core/probing.py)
 SUMMARY_FILE = "summary.json"
 EVENTS_FILE = "events.jsonl"
 SNAPSHOT_FILE = "snapshots.jsonl"
@@ -113,6 +114,10 @@ class ComponentDir:
     @property
     def servo_state(self) -> Path:
         return self.path / SERVO_STATE_FILE
+
+    @property
+    def contact(self) -> Path:
+        return self.path / CONTACT_FILE
 
     @property
     def runs(self) -> Path:

@@ -15,10 +15,11 @@ from typer.testing import CliRunner
 
 from cell.cli.main import app
 from core.backend import ContactResponse, Descent, InsertionAttempt
-from core.cell_config import ProbePolicy
+from core.cell_config import ProbePolicy, load_cell_config
 from core.geometry import MM
 from core.probing import ContactKnowledge, overshoot_m, safe_speed_m_s
 from core.recipe import load_recipe
+from core.workspace import CONTACT_FILE
 from sim.descent import DescentProfile, segments
 from sim.motion import trapezoid_time
 from tests.conftest import COMPONENTS
@@ -123,3 +124,19 @@ def test_a_cell_that_believes_its_fixture_soft_stops_on_the_force_limit(write_ce
     code, output = _run(cell, tmp_path / "ws")
     assert code == 2 and "Traceback" not in output, output
     assert "above the limit backend.max_force_n = 25.0 N" in output and "not recovered automatically" in output
+
+
+def test_what_the_probes_showed_is_kept_for_the_next_run_in_the_same_cell(write_cell: Callable[..., Path], tmp_path: Path) -> None:
+    cell = write_cell({"backend": {"contact": {"stiffness_n_per_mm": 200.0}}})
+    code, output = _run(cell, tmp_path / "ws")
+    assert code == 0, output
+    kept = json.loads((tmp_path / "ws" / "led" / CONTACT_FILE).read_text())
+    assert kept["cell"] == load_cell_config(cell).name and kept["stiffness_n_per_m"] == pytest.approx(200_000.0)
+    assert len(kept["touches_m"]) == 2, "one touch per part"
+    knowledge = ContactKnowledge(ProbePolicy())
+    assert knowledge.load(kept, kept["cell"]) and knowledge.expected_stiffness() == pytest.approx(200_000.0)
+    assert not ContactKnowledge(ProbePolicy()).load(kept, "another cell")
+    (tmp_path / "ws" / "led" / CONTACT_FILE).write_text("{not json")
+    code, output = _run(cell, tmp_path / "ws")
+    assert code == 0 and "Traceback" not in output, output
+    assert json.loads((tmp_path / "ws" / "led" / CONTACT_FILE).read_text())["stiffness_n_per_m"] == pytest.approx(200_000.0)

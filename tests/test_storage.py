@@ -60,7 +60,7 @@ def spelled_layout_names(source: str) -> list[str]:
     from core import workspace as layout
 
     files = {layout.SUMMARY_FILE, layout.EVENTS_FILE, layout.SNAPSHOT_FILE, layout.SERVO_STATE_FILE, layout.METRICS_FILE,
-             layout.CHECKPOINT_FILE, layout.ONNX_FILE, layout.REPORT_FILE, layout.WRITER_LOCK}
+             layout.CHECKPOINT_FILE, layout.ONNX_FILE, layout.REPORT_FILE, layout.WRITER_LOCK, layout.CONTACT_FILE}
     directories = {layout.RUNS_DIR, layout.DATASET_DIR, layout.MODELS_DIR, layout.CROPS_DIR, layout.FRAMES_DIR, layout.JOBS_DIR}
     found = []
     docstrings = {id(node.body[0].value) for node in ast.walk(ast.parse(source))

@@ -5,6 +5,7 @@ job both drive their cycles through one of these; only what a cycle or a board i
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -29,7 +30,7 @@ from core.cell_config import CellConfig
 from core.crop_log import CropLog
 from core.crops import servo_views
 from core.errors import BackendError, DiskSpaceError
-from core.plan import plan_for
+from core.plan import CyclePlan, plan_for
 from core.recipe import Recipe
 from core.retention import archive_running, check_free_disk, enforce, policy_of
 from core.tracking import Tracker
@@ -84,6 +85,7 @@ class RunSession:
             cycle_plan = plan_for(recipe, cell)
             self.slots[recipe.name] = ComponentSlot.create(recipe, path, cycle_plan, servo_views(cell, recipe, cycle_plan),
                                                            scoped=plan.board_job)
+            _load_contact(cycle_plan, plan.workspace.component(recipe.name).contact, cell.name)
         backend = create_backend(cell, plan.cell_path, plan.recipes, np.random.default_rng([seed, 0, *plan.rng_key]),
                                  plan.world_changes, whole_board=plan.board_job)
         self.approach_rng = np.random.default_rng([seed, 1, *plan.rng_key])
@@ -201,8 +203,13 @@ class RunSession:
             raise DiskSpaceError(stopped_message(str(exc))) from None
 
     def cycle_recorded(self) -> None:
-        """After each cycle of a run, each board of a job, its records complete: every
+        """After each cycle of a run, each board of a job, its records complete: what the probes
+        showed of each component's contact is kept for later runs, and every
         `records.rotate_every_cycles` of them, the snapshots so far are archived."""
+        for name, slot in self.slots.items():
+            contact = self.plan.workspace.component(name).contact
+            if contact.parent.is_dir():
+                write_json_atomic(contact, slot.plan.contact_knowledge.to_json(self.plan.cell.name))
         self._cycles_since_rotation += 1
         every = self.plan.cell.records.rotate_every_cycles
         if every is not None and self._cycles_since_rotation >= every:
@@ -332,3 +339,17 @@ class TrainingPacer:
         wall_elapsed = time.monotonic() - self._anchor[1]
         if sim_elapsed > wall_elapsed:
             sleep(min(sim_elapsed - wall_elapsed, 0.25))
+
+
+def _load_contact(plan: CyclePlan, path: Path, cell: str) -> None:
+    """A component's contact as earlier runs in this cell measured it (`core.probing`); a file that
+    cannot be read is set aside with a warning: the probes measure it again."""
+    if not path.is_file():
+        return
+    try:
+        loaded = plan.contact_knowledge.load(json.loads(path.read_text(encoding="utf-8")), cell)
+    except (ValueError, TypeError, AttributeError) as exc:
+        logger.warning("%s: not read (%s); the probes will measure the contact again", path, exc)
+        return
+    if not loaded:
+        logger.info("%s: measured in another cell; the probes will measure this one's", path)
