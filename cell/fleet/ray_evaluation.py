@@ -23,7 +23,7 @@ from cell.running.backends import backend_settings
 from core.cell_config import CellConfig, TrainingExecution
 from core.packing import pack_directory, pack_files, unpack_directory
 from core.servo_state import STATE_FILE, ServoState
-from core.workspace import RUNS_DIR, Workspace
+from core.workspace import CONTACT_FILE, RUNS_DIR, Workspace
 
 logger = logging.getLogger(__name__)
 
@@ -37,19 +37,22 @@ def _board_files(cell: CellConfig, cell_path: Path) -> list[tuple[str, str]]:
 
 
 def _component_files(workspace: Workspace, work: TrialWork) -> bytes:
-    """servo.json and the model directory in use, for a mode that servoes."""
+    """What the component's probes learnt of the contact (every mode probes), and servo.json and
+    the model directory in use for a mode that servoes."""
     component_dir = workspace.component_dir(work.recipe.name)
-    state = ServoState.load(component_dir, work.recipe.collection.insertions)
-    files = [Path(STATE_FILE)]
-    if state.model is not None:
-        model_dir = Path(state.model).parent
-        files += [model_dir / f.name for f in sorted((component_dir / model_dir).iterdir()) if f.is_file()]
+    files = [Path(CONTACT_FILE)] if (component_dir / CONTACT_FILE).is_file() else []
+    if work.options.learning:
+        state = ServoState.load(component_dir, work.recipe.collection.insertions)
+        files.append(Path(STATE_FILE))
+        if state.model is not None:
+            model_dir = Path(state.model).parent
+            files += [model_dir / f.name for f in sorted((component_dir / model_dir).iterdir()) if f.is_file()]
     return pack_files(component_dir, files)
 
 
 def run_trials(job: dict[str, Any], component: bytes | None) -> dict[str, Any]:
     """A Ray task's body: one mode's trials on a fresh simulated cell in a scratch directory
-    (`component`: the packed servo state and model, for a mode that servoes)."""
+    (`component`: the packed contact, and the servo state and model for a mode that servoes)."""
     import torch
 
     from cell.running.runner import CycleRunner
@@ -100,14 +103,14 @@ class RayTrialExecutor:
         task = ray.remote(run_trials).options(num_cpus=1)
         board = _board_files(work[0].cell, cell_path)
         pending = {}
-        models: dict[str, Any] = {}  # each component's servo state and model, in the object store once
+        models: dict[str, Any] = {}  # each component's contact, servo state and model, in the object store once
         for item in work:
             job = {"recipe": item.recipe, "recipe_path": str(item.component.path), "cell": item.cell, "cell_path": str(cell_path),
                    "options": item.options, "board_recipes": board}
-            name = item.recipe.name
-            if item.options.learning and name not in models:
-                models[name] = ray.put(_component_files(workspace, item))
-            pending[task.remote(job, models[name] if item.options.learning else None)] = item
+            key = f"{item.recipe.name}:{item.options.learning}"
+            if key not in models:
+                models[key] = ray.put(_component_files(workspace, item))
+            pending[task.remote(job, models[key])] = item
         logger.info("%d modes' trials submitted to the Ray cluster at %s", len(pending), self.address)
         started = time.monotonic()
         while pending:

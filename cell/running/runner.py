@@ -102,7 +102,7 @@ class _Run:
         self.session = RunSession(SessionPlan(
             "run", runner.cell, runner.cell_path, {runner.recipe_path: recipe}, runner.workspace,
             lambda: runner.workspace.new_run_dir(recipe.name, self.options.seed), self.options.seed, self.options.learning,
-            self.options.record_snapshots, self.options.world_changes,
+            self.options.record_snapshots, self.options.world_changes, keep_contact=not self.options.replay_seeded_cycles,
         ))
         session = self.session
         self.slot = session.slots[recipe.name]
@@ -146,6 +146,7 @@ class _Run:
             seed, component_key = self.options.seed, zlib.crc32(self.runner.recipe.name.encode())  # components do not share trials
             self.session.approach_rng = np.random.default_rng([seed, 1, index, component_key])
             self._restart_world(np.random.default_rng([seed, 0, index, component_key]))
+            self.session.restart_contact_knowledge(self.slot)  # each trial the same wherever it runs
         return self.slot.begin_cycle(self.session.approach_rng, self.options.initial_error_mm)
 
     def _tick_until_done(self, index: int) -> dict[str, Any]:

@@ -74,6 +74,7 @@ class SessionPlan:
     board_job: bool = False  # the components share one tree and the recipes are the whole board
     rng_key: tuple[int, ...] = ()
     training_queue: TrainingQueue | None = None  # shared by every component; None: each its own
+    keep_contact: bool = True  # what the probes learn is written back to each component's contact.json
 
 
 class RunSession:
@@ -86,6 +87,7 @@ class RunSession:
             self.slots[recipe.name] = ComponentSlot.create(recipe, path, cycle_plan, servo_views(cell, recipe, cycle_plan),
                                                            scoped=plan.board_job)
             _load_contact(cycle_plan, plan.workspace.component(recipe.name).contact, cell.name)
+        self._contact_at_start = {name: slot.plan.contact_knowledge.to_json(cell.name) for name, slot in self.slots.items()}
         backend = create_backend(cell, plan.cell_path, plan.recipes, np.random.default_rng([seed, 0, *plan.rng_key]),
                                  plan.world_changes, whole_board=plan.board_job)
         self.approach_rng = np.random.default_rng([seed, 1, *plan.rng_key])
@@ -208,12 +210,18 @@ class RunSession:
         `records.rotate_every_cycles` of them, the snapshots so far are archived."""
         for name, slot in self.slots.items():
             contact = self.plan.workspace.component(name).contact
-            if contact.parent.is_dir():
+            if self.plan.keep_contact and contact.parent.is_dir():
                 write_json_atomic(contact, slot.plan.contact_knowledge.to_json(self.plan.cell.name))
         self._cycles_since_rotation += 1
         every = self.plan.cell.records.rotate_every_cycles
         if every is not None and self._cycles_since_rotation >= every:
             self.rotate_snapshots()
+
+    def restart_contact_knowledge(self, slot: ComponentSlot) -> None:
+        """The component's contact knowledge as the run began (replayed trials: each starts alike)."""
+        knowledge = slot.plan.contact_knowledge
+        knowledge.new_part()
+        knowledge.load(self._contact_at_start[slot.name], self.plan.cell.name)
 
     def rotate_snapshots(self) -> None:
         """Archive the cycles recorded so far as an older run's are (`core.retention`) and go on
