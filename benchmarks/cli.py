@@ -210,12 +210,7 @@ def configuration_command(
     rows = table(run_benchmark(chosen, seed_list, cell, root, progress))
     out.print(rows, highlight=False, markup=False)
     if doc is not None:
-        text = doc.read_text(encoding="utf-8")
-        if TABLE_BEGIN not in text or TABLE_END not in text:
-            fail(f"{doc}: no table markers; add {TABLE_BEGIN!r} and {TABLE_END!r} where the table goes")
-        before, rest = text.split(TABLE_BEGIN, 1)
-        after = rest.split(TABLE_END, 1)[1]
-        doc.write_text(f"{before}{TABLE_BEGIN}\n{rows}\n{TABLE_END}{after}", encoding="utf-8")
+        _write_between_markers(doc, doc.read_text(encoding="utf-8"), TABLE_BEGIN, TABLE_END, rows)
         console.print(f"written to {doc}", highlight=False)
 
 
@@ -283,10 +278,7 @@ def _write_soak(samples: list[Any], warmup: float, root: Path, doc: Path | None,
                  f"{result.rss_mb_per_100_boards:+.2f} MB, open files {result.open_files_per_100_boards:+.2f}, threads "
                  f"{result.threads_per_100_boards:+.2f} per 100 boards; disk {result.disk_mb_per_board:+.3f} MB per board.")
         text = doc.read_text(encoding="utf-8") if doc.exists() else f"# Soak\n\n{SOAK_BEGIN}\n{SOAK_END}\n"
-        if SOAK_BEGIN not in text or SOAK_END not in text:
-            fail(f"{doc}: no table markers; add {SOAK_BEGIN!r} and {SOAK_END!r} where the table goes")
-        before, rest = text.split(SOAK_BEGIN, 1)
-        doc.write_text(f"{before}{SOAK_BEGIN}\n{table}\n{SOAK_END}{rest.split(SOAK_END, 1)[1]}", encoding="utf-8")
+        _write_between_markers(doc, text, SOAK_BEGIN, SOAK_END, table)
         console.print(f"written to {doc}", highlight=False)
 
 
@@ -335,11 +327,7 @@ def probe_command(
     table = "\n".join(lines)
     out.print(table, highlight=False, markup=False)
     if doc is not None:
-        text = doc.read_text(encoding="utf-8")
-        if PROBE_BEGIN not in text or PROBE_END not in text:
-            fail(f"{doc}: no table markers; add {PROBE_BEGIN!r} and {PROBE_END!r} where the table goes")
-        before, rest = text.split(PROBE_BEGIN, 1)
-        doc.write_text(f"{before}{PROBE_BEGIN}\n{table}\n{PROBE_END}{rest.split(PROBE_END, 1)[1]}", encoding="utf-8")
+        _write_between_markers(doc, doc.read_text(encoding="utf-8"), PROBE_BEGIN, PROBE_END, table)
 
 
 @app.command(name="render")
@@ -361,6 +349,14 @@ def render_command(
     out.print("| picture | ms a pair | window |\n|---|---|---|", highlight=False, markup=False)
     for cost in costs:
         out.print(f"| {cost.variant} | {cost.ms_per_pair:.0f} | {cost.window_px[0]} x {cost.window_px[1]} px |", highlight=False, markup=False)
+
+
+def _write_between_markers(doc: Path, text: str, begin: str, end: str, table: str) -> None:
+    """`text` (the document as it is) with `table` between its markers, written to `doc`."""
+    if begin not in text or end not in text:
+        fail(f"{doc}: no table markers; add {begin!r} and {end!r} where the table goes")
+    before, rest = text.split(begin, 1)
+    doc.write_text(f"{before}{begin}\n{table}\n{end}{rest.split(end, 1)[1]}", encoding="utf-8")
 
 
 def main() -> None:  # pragma: no cover

@@ -29,6 +29,20 @@ REPEAT_WINDOW = 500
 KEPT_TOUCHES = 200
 
 
+def legs_of(descent: Descent | None, total_m: float, approach_m_s: float) -> list[tuple[float, float, float]]:
+    """The descent's guarded moves as (start, end, speed) along the axis, empty ones dropped, the
+    last ending at the full depth at the approach speed if the descent stops short of it."""
+    legs, start = [], 0.0
+    for until, speed in descent.legs if descent is not None else ():
+        end = min(until, total_m)
+        if end > start:
+            legs.append((start, end, speed))
+            start = end
+    if start < total_m:
+        legs.append((start, total_m, approach_m_s))
+    return legs
+
+
 def overshoot_m(speed_m_s: float, response: ContactResponse) -> float:
     """How far the arm goes on after the force crossed the threshold at `speed_m_s`."""
     return speed_m_s * response.detect_s + speed_m_s**2 / (2 * response.brake_m_s2)

@@ -1,6 +1,6 @@
-"""A guarded descent as the controller executes it: one rest-to-rest linear move per speed (the
-approach, the contact band at the contact speed, the rest of the depth), and where the force of a
-stubbed lead peaks on it."""
+"""A guarded descent as the controller executes it: one linear move per leg of `core.probing`
+(into a slower leg without a stop, a faster one from rest), and the arm's speed and time along it,
+where a stubbed lead's force crosses the threshold and peaks."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.backend import Descent
+from core.probing import legs_of
 
 
 @dataclass(frozen=True)
@@ -19,17 +20,7 @@ class Segment:
 
 
 def segments(total_m: float, approach_m_s: float, descent: Descent | None) -> list[Segment]:
-    if descent is None:
-        return [Segment(0.0, total_m, approach_m_s)]
-    moves, start = [], 0.0
-    for until, speed in descent.legs:
-        end = min(until, total_m)
-        if end > start:
-            moves.append(Segment(start, end, speed))
-            start = end
-    if start < total_m:
-        moves.append(Segment(start, total_m, approach_m_s))
-    return moves
+    return [Segment(*leg) for leg in legs_of(descent, total_m, approach_m_s)]
 
 
 STEP_M = 2e-6

@@ -16,6 +16,7 @@ from core.charuco import CharucoBoardSpec
 from core.errors import BackendError, ConfigError, FaultLatched
 from core.geometry import MM, Pose, Vector, project_inplane, rotation_from_axis_angle, rotation_z
 from core.plan import plan_for
+from core.probing import legs_of
 from core.recipe import Recipe
 from ur.arm import ContactReading, URArm, descent_target
 from ur.cameras import OpenCVCamera, capture_all
@@ -256,12 +257,9 @@ class URBackend:
         self._check_travel(bottom)
         self.move_linear(start, fine=True)
         approach = robot.probe_speed_mm_s * MM
-        legs = [(until, speed) for until, speed in ((descent.legs if descent is not None else ()) + ((travel_m + depth_m, approach),))]
-        legs = [leg for index, leg in enumerate(legs) if leg[0] > (legs[index - 1][0] if index else 0.0)]
-        done, accel = 0.0, robot.probe_acceleration_mm_s2 * MM
+        legs = [(end, speed) for _, end, speed in legs_of(descent, travel_m + depth_m, approach)]
+        accel = robot.probe_acceleration_mm_s2 * MM
         for index, (until, speed) in enumerate(legs):
-            if until <= done + 1e-9:
-                continue
             slower_next = index < len(legs) - 1 and legs[index + 1][1] < speed
             # A slower leg is commanded where this one must begin braking to reach its speed at the
             # boundary, so the arm does not stop between; a faster one not before the boundary.
@@ -269,7 +267,6 @@ class URBackend:
             contact = self._arm.guarded_move(
                 self._to_robot(descent_target(start, direction, until)), speed, accel, force_threshold_n, within
             )
-            done = until
             if contact is not None:
                 self.move_linear(start, fine=True)
                 return _stub_attempt(contact, start.position, axis)
