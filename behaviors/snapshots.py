@@ -94,6 +94,10 @@ class SnapshotRecorder:
         self._watched = None
         stream.write(json.dumps({"type": "tree", "nodes": self._structure}) + "\n")
 
+    def stop_writing(self) -> None:
+        """Write no further ticks (the records' disk budget is spent); `record()` still returns each."""
+        self._stream = None
+
     def record(
         self, tick: int, cycle: int, sim_time_s: float, wall_time_s: float, extra: dict[str, Any] | None = None
     ) -> dict[str, Any]:

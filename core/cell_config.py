@@ -148,7 +148,7 @@ class RecordsPolicy(StrictModel):
     sample_every_cycles: Annotated[int, Field(ge=1, description="of an older run's cycles that went well (a job's: boards), every n-th keeps its snapshots and crops")] = 10
     budget_mb: Annotated[float | None, Field(gt=0, description=(
         "the runs of one component or board job; over it, the oldest runs lose their snapshots, crops and frames (summaries "
-        "and event logs stay); none: no budget"))] = 2000.0
+        "and event logs stay), and a run still over it writes no further snapshots or crops; none: no budget"))] = 2000.0
     min_free_mb: Annotated[float, Field(ge=0, description="a run does not start, and stops after the cycle in progress, with less free disk than this")] = 500.0
     rotate_every_cycles: Annotated[int | None, Field(ge=1, description=(
         "a run still going archives its snapshots, crops and frames every so many cycles (a job's: boards) as an older run's "

@@ -52,6 +52,12 @@ class CropLog:
         self._counts: dict[str, int] = {}
         self._geometry: dict[str, Any] = {}
         self._executor: ThreadPoolExecutor | None = None
+        self._stopped = False
+
+    def stop(self) -> None:
+        """Keep no further crops (the records' disk budget is spent); `save()` returns no names."""
+        with self._lock:
+            self._stopped = True
 
     def describe(self, component: str, views: ServoViews) -> None:
         """Record how `component`'s crops are cut (written with its first crops)."""
@@ -60,6 +66,8 @@ class CropLog:
 
     def save(self, component: str, crops: Mapping[str, np.ndarray]) -> dict[str, str]:
         with self._lock:
+            if self._stopped:
+                return {}
             index = self._counts.get(component, 0)
             self._counts[component] = index + 1
             if self._executor is None:

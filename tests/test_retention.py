@@ -227,3 +227,37 @@ def test_a_long_run_of_the_cell_archives_its_snapshots_as_it_goes(write_cell: Ca
     assert all("components" not in t or t["components"] for t in ticks)
     shown = CliRunner().invoke(app, ["snapshots", str(run), "--cycle", "4"])
     assert shown.exit_code == 0 and "cycle 4" in shown.output, shown.output
+
+
+def test_a_run_over_its_budget_drops_the_older_runs_records_then_stops_its_own_and_goes_on(
+    write_cell: Callable[..., Path], tmp_path: Path
+) -> None:
+    """The budget is spent while the run goes on: the run's records are archived, the oldest run
+    beyond the ones kept whole loses its records, and then, still over, the run writes no further
+    snapshots or crops, says so once, and inserts every part it was asked for."""
+    workspace = tmp_path / "ws"
+    for _ in range(2):
+        first = CliRunner().invoke(app, ["run", str(LED), "--cell", str(write_cell({"records": {"keep_full_runs": 1}})), "--workspace", str(workspace),
+                                         "--insertions", "1", "--no-learning"])
+        assert first.exit_code == 0, first.output
+    older = sorted((workspace / "led" / "runs").iterdir())
+    assert all((run / SNAPSHOT_FILE).stat().st_size > 0 for run in older)
+    enforce(workspace / "led" / "runs", RetentionPolicy(1, 10, None), running=None)  # as the next run's start archives them
+    budget_mb = (directory_bytes(workspace / "led" / "runs") + 2_000) / 2**20  # the older runs fit, with 2 kB to spare
+    cell = write_cell({"records": {"keep_full_runs": 1, "budget_mb": budget_mb, "rotate_every_cycles": None}})
+    result = CliRunner().invoke(app, ["run", str(LED), "--cell", str(cell), "--workspace", str(workspace), "--insertions", "10",
+                                      "--no-learning"])
+    assert result.exit_code == 0, result.output
+    [run] = [p for p in (workspace / "led" / "runs").iterdir() if p not in older]
+    summary = json.loads((run / "summary.json").read_text())
+    assert len(summary["records"]) == 10 and "writes no further snapshots or crops" in summary["records_stopped"]
+    events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
+    over = [e for e in events if e["event"] == "records_over_budget"]
+    assert over[0]["dropped"] == [older[0].name], "the oldest beyond the one kept whole, once this run spent the spare"
+    assert over[-1]["used_mb"] > budget_mb, "stopped only while still over"
+    assert json.loads((older[0] / RETENTION_FILE).read_text())["records_dropped"] and not (older[0] / SNAPSHOT_FILE).exists()
+    assert (older[1] / SNAPSHOT_FILE).stat().st_size > 0, "the newest older run stays whole"
+    stopped_after = next(e for e in events if e["event"] == "records_stopped")
+    last_recorded = max(e["index"] for e in events if e["event"] == "cycle_finished" and e["wall_time"] <= stopped_after["wall_time"])
+    assert last_recorded < 9 and max(t["cycle"] for t in load_snapshots(run)) == last_recorded, "no ticks after the stop"
+    assert sum(e["event"] == "records_stopped" for e in events) == 1

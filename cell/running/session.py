@@ -32,7 +32,7 @@ from core.crops import servo_views
 from core.errors import BackendError, DiskSpaceError
 from core.plan import CyclePlan, plan_for
 from core.recipe import Recipe
-from core.retention import archive_running, check_free_disk, enforce, policy_of
+from core.retention import MB, archive_running, check_free_disk, directory_bytes, enforce, policy_of
 from core.tracking import Tracker
 from core.training_queue import TrainingQueue
 from core.truth import ProvidesTruth
@@ -94,6 +94,8 @@ class RunSession:
         self.run_dir = RunDir(plan.new_run_dir())
         self.events = EventLog(self.run_dir.events)
         retention = enforce(self.run_dir.path.parent, policy_of(cell.records), running=self.run_dir.path)
+        self._other_runs_bytes = retention.used_mb * MB - directory_bytes(self.run_dir.path)
+        self.records_stopped: str | None = None  # why this run writes no further snapshots or crops
         if retention.archived or retention.dropped or retention.over_budget:
             self.events.write("records_retained", archived=[run.name for run in retention.archived],
                               dropped=[run.name for run in retention.dropped], used_mb=round(retention.used_mb, 1),
@@ -216,6 +218,41 @@ class RunSession:
         every = self.plan.cell.records.rotate_every_cycles
         if every is not None and self._cycles_since_rotation >= every:
             self.rotate_snapshots()
+        self._keep_records_within_budget()
+
+    def records_used_mb(self) -> float:
+        """What this component's (a job's: this job's) runs take on disk, this one included."""
+        return (self._other_runs_bytes + directory_bytes(self.run_dir.path)) / MB
+
+    def _keep_records_within_budget(self) -> None:
+        """Over `records.budget_mb` as it runs: this run's records are archived at once, then the
+        older runs' records dropped, oldest first; still over (this run's kept records alone), it
+        writes no further snapshots or crops: the cycles, their summaries and events and the datasets
+        go on whole."""
+        records = self.plan.cell.records
+        if records.budget_mb is None or self.records_stopped is not None or self.records_used_mb() <= records.budget_mb:
+            return
+        self.rotate_snapshots()
+        retention = enforce(self.run_dir.path.parent, policy_of(records), running=self.run_dir.path)
+        self._other_runs_bytes = retention.used_mb * MB - directory_bytes(self.run_dir.path)
+        used = self.records_used_mb()
+        self.events.write("records_over_budget", used_mb=round(used, 3), budget_mb=records.budget_mb,
+                          dropped=[run.name for run in retention.dropped])
+        if used <= records.budget_mb:
+            return
+        self.records_stopped = (
+            f"{self.run_dir.path.parent}: the runs' records take {used:.4g} MB, over records.budget_mb ({records.budget_mb:.4g} MB) "
+            "with the older runs' snapshots, crops and frames dropped: this run writes no further snapshots or crops "
+            "(cycles, summaries, event logs and datasets go on); raise records.budget_mb or lower "
+            "records.rotate_every_cycles in the cell config")
+        logger.warning("%s", self.records_stopped)
+        self.events.write("records_stopped", reason=self.records_stopped)
+        self.summary["records_stopped"] = self.records_stopped
+        self.write_summary()
+        if self.recorder is not None:
+            self.recorder.stop_writing()
+        if self.crop_log is not None:
+            self.crop_log.stop()
 
     def restart_contact_knowledge(self, slot: ComponentSlot) -> None:
         """The component's contact knowledge as the run began (replayed trials: each starts alike)."""
@@ -227,7 +264,7 @@ class RunSession:
         """Archive the cycles recorded so far as an older run's are (`core.retention`) and go on
         writing snapshots into a new file."""
         self._cycles_since_rotation = 0
-        if self.snapshot_stream is None or self.recorder is None:
+        if self.snapshot_stream is None or self.recorder is None or self.records_stopped is not None:
             return
         self.snapshot_stream.close()
         closed = self.run_dir.snapshots.with_name(self.run_dir.snapshots.name + ".closed")
