@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 
 from cell.cli.main import app
 from cell.running.backends import create_backend
+from cell.running.board_records import job_cycle_records
 from cell.running.job_runner import JobOptions, JobRunner
 from cell.running.runner import RunInterrupted
 from cell.running.status import job_status
@@ -76,7 +77,9 @@ def test_one_tree_servoes_one_component_while_another_collects(
     job = write_job([led_recipe, small_recipe(tmp_path, "c1")])
     invoke("run", str(job), "--cell", str(SIM_CELL), "--boards", "1", "--initial-error-mm", "0.3", "--workspace", str(workspace))
     [summary] = job_summaries(workspace)
-    [led], [c1] = summary["records"]["led"], summary["records"]["c1"]
+    records = job_cycle_records(Path(summary["run_dir"]))
+    assert "records" not in summary, "the records are the event log's; the summary holds their aggregate"
+    [led], [c1] = records["led"], records["c1"]
     assert led["success"] and led["servo_used"] and led["collected_insertion"] is None
     assert c1["success"] and not c1["servo_used"] and c1["collected_insertion"] == 0
     [board] = summary["boards"]
@@ -139,7 +142,8 @@ def test_an_interrupted_job_resumes_on_the_board_it_left_with_what_is_on_it(writ
     [board] = second["boards"]
     assert board["board"] == 1 and board["complete"]
     assert board["components"]["ph"]["outcome"] == "already_on_board" and board["components"]["led"]["outcome"] == "inserted"
-    assert second["records"]["ph"] == [] and len(second["records"]["led"]) == 1
+    records = job_cycle_records(Path(second["run_dir"]))
+    assert "ph" not in records and len(records["led"]) == 1 and second["aggregate"]["ph"]["insertions"] == 0
     events = [json.loads(line) for line in (Path(second["run_dir"]) / "events.jsonl").read_text().splitlines()]
     assert {"event": "board_started", "board": 1, "already_on_board": ["ph"]}.items() <= next(
         e for e in events if e["event"] == "board_started").items()

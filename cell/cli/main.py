@@ -125,6 +125,7 @@ def run(
 
 
 def _run_board_job(job_path: Path, cell: Path, workspace: Path, options: Any) -> None:
+    from cell.running.board_records import job_cycle_records
     from cell.running.job_report import board_line, job_report
     from cell.running.job_runner import JobRunner
     from cell.running.runner import RunInterrupted
@@ -155,7 +156,7 @@ def _run_board_job(job_path: Path, cell: Path, workspace: Path, options: Any) ->
     except RunInterrupted as exc:
         console.print(f"{exc}; `cell run {job_path}` resumes the job", highlight=False)
         raise typer.Exit(130) from None
-    out.print(job_report(json.loads((result.run_dir / SUMMARY_FILE).read_text())), highlight=False)
+    out.print(job_report(json.loads((result.run_dir / SUMMARY_FILE).read_text()), job_cycle_records(result.run_dir)), highlight=False)
 
 
 @app.command()

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from core.workspace import RUNS_DIR, SUMMARY_FILE
+from core.workspace import EVENTS_FILE, RUNS_DIR, SUMMARY_FILE, read_event_log
 
 SUMMARY = SUMMARY_FILE
 COMPARED_BOARDS = 5
@@ -41,6 +41,18 @@ def board_record(index: int, time_s: float, components: dict[str, dict[str, Any]
 
 def _mean(values: list[float]) -> float | None:
     return round(float(np.mean(values)), 3) if values else None
+
+
+def job_cycle_records(run_dir: Path) -> dict[str, list[dict[str, Any]]]:
+    """A board job's cycle records per component, from its event log (the summary holds only their
+    aggregate, so a job of days does not rewrite every record after every cycle)."""
+    records: dict[str, list[dict[str, Any]]] = {}
+    events = run_dir / EVENTS_FILE
+    for event in read_event_log(events) if events.is_file() else []:
+        if event.get("event") == "cycle_finished" and "component" in event:
+            records.setdefault(event["component"], []).append(
+                {k: v for k, v in event.items() if k not in ("event", "wall_time", "component")})
+    return records
 
 
 def board_aggregate(boards: list[dict[str, Any]]) -> dict[str, Any]:

@@ -23,7 +23,8 @@ def _fmt(value: float | None, unit: str = " s") -> str:
     return "-" if value is None else f"{value:.1f}{unit}"
 
 
-def job_report(summary: dict[str, Any]) -> str:
+def job_report(summary: dict[str, Any], records: dict[str, list[dict[str, Any]]]) -> str:
+    """`records`: each component's cycle records (`board_records.job_cycle_records`)."""
     boards = summary.get("board_aggregate") or {}
     lines = [f"job {summary['job']}: boards {summary['first_board']}..{summary['first_board'] + boards.get('boards', 0) - 1} "
              f"of {summary['boards_requested']}, {boards.get('complete_boards', 0)} complete, {boards.get('rejects', 0)} rejects"]
@@ -34,17 +35,18 @@ def job_report(summary: dict[str, Any]) -> str:
     lines.append(f"{'component':<10} {'inserted':>9} {'spiral-only':>12} {'servoed':>9} {'first point':>12} {'servo from board':>17} "
                  f"{'final from board':>17}")
     costs = summary.get("configuration") or {}
-    for name, records in summary.get("records", {}).items():
-        inserted = [r for r in records if r["success"]]
+    for name in summary.get("components", list(records)):
+        records_of = records.get(name, [])
+        inserted = [r for r in records_of if r["success"]]
         spiral = [r["time_s"] for r in inserted if not r["servo_used"]]
         servoed = [r for r in inserted if r["servo_used"]]
-        first_servo = next((r["board"] for r in records if r["servo_used"]), None)
+        first_servo = next((r["board"] for r in records_of if r["servo_used"]), None)
         final_after = (costs.get(name) or {}).get("final_after_cycles")
-        final_board = None if final_after is None else next((r["board"] for r in records[final_after:] if r["servo_used"]), None)
+        final_board = None if final_after is None else next((r["board"] for r in records_of[final_after:] if r["servo_used"]), None)
         hits = sum(1 for r in servoed if r["center_hit"])
         servoed_mean = sum(r["time_s"] for r in servoed) / len(servoed) if servoed else None
         lines.append(
-            f"{name:<10} {len(inserted):>4}/{len(records):<4} {_fmt(sum(spiral) / len(spiral) if spiral else None):>12} "
+            f"{name:<10} {len(inserted):>4}/{len(records_of):<4} {_fmt(sum(spiral) / len(spiral) if spiral else None):>12} "
             f"{_fmt(servoed_mean):>9} {hits:>5}/{len(servoed):<6} "
             f"{'-' if first_servo is None else first_servo:>17} {'-' if final_board is None else final_board:>17}"
         )

@@ -15,11 +15,10 @@ from py_trees.common import Status
 
 from behaviors import keys
 from behaviors.job_tree import JobComponent, JobTree, build_job_tree
-from behaviors.snapshots import render_snapshot
 from cell.running.backends import check_job_feasible
 from cell.running.board_records import JobProgress, board_aggregate, board_record, component_entry, latest_job_run
 from cell.running.configuration_cost import configuration_costs
-from cell.running.records import aggregate
+from cell.running.records import RunningAggregate
 from cell.running.session import RunInterrupted, RunSession, SessionPlan
 from core.backend import ChangesBoards
 from core.backend_worker import BackendWorker
@@ -50,7 +49,6 @@ class JobOptions:
 class JobResult:
     run_dir: Path
     boards: list[dict[str, Any]] = field(default_factory=list)
-    failed_snapshots: list[str] = field(default_factory=list)
 
 
 OnComponent = Callable[[int, str, dict[str, Any]], None]
@@ -128,7 +126,7 @@ class _JobRun:
         self.tree: JobTree = build_job_tree(job.name, components, cell.safe_height_mm * MM, job.on_component_failure,
                                             learning=self.options.learning)
         self.root = self.tree.root
-        self.records: dict[str, list[dict[str, Any]]] = {name: [] for name in self.slots}
+        self.aggregates = {name: RunningAggregate() for name in self.slots}  # the records themselves: the event log's
         session.summary.update({
             "job": job.name, "job_file": str(runner.job_path), **session.summary_header(),
             "boards_requested": self.total_boards, "first_board": self.first_board,
@@ -137,7 +135,6 @@ class _JobRun:
             "components": list(self.slots), "learning": self.options.learning, "training_slots": self.queue.slots,
             "notes": {name: list(slot.context.notes) for name, slot in self.slots.items() if slot.context and slot.context.notes},
             "run_dir": str(session.run_dir.path), "complete": False, "boards": self.result.boards, "board_in_progress": None,
-            "records": self.records,
         })
 
     @property
@@ -182,10 +179,10 @@ class _JobRun:
         board_started = session.now()
         pending = [name for name in self.slots if name not in on_board]
         while True:
-            snapshot = session.tick(index)
+            session.tick(index)
             for name in [n for n in pending if self._cycle_done(n)]:
                 pending.remove(name)
-                self._finish_component(index, name, offsets[name], snapshot)  # adds its entry to `entries`
+                self._finish_component(index, name, offsets[name])  # adds its entry to `entries`
             if self.root.status != Status.RUNNING:
                 break
             session.idle()
@@ -210,20 +207,19 @@ class _JobRun:
         slot = self.slots[name]
         return slot.get(keys.CYCLE_STARTED_S) is not None and self.tree.cycles[name].status in (Status.SUCCESS, Status.FAILURE)
 
-    def _finish_component(self, index: int, name: str, offset: np.ndarray, snapshot: dict[str, Any]) -> None:
+    def _finish_component(self, index: int, name: str, offset: np.ndarray) -> None:
         session, slot = self.session, self.slots[name]
         status = self.tree.cycles[name].status
         cycle_time = session.now() - float(slot.get(keys.CYCLE_STARTED_S))
         record = {"board": index, **slot.record(index, status, self.worker, offset, cycle_time)}
-        self.records[name].append(record)
+        self.aggregates[name].add(record)
         if record["success"] and not record["servo_used"] and record["time_s"] is not None:
             self.queue.observe_spiral_search(name, float(record["time_s"]))
         session.summary["board_in_progress"]["components"][name] = component_entry(record)
-        session.summary["aggregate"] = {component: aggregate(records) for component, records in self.records.items()}
+        session.summary["aggregate"] = {component: figures.result() for component, figures in self.aggregates.items()}
         session.write_summary()  # the record first, then the log line
         session.events.write("cycle_finished", component=name, **record)
         if status == Status.FAILURE:
-            self.result.failed_snapshots.append(render_snapshot(snapshot))
             logger.warning("board %d, %s failed: %s", index, name, record["failure_reason"])
         if self.runner.on_component is not None:
             self.runner.on_component(index, name, record)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -125,6 +126,72 @@ def _time_split(
 
 def _mean(values: list[float]) -> float | None:
     return float(np.mean(values)) if values else None
+
+
+class _Figures:
+    """What `_aggregate()` reads of records, one record at a time: counts, and one float per record
+    for the means and the median (8 bytes each, not the record)."""
+
+    def __init__(self) -> None:
+        self.insertions = self.successes = self.center_hits = self.learning_failures = 0
+        self.times, self.attempts, self.retrospective, self.true_initial = array("d"), array("d"), array("d"), array("d")
+
+    def add(self, record: dict[str, Any]) -> None:
+        self.insertions += 1
+        self.center_hits += bool(record["center_hit"])
+        self.learning_failures += bool(record.get("learning_failure"))
+        if record["true_initial_error_mm"] is not None:
+            self.true_initial.append(record["true_initial_error_mm"])
+        if record["success"]:
+            self.successes += 1
+            self.times.append(record["time_s"])
+            self.attempts.append(float(record["attempts"]))
+            if record["retrospective_error_mm"] is not None:
+                self.retrospective.append(record["retrospective_error_mm"])
+
+    def result(self) -> dict[str, Any]:
+        times = list(self.times)
+        return {
+            "insertions": self.insertions,
+            "successes": self.successes,
+            "failures": self.insertions - self.successes,
+            "center_hits": self.center_hits,
+            "learning_failures": self.learning_failures,
+            "mean_time_s": _mean(times),
+            "median_time_s": float(np.median(times)) if times else None,
+            "max_time_s": max(times, default=None),
+            "mean_attempts": _mean(list(self.attempts)),
+            "mean_retrospective_error_mm": _mean(list(self.retrospective)),
+            "mean_true_initial_error_mm": _mean(list(self.true_initial)),
+        }
+
+
+class RunningAggregate:
+    """`aggregate()` of the records added so far, without holding them: a job of days keeps its
+    records in its event log, not in memory."""
+
+    def __init__(self) -> None:
+        self._all, self._servoed, self._plain = _Figures(), _Figures(), _Figures()
+        self._residuals = array("d")
+        self._refused = 0
+
+    def add(self, record: dict[str, Any]) -> None:
+        self._all.add(record)
+        if record.get("servo_used"):
+            self._servoed.add(record)
+            if record["residual_after_servo_mm"] is not None:
+                self._residuals.append(record["residual_after_servo_mm"])
+            self._refused += bool(record.get("servo_refused"))
+        else:
+            self._plain.add(record)
+
+    def result(self) -> dict[str, Any]:
+        result = self._all.result()
+        if self._servoed.insertions:
+            result["with_servo"] = {**self._servoed.result(), "mean_residual_after_servo_mm": _mean(list(self._residuals)),
+                                    "refused": self._refused}
+            result["without_servo"] = self._plain.result()
+        return result
 
 
 def aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:

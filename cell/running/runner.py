@@ -50,7 +50,6 @@ class RunOptions:
 class RunResult:
     run_dir: Path
     records: list[dict[str, Any]] = field(default_factory=list)
-    failed_snapshots: list[str] = field(default_factory=list)
 
 
 OnCycle = Callable[[dict[str, Any], str | None], None]
@@ -173,7 +172,6 @@ class _Run:
         failed_snapshot = None
         if self.root.status == Status.FAILURE:
             failed_snapshot = render_snapshot(snapshot)
-            result.failed_snapshots.append(failed_snapshot)
             logger.warning("cycle %d failed: %s", record["index"], record["failure_reason"])
         elif record["learning_failure"]:
             logger.warning("cycle %d: inserted, but learning failed: %s", record["index"], record["learning_failure"])
