@@ -225,6 +225,7 @@ def soak_command(
     warmup: Annotated[float, typer.Option(min=0.0, max=0.9, help="the share of the boards before the slopes are taken")] = 0.2,
     doc: Annotated[Path | None, typer.Option(help="write the figure beside this markdown file and the table into it, between its markers")] = None,
     from_samples: Annotated[bool, typer.Option("--from-samples", help="run nothing: the slopes, table and figure of ROOT/samples.jsonl (a soak cut short)")] = False,
+    learning: Annotated[bool, typer.Option("--learning/--no-learning", help="--no-learning: spiral search only (the cell's own bookkeeping, no model)")] = True,
 ) -> None:
     """A long board job with snapshots on, sampled after every board: the cell's memory, open files,
     threads, its trainings' memory, the workspace's disk; the slopes after the warm-up."""
@@ -250,7 +251,7 @@ def soak_command(
         console.print(f"board {sample.board}: {sample.rss_mb:.0f} MB, {sample.open_files} files, {sample.threads} threads, "
                       f"disk {sample.disk_mb:.0f} MB", highlight=False)
 
-    samples, code, output = run_soak(job, boards, cell, workspace, seed, shift or [], on_board)
+    samples, code, output = run_soak(job, boards, cell, workspace, seed, shift or [], on_board, extra=[] if learning else ["--no-learning"])
     if code != 0:
         fail(f"the soak's `cell run` exited {code} after {len(samples)} boards:\n{output}")
     _write_soak(samples, warmup, root, doc, None)
