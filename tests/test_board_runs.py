@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from cell.cli.main import app
 from cell.running.backends import create_backend
-from cell.running.board_records import job_cycle_records
+from cell.running.board_records import job_board_records, job_cycle_records
 from cell.running.job_runner import JobOptions, JobRunner
 from cell.running.runner import RunInterrupted
 from cell.running.status import job_status
@@ -82,7 +82,8 @@ def test_one_tree_servoes_one_component_while_another_collects(
     [led], [c1] = records["led"], records["c1"]
     assert led["success"] and led["servo_used"] and led["collected_insertion"] is None
     assert c1["success"] and not c1["servo_used"] and c1["collected_insertion"] == 0
-    [board] = summary["boards"]
+    [board] = job_board_records(Path(summary["run_dir"]))
+    assert summary["last_board"] == board and summary["boards_recorded"] == 1
     assert board["complete"] and board["servoed"] == ["led"] and summary["sim_truth"]["dropped_parts"] == 0
     lines = (Path(summary["run_dir"]) / "snapshots.jsonl").read_text().splitlines()
     names = [node["name"] for node in json.loads(lines[0])["nodes"]]
@@ -107,8 +108,10 @@ def test_a_component_that_fails_for_good_is_handled_by_the_jobs_policy(
     workspace = tmp_path / "ws"
     invoke("run", str(job), "--cell", str(cell), "--boards", "2", "--no-learning", "--no-snapshots", "--workspace", str(workspace))
     [summary] = job_summaries(workspace)
-    assert len(summary["boards"]) == boards_run and summary["complete"] is complete
-    for board in summary["boards"]:
+    boards = job_board_records(Path(summary["run_dir"]))
+    assert len(boards) == summary["boards_recorded"] == boards_run and summary["complete"] is complete
+    assert summary["stopped_by_policy"] == (None if policy == "skip" else policy)
+    for board in boards:
         assert board["components"]["ph"]["outcome"] == "grasp_failed"
         assert board["components"]["led"]["outcome"] == second_outcome
         assert not board["complete"] and board["stopped"] == (None if policy == "skip" else policy)
@@ -131,7 +134,7 @@ def test_an_interrupted_job_resumes_on_the_board_it_left_with_what_is_on_it(writ
     with pytest.raises(RunInterrupted):
         runner.run()
     [first] = job_summaries(workspace)
-    assert len(first["boards"]) == 1 and first["interrupted"] and not first["complete"]
+    assert first["boards_recorded"] == 1 and first["interrupted"] and not first["complete"]
     assert first["board_in_progress"]["board"] == 1 and first["board_in_progress"]["components"]["ph"]["outcome"] == "inserted"
     assert job_status(workspace / "_jobs" / "test-board").state == "interrupted (resumable)"
     assert job_status(workspace / "_jobs" / "test-board").boards == "1/2, board 1 has ph"
@@ -139,7 +142,7 @@ def test_an_interrupted_job_resumes_on_the_board_it_left_with_what_is_on_it(writ
     invoke("run", str(job_path), "--cell", str(SIM_CELL), "--no-learning", "--no-snapshots", "--workspace", str(workspace))
     _, second = job_summaries(workspace)
     assert second["resumed_from"] == first["run_dir"] and second["first_board"] == 1 and second["complete"]
-    [board] = second["boards"]
+    [board] = job_board_records(Path(second["run_dir"]))
     assert board["board"] == 1 and board["complete"]
     assert board["components"]["ph"]["outcome"] == "already_on_board" and board["components"]["led"]["outcome"] == "inserted"
     records = job_cycle_records(Path(second["run_dir"]))

@@ -1,12 +1,14 @@
-"""A job's aggregate is kept as it goes, without the records: the same figures as over the records."""
+"""A job's aggregates are kept as it goes, without the records: the same figures as over the records."""
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cell.running.board_records import RunningBoardAggregate
 from cell.running.records import RunningAggregate, aggregate
 
 _times = st.floats(0.05, 60.0, allow_nan=False)
@@ -34,3 +36,23 @@ def test_the_running_aggregate_says_what_the_aggregate_over_the_records_says(rec
     for record in records:
         running.add(record)
     assert running.result() == aggregate(records)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(1.0, 200.0, allow_nan=False), st.booleans(), st.integers(0, 3), st.integers(0, 5)), max_size=30))
+def test_the_boards_running_aggregate_compares_the_first_and_last_five_boards(boards: list[tuple[float, bool, int, int]]) -> None:
+    running = RunningBoardAggregate()
+    for index, (time_s, complete, rejects, servoed) in enumerate(boards):
+        running.add({"board": index, "time_s": time_s, "complete": complete, "rejects": rejects, "servoed": ["c"] * servoed})
+    result, times = running.result(), [b[0] for b in boards]
+    n = min(5, len(boards))
+    assert result["boards"] == len(running) == len(boards) and result["compared_boards"] == n
+    assert result["complete_boards"] == sum(b[1] for b in boards) and result["rejects"] == sum(b[2] for b in boards)
+    assert result["servoed_per_board"] == [b[3] for b in boards]
+    if boards:
+        assert result["mean_board_time_s"] == round(float(np.mean(times)), 3)
+        assert result["first_boards_mean_time_s"] == round(float(np.mean(times[:n])), 3)
+        assert result["last_boards_mean_time_s"] == round(float(np.mean(times[-n:])), 3)
+        assert running.last is not None and running.last["board"] == len(boards) - 1
+    else:
+        assert result["mean_board_time_s"] is None and result["last_boards_mean_time_s"] is None and running.last is None

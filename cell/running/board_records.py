@@ -1,9 +1,11 @@
-"""What a board job leaves in its summary.json: one record per board, and where an interrupted job
-stands (for `cell run JOB` to resume it and `cell status` to show it)."""
+"""What a board job leaves in its summary.json (the last board's record, the boards' and each
+component's aggregates; every record is in its event log), and where an interrupted job stands (for
+`cell run JOB` to resume it and `cell status` to show it)."""
 
 from __future__ import annotations
 
 import json
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,20 +57,46 @@ def job_cycle_records(run_dir: Path) -> dict[str, list[dict[str, Any]]]:
     return records
 
 
-def board_aggregate(boards: list[dict[str, Any]]) -> dict[str, Any]:
-    """Board cycle time overall and of the first and last boards (the learning shows as the difference)."""
-    times = [board["time_s"] for board in boards]
-    n = min(COMPARED_BOARDS, len(boards))
-    return {
-        "boards": len(boards),
-        "complete_boards": sum(1 for board in boards if board["complete"]),
-        "rejects": sum(board["rejects"] for board in boards),
-        "mean_board_time_s": _mean(times),
-        "compared_boards": n,
-        "first_boards_mean_time_s": _mean(times[:n]),
-        "last_boards_mean_time_s": _mean(times[-n:]) if n else None,
-        "servoed_per_board": [len(board["servoed"]) for board in boards],
-    }
+class RunningBoardAggregate:
+    """Board cycle time overall and of the first and last boards (the learning shows as the
+    difference), of the boards added so far, holding two numbers a board, not the records (those
+    are the event log's `board_finished` events)."""
+
+    def __init__(self) -> None:
+        self._times, self._servoed = array("d"), array("i")
+        self._complete = self._rejects = 0
+        self.last: dict[str, Any] | None = None
+
+    def add(self, board: dict[str, Any]) -> None:
+        self._times.append(board["time_s"])
+        self._servoed.append(len(board["servoed"]))
+        self._complete += bool(board["complete"])
+        self._rejects += board["rejects"]
+        self.last = board
+
+    def __len__(self) -> int:
+        return len(self._times)
+
+    def result(self) -> dict[str, Any]:
+        times = list(self._times)
+        n = min(COMPARED_BOARDS, len(times))
+        return {
+            "boards": len(times),
+            "complete_boards": self._complete,
+            "rejects": self._rejects,
+            "mean_board_time_s": _mean(times),
+            "compared_boards": n,
+            "first_boards_mean_time_s": _mean(times[:n]),
+            "last_boards_mean_time_s": _mean(times[-n:]) if n else None,
+            "servoed_per_board": list(self._servoed),
+        }
+
+
+def job_board_records(run_dir: Path) -> list[dict[str, Any]]:
+    """A board job's board records, from its event log (the summary holds the last and the aggregate)."""
+    events = run_dir / EVENTS_FILE
+    return [{k: v for k, v in event.items() if k not in ("event", "wall_time")}
+            for event in (read_event_log(events) if events.is_file() else []) if event.get("event") == "board_finished"]
 
 
 @dataclass(frozen=True)
@@ -96,5 +124,5 @@ def latest_job_run(job_dir: Path) -> JobProgress:
         summary = json.loads((run_dir / SUMMARY).read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"{run_dir / SUMMARY}: unreadable ({exc}); move the run directory aside to start the job over") from None
-    done = int(summary.get("first_board", 0)) + len(summary.get("boards", []))
+    done = int(summary.get("first_board", 0)) + int(summary.get("boards_recorded", len(summary.get("boards", []))))
     return JobProgress(run_dir, done, bool(summary.get("complete")), summary.get("board_in_progress"), summary)

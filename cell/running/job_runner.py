@@ -16,7 +16,7 @@ from py_trees.common import Status
 from behaviors import keys
 from behaviors.job_tree import JobComponent, JobTree, build_job_tree
 from cell.running.backends import check_job_feasible
-from cell.running.board_records import JobProgress, board_aggregate, board_record, component_entry, latest_job_run
+from cell.running.board_records import JobProgress, RunningBoardAggregate, board_record, component_entry, latest_job_run
 from cell.running.configuration_cost import configuration_costs
 from cell.running.records import RunningAggregate
 from cell.running.session import RunInterrupted, RunSession, SessionPlan
@@ -48,7 +48,7 @@ class JobOptions:
 @dataclass
 class JobResult:
     run_dir: Path
-    boards: list[dict[str, Any]] = field(default_factory=list)
+    boards: RunningBoardAggregate = field(default_factory=RunningBoardAggregate)  # the records: the event log's
 
 
 OnComponent = Callable[[int, str, dict[str, Any]], None]
@@ -134,7 +134,8 @@ class _JobRun:
             "initial_error_mm": self.options.initial_error_mm, "on_component_failure": job.on_component_failure,
             "components": list(self.slots), "learning": self.options.learning, "training_slots": self.queue.slots,
             "notes": {name: list(slot.context.notes) for name, slot in self.slots.items() if slot.context and slot.context.notes},
-            "run_dir": str(session.run_dir.path), "complete": False, "boards": self.result.boards, "board_in_progress": None,
+            "run_dir": str(session.run_dir.path), "complete": False, "boards_recorded": 0, "last_board": None, "stopped_by_policy": None,
+            "board_in_progress": None,
         })
 
     @property
@@ -190,9 +191,11 @@ class _JobRun:
         policy = self.runner.job.on_component_failure
         stopped = policy if failed and policy != "skip" else None
         record = board_record(index, session.now() - board_started, entries, list(self.slots), stopped)
-        self.result.boards.append(record)
-        summary["board_in_progress"] = None
-        summary["board_aggregate"] = board_aggregate(self.result.boards)
+        self.result.boards.add(record)
+        summary.update(board_in_progress=None, boards_recorded=len(self.result.boards), last_board=record,
+                       board_aggregate=self.result.boards.result())
+        if stopped is not None:
+            summary["stopped_by_policy"] = stopped
         backend = self.worker.backend
         if isinstance(backend, CountsParts):
             summary["sim_truth"] = self.worker.call(lambda _: backend.part_counts())
@@ -235,7 +238,7 @@ class _JobRun:
         summary = session.summary
         summary["complete"] = self.first_board + len(self.result.boards) >= self.total_boards
         summary["wall_time_s"] = round(session.elapsed_wall_s(), 3)
-        summary["board_aggregate"] = board_aggregate(self.result.boards)
+        summary["board_aggregate"] = self.result.boards.result()
         summary["configuration"] = configuration_costs(read_event_log(session.run_dir.events))
         summary["servo"] = {name: session.servo_summary(name) for name in session.contexts}
         session.write_summary()

@@ -118,7 +118,8 @@ def job_status(job_dir: Path) -> JobStatus:
         state = "running"
     elif progress.complete:
         state = "done"
-    elif summary.get("fault") or any(b.get("stopped") == "stop_job" for b in summary.get("boards", [])):
+    elif summary.get("fault") or summary.get("stopped_by_policy") == "stop_job" or any(
+            b.get("stopped") == "stop_job" for b in summary.get("boards", [])):  # "boards": a run from before the event log held them
         state = f"stopped: {summary.get('fault') or 'a component failed for good'} (resumable)"
     else:
         state = "interrupted (resumable)"
@@ -130,6 +131,6 @@ def job_status(job_dir: Path) -> JobStatus:
     aggregate = summary.get("board_aggregate") or {}
     first, last = aggregate.get("first_boards_mean_time_s"), aggregate.get("last_boards_mean_time_s")
     board_time = "-" if first is None else f"first {aggregate['compared_boards']}: {first:.1f} s, last: {last:.1f} s"
-    last_board = (summary.get("boards") or [{}])[-1]
+    last_board = summary.get("last_board") or (summary.get("boards") or [{}])[-1]
     servoed = ", ".join(last_board.get("servoed", [])) or "-"
     return JobStatus(job_dir.name, state, boards, board_time, servoed, progress.run_dir.name, writer)
