@@ -71,7 +71,9 @@ def test_a_moved_camera_is_detected_relearnt_on_new_data_and_servoing_comes_back
     back_on = names.index("servo_enabled", drift)
     assert "insertion_collected" in names[drift:back_on] and "training_started" in names[drift:back_on]
     detected = events[drift]
-    assert detected["reason"].startswith("drift") and detected["mean_offset_mm"] > 0.1
+    assert detected["reason"].startswith("drift")
+    assert (detected["mean_offset_mm"] > detected["max_mean_offset_mm"]
+            or detected["first_point_rate"] <= detected["min_first_point_rate"]), f"detected by neither of its criteria: {detected}"
     assert detected["insertions"] == 6 and detected["required"] == 7
 
     servoed = [r["servo_used"] for r in records]
