@@ -357,6 +357,7 @@ def test_continuous_servoing_on_the_ur_backend_captures_while_the_arm_moves(
         assert np.allclose(i["tcp_after_mm"], exposed + np.asarray(i["correction_mm"]), atol=2e-5), "applied to the pose at the exposure"
 
 
+@pytest.mark.slow  # 30 s of guarded moves in real time against the loopback controller
 @pytest.mark.timeout(240, method="thread")
 @pytest.mark.parametrize("stiffness_n_per_mm", [200.0, 1000.0])
 def test_a_stiff_fixture_is_probed_without_a_force_fault(ur_cell: Callable[..., Path], tmp_path: Path, stiffness_n_per_mm: float) -> None:
