@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cell.running.board_records import RunningBoardAggregate
-from cell.running.records import RunningAggregate, aggregate
+from cell.running.records import RunningAggregate
 
 _times = st.floats(0.05, 60.0, allow_nan=False)
 _errors = st.floats(0.0, 3.0, allow_nan=False)
@@ -27,6 +27,39 @@ def cycle_records(draw: st.DrawFn) -> dict[str, Any]:
         "true_initial_error_mm": draw(st.one_of(st.none(), _errors)),
         "residual_after_servo_mm": draw(st.one_of(st.none(), _errors)) if servoed else None,
     }
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+def _figures(records: list[dict[str, Any]]) -> dict[str, Any]:
+    successes = [r for r in records if r["success"]]
+    return {
+        "insertions": len(records), "successes": len(successes), "failures": len(records) - len(successes),
+        "center_hits": sum(1 for r in records if r["center_hit"]),
+        "learning_failures": sum(1 for r in records if r.get("learning_failure")),
+        "mean_time_s": _mean([r["time_s"] for r in successes]),
+        "median_time_s": float(np.median([r["time_s"] for r in successes])) if successes else None,
+        "max_time_s": max((r["time_s"] for r in successes), default=None),
+        "mean_attempts": _mean([float(r["attempts"]) for r in successes]),
+        "mean_retrospective_error_mm": _mean([r["retrospective_error_mm"] for r in successes]),
+        "mean_true_initial_error_mm": _mean([r["true_initial_error_mm"] for r in records if r["true_initial_error_mm"] is not None]),
+    }
+
+
+def aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """The figures as the whole list of records gives them (the definition the running one keeps)."""
+    result = _figures(records)
+    servoed = [r for r in records if r.get("servo_used")]
+    if servoed:
+        result["with_servo"] = {
+            **_figures(servoed),
+            "mean_residual_after_servo_mm": _mean([r["residual_after_servo_mm"] for r in servoed if r["residual_after_servo_mm"] is not None]),
+            "refused": sum(1 for r in servoed if r.get("servo_refused")),
+        }
+        result["without_servo"] = _figures([r for r in records if not r.get("servo_used")])
+    return result
 
 
 @settings(max_examples=60, deadline=None)
@@ -53,6 +86,5 @@ def test_the_boards_running_aggregate_compares_the_first_and_last_five_boards(bo
         assert result["mean_board_time_s"] == round(float(np.mean(times)), 3)
         assert result["first_boards_mean_time_s"] == round(float(np.mean(times[:n])), 3)
         assert result["last_boards_mean_time_s"] == round(float(np.mean(times[-n:])), 3)
-        assert running.last is not None and running.last["board"] == len(boards) - 1
     else:
-        assert result["mean_board_time_s"] is None and result["last_boards_mean_time_s"] is None and running.last is None
+        assert result["mean_board_time_s"] is None and result["last_boards_mean_time_s"] is None

@@ -45,15 +45,20 @@ def _mean(values: list[float]) -> float | None:
     return round(float(np.mean(values)), 3) if values else None
 
 
+def _logged(run_dir: Path, event_name: str) -> list[dict[str, Any]]:
+    """A run's events of one kind, without the event log's own fields."""
+    events = run_dir / EVENTS_FILE
+    return [{k: v for k, v in event.items() if k not in ("event", "wall_time")}
+            for event in (read_event_log(events) if events.is_file() else []) if event.get("event") == event_name]
+
+
 def job_cycle_records(run_dir: Path) -> dict[str, list[dict[str, Any]]]:
     """A board job's cycle records per component, from its event log (the summary holds only their
     aggregate, so a job of days does not rewrite every record after every cycle)."""
     records: dict[str, list[dict[str, Any]]] = {}
-    events = run_dir / EVENTS_FILE
-    for event in read_event_log(events) if events.is_file() else []:
-        if event.get("event") == "cycle_finished" and "component" in event:
-            records.setdefault(event["component"], []).append(
-                {k: v for k, v in event.items() if k not in ("event", "wall_time", "component")})
+    for event in _logged(run_dir, "cycle_finished"):
+        if "component" in event:
+            records.setdefault(event.pop("component"), []).append(event)
     return records
 
 
@@ -65,14 +70,12 @@ class RunningBoardAggregate:
     def __init__(self) -> None:
         self._times, self._servoed = array("d"), array("i")
         self._complete = self._rejects = 0
-        self.last: dict[str, Any] | None = None
 
     def add(self, board: dict[str, Any]) -> None:
         self._times.append(board["time_s"])
         self._servoed.append(len(board["servoed"]))
         self._complete += bool(board["complete"])
         self._rejects += board["rejects"]
-        self.last = board
 
     def __len__(self) -> int:
         return len(self._times)
@@ -94,9 +97,7 @@ class RunningBoardAggregate:
 
 def job_board_records(run_dir: Path) -> list[dict[str, Any]]:
     """A board job's board records, from its event log (the summary holds the last and the aggregate)."""
-    events = run_dir / EVENTS_FILE
-    return [{k: v for k, v in event.items() if k not in ("event", "wall_time")}
-            for event in (read_event_log(events) if events.is_file() else []) if event.get("event") == "board_finished"]
+    return _logged(run_dir, "board_finished")
 
 
 @dataclass(frozen=True)

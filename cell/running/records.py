@@ -129,8 +129,8 @@ def _mean(values: list[float]) -> float | None:
 
 
 class _Figures:
-    """What `_aggregate()` reads of records, one record at a time: counts, and one float per record
-    for the means and the median (8 bytes each, not the record)."""
+    """The figures over some cycle records, read one record at a time: counts, and one float per
+    record for the means and the median (8 bytes each, not the record)."""
 
     def __init__(self) -> None:
         self.insertions = self.successes = self.center_hits = self.learning_failures = 0
@@ -167,8 +167,8 @@ class _Figures:
 
 
 class RunningAggregate:
-    """`aggregate()` of the records added so far, without holding them: a job of days keeps its
-    records in its event log, not in memory."""
+    """The figures over the cycle records added so far (and over the servoed and the unservoed
+    ones), without holding them: a job of days keeps its records in its event log, not in memory."""
 
     def __init__(self) -> None:
         self._all, self._servoed, self._plain = _Figures(), _Figures(), _Figures()
@@ -195,34 +195,8 @@ class RunningAggregate:
 
 
 def aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:
-    result = _aggregate(records)
-    servoed = [r for r in records if r.get("servo_used")]
-    if servoed:
-        result["with_servo"] = {
-            **_aggregate(servoed),
-            "mean_residual_after_servo_mm": _mean(
-                [r["residual_after_servo_mm"] for r in servoed if r["residual_after_servo_mm"] is not None]
-            ),
-            "refused": sum(1 for r in servoed if r.get("servo_refused")),
-        }
-        result["without_servo"] = _aggregate([r for r in records if not r.get("servo_used")])
-    return result
-
-
-def _aggregate(records: list[dict[str, Any]]) -> dict[str, Any]:
-    successes = [r for r in records if r["success"]]
-    return {
-        "insertions": len(records),
-        "successes": len(successes),
-        "failures": len(records) - len(successes),
-        "center_hits": sum(1 for r in records if r["center_hit"]),
-        "learning_failures": sum(1 for r in records if r.get("learning_failure")),
-        "mean_time_s": _mean([r["time_s"] for r in successes]),
-        "median_time_s": float(np.median([r["time_s"] for r in successes])) if successes else None,
-        "max_time_s": max((r["time_s"] for r in successes), default=None),
-        "mean_attempts": _mean([float(r["attempts"]) for r in successes]),
-        "mean_retrospective_error_mm": _mean([r["retrospective_error_mm"] for r in successes]),
-        "mean_true_initial_error_mm": _mean(
-            [r["true_initial_error_mm"] for r in records if r["true_initial_error_mm"] is not None]
-        ),
-    }
+    """The figures over a run's cycle records (`RunningAggregate`, all at once)."""
+    running = RunningAggregate()
+    for record in records:
+        running.add(record)
+    return running.result()

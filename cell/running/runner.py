@@ -17,7 +17,7 @@ from behaviors.snapshots import render_snapshot
 from behaviors.tree import build_cycle_tree
 from cell.running.backends import check_feasible
 from cell.running.configuration_cost import configuration_costs
-from cell.running.records import aggregate
+from cell.running.records import RunningAggregate
 from cell.running.session import RunInterrupted, RunSession, SessionPlan
 from core.backend import ReplayableWorld
 from core.cell_config import CellConfig
@@ -106,6 +106,7 @@ class _Run:
         session = self.session
         self.slot = session.slots[recipe.name]
         self.result = RunResult(session.run_dir.path)
+        self.figures = RunningAggregate()  # of `result.records`, kept as they come
         self.cycle_index = 0
         self.root = build_cycle_tree(
             recipe, self.slot.plan, runner.cell.safe_height_mm * MM, learning=self.options.learning, collect=self.options.collect,
@@ -166,7 +167,8 @@ class _Run:
     def _finish_cycle(self, record: dict[str, Any], snapshot: dict[str, Any]) -> None:
         result, session = self.result, self.session
         result.records.append(record)
-        session.summary["aggregate"] = aggregate(result.records)
+        self.figures.add(record)
+        session.summary["aggregate"] = self.figures.result()
         session.write_summary()  # the record first, then the log line
         session.events.write("cycle_finished", **record)
         failed_snapshot = None
@@ -198,7 +200,7 @@ class _Run:
         session = self.session
         summary, context = session.summary, self.context
         summary["complete"] = True
-        summary["aggregate"] = aggregate(self.result.records)
+        summary["aggregate"] = self.figures.result()
         summary["wall_time_s"] = round(session.elapsed_wall_s(), 3)
         summary["configuration"] = configuration_costs(read_event_log(session.run_dir.events), self.slot.recipe.name)
         if context is not None:

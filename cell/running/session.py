@@ -94,7 +94,7 @@ class RunSession:
         self.run_dir = RunDir(plan.new_run_dir())
         self.events = EventLog(self.run_dir.events)
         retention = enforce(self.run_dir.path.parent, policy_of(cell.records), running=self.run_dir.path)
-        self._other_runs_bytes = retention.used_mb * MB - directory_bytes(self.run_dir.path)
+        self._other_runs_bytes = self._others_of(retention.used_mb)
         self.records_stopped: str | None = None  # why this run writes no further snapshots or crops
         if retention.archived or retention.dropped or retention.over_budget:
             self.events.write("records_retained", archived=[run.name for run in retention.archived],
@@ -220,6 +220,10 @@ class RunSession:
             self.rotate_snapshots()
         self._keep_records_within_budget()
 
+    def _others_of(self, runs_used_mb: float) -> float:
+        """Of what `enforce()` found the runs take, the bytes that are not this run's."""
+        return runs_used_mb * MB - directory_bytes(self.run_dir.path)
+
     def records_used_mb(self) -> float:
         """What this component's (a job's: this job's) runs take on disk, this one included."""
         return (self._other_runs_bytes + directory_bytes(self.run_dir.path)) / MB
@@ -234,8 +238,8 @@ class RunSession:
             return
         self.rotate_snapshots()
         retention = enforce(self.run_dir.path.parent, policy_of(records), running=self.run_dir.path)
-        self._other_runs_bytes = retention.used_mb * MB - directory_bytes(self.run_dir.path)
-        used = self.records_used_mb()
+        self._other_runs_bytes = self._others_of(retention.used_mb)
+        used = retention.used_mb
         self.events.write("records_over_budget", used_mb=round(used, 3), budget_mb=records.budget_mb,
                           dropped=[run.name for run in retention.dropped])
         if used <= records.budget_mb:
