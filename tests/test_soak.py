@@ -60,5 +60,6 @@ def test_a_short_soak_holds_memory_files_threads_and_disk_flat(write_cell: Calla
     assert result.open_files_per_100_boards < 3 and result.threads_per_100_boards < 3, result  # one left behind a board: 100
     assert result.rss_mb_per_100_boards < 30, result  # a leak of 0.3 MB a board fails
     disk = [s.disk_mb for s in samples]
-    per_board_whole = (disk[3] - disk[0]) / 3  # before the first archiving, after board 4
-    assert per_board_whole > 0 and disk[-1] - disk[0] < 0.5 * 39 * per_board_whole, "archiving keeps about a tenth of the boards' ticks"
+    # Unarchived, a board of these two components leaves about 0.05 MB of snapshots (measured): 2 MB by board 40.
+    assert result.disk_mb_per_board < 0.01, result
+    assert disk[-1] < 2 * max(disk[:10]), f"archiving keeps the workspace near its first boards' size: {disk}"
