@@ -170,6 +170,12 @@ class ProbePolicy(StrictModel):
     touch_gap_mm: Annotated[float, Field(ge=0, description=(
         "either side of where the same part touched before, at least: a UR5e's +-0.03 mm repeatability (ISO 9283) is 0.0083 mm "
         "per axis, 5 sigma of two moves' difference 0.06 mm; wider where the stubs show more"))] = 0.06
+    hop_mm: Annotated[float | None, Field(gt=0, description=(
+        "once the part in the gripper has stubbed, its next attempts start with its tips this far above where they may "
+        "touch (the band either side of its stubs) instead of at the recipe's hover height: a search's attempts move "
+        "between points and back up over this and the band only. 0.1 mm clears what a board's surface varies over a "
+        "search disc: bow and twist within IPC-6012's 0.75 % (0.02 mm over 3 mm) and a pad's copper and finish "
+        "(35 um + up to 40 um of HASL) (none: every attempt from the hover height)"))] = 0.1
 
 
 class CellConfig(StrictModel):

@@ -34,15 +34,16 @@ class CyclePlan:
     contact_knowledge: ContactKnowledge = field(default_factory=lambda: ContactKnowledge(ProbePolicy()), compare=False)
 
     def attempt_at(self, backend: CellBackend, start: Pose) -> InsertionAttempt:
-        """One guarded insertion attempt from `start` with this component's probe parameters, its
-        descent slowed through the band where the tips may touch as far as the contact asks
-        (`core.probing`); what it showed of the contact is kept for the next."""
+        """One guarded insertion attempt at `start` (a point at the hover height) with this component's
+        probe parameters, its descent slowed through the band where the tips may touch as far as the
+        contact asks (`core.probing`); once the part in the gripper has stubbed, the attempt starts
+        lower, a hop above where it may touch. What it showed of the contact is kept for the next."""
         knowledge = self.contact_knowledge
-        descent = knowledge.descent(self.hover_clearance_m, self.probe_depth_m, self.force_threshold_n, backend.contact_response())
-        attempt = backend.attempt_insertion(
-            start, self.direction, self.hover_clearance_m, self.probe_depth_m, self.force_threshold_n, descent
-        )
-        knowledge.observe(attempt, self.hover_clearance_m)
+        travel = knowledge.attempt_travel(self.hover_clearance_m)
+        start = start.with_position(start.position + self.direction * (self.hover_clearance_m - travel))
+        descent = knowledge.descent(travel, self.probe_depth_m, self.force_threshold_n, backend.contact_response())
+        attempt = backend.attempt_insertion(start, self.direction, travel, self.probe_depth_m, self.force_threshold_n, descent)
+        knowledge.observe(attempt, travel)
         return attempt
 
     def hover_with_offset(self, offset_2d: Vector) -> Pose:

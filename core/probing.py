@@ -95,6 +95,14 @@ class ContactKnowledge:
         half = self.policy.touch_window_mm * MM
         return -half, half
 
+    def attempt_travel(self, hover_travel_m: float) -> float:
+        """How far the next attempt's tips start above the nominal contact: the hover's travel, or,
+        once this part has stubbed, `policy.hop_mm` above the top of the band where it may touch."""
+        if self.policy.hop_mm is None or self.part_touch_m is None:
+            return hover_travel_m
+        low, _ = self.touch_band()
+        return min(hover_travel_m, max(0.0, self.policy.hop_mm * MM - low))
+
     def descent(self, travel_m: float, depth_m: float, threshold_n: float, response: ContactResponse) -> Descent | None:
         """The descent of the next attempt (None: the approach speed is safe all the way): the
         approach to where the tips may first touch; through the band where they may touch, the speed

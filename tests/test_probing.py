@@ -140,3 +140,34 @@ def test_what_the_probes_showed_is_kept_for_the_next_run_in_the_same_cell(write_
     code, output = _run(cell, tmp_path / "ws")
     assert code == 0 and "Traceback" not in output, output
     assert json.loads((tmp_path / "ws" / "led" / CONTACT_FILE).read_text())["stiffness_n_per_m"] == pytest.approx(200_000.0)
+
+
+def test_after_its_first_stub_a_part_starts_its_attempts_a_hop_above_where_it_may_touch() -> None:
+    knowledge = ContactKnowledge(ProbePolicy())
+    hover = 0.5 * MM
+    assert knowledge.attempt_travel(hover) == hover, "nothing known of this part yet: from the hover"
+    knowledge.observe(InsertionAttempt(False, 12.0, 0.6 * MM, touch_m=0.55 * MM, stiffness_n_per_m=20_000.0), hover)
+    low, _ = knowledge.touch_band()
+    travel = knowledge.attempt_travel(hover)
+    assert travel == pytest.approx(ProbePolicy().hop_mm * MM - low) and travel < hover
+    knowledge.new_part()
+    assert knowledge.attempt_travel(hover) == hover, "the next part starts from the hover again"
+    assert ContactKnowledge(ProbePolicy(hop_mm=None)).attempt_travel(hover) == hover
+
+
+@pytest.mark.slow
+def test_a_search_that_hops_finds_the_same_point_in_less_time_within_the_margin(write_cell: Callable[..., Path], tmp_path: Path) -> None:
+    """Same seed, same world: the spiral tries the same points whether its attempts start at the hover
+    or a hop above the part's touch, and the hop costs less cell time per attempt."""
+    runs = {}
+    for name, hop in (("hover", None), ("hop", 0.1)):
+        cell = write_cell({"probe": {"hop_mm": hop}}, name=f"{name}.yaml")
+        code, output = _run(cell, tmp_path / name)
+        assert code == 0, output
+        [summary] = [json.loads(p.read_text()) for p in (tmp_path / name).glob("led/runs/*/summary.json")]
+        runs[name] = summary["records"]
+    threshold, margin = load_recipe(LED).spiral.force_threshold_n, ProbePolicy().peak_margin_n
+    for hover, hop in zip(runs["hover"], runs["hop"], strict=True):
+        assert hover["success"] and hop["success"] and hover["attempts"] == hop["attempts"] > 5, (hover["attempts"], hop["attempts"])
+        assert hop["time_s"] < hover["time_s"] - 0.02 * hover["attempts"], (hop["time_s"], hover["time_s"])
+        assert max(hop["probe_forces_n"]) <= threshold + margin + 1e-6
