@@ -90,6 +90,7 @@ def summary_records(workspace: Path, seed: int, component: str = "c2", cell: Pat
 TIMES = {"time_s", "cycle_time_s", "time_split_s"}
 
 
+@pytest.mark.slow
 def test_same_seed_same_run_other_seed_other_run(tmp_path: Path, write_cell: Callable[..., Path]) -> None:
     # the controller's own time is charged at its measured wall time: only the clock may differ
     first = summary_records(tmp_path / "a", seed=11)
@@ -124,6 +125,7 @@ def test_missing_paths_are_one_line_errors(args: list[str]) -> None:
     assert code == 2 and output.startswith("error:") and "Traceback" not in output
 
 
+@pytest.mark.slow
 def test_interrupting_a_run_keeps_every_finished_cycle(tmp_path: Path) -> None:
     import signal
     import subprocess

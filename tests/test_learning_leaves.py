@@ -202,6 +202,7 @@ def test_continuous_servo_captures_while_moving_and_applies_each_correction_to_t
     assert continuous_s < stop_and_go.now(), "the captures overlap the moves"
 
 
+@pytest.mark.slow
 def test_continuous_servo_stops_once_a_capture_on_the_way_agrees_with_the_target(tmp_path: Path) -> None:
     status, leaf, _, _ = run_servo(tmp_path, y=0.003, val_rmse_mm=0.01, leaf_class=ContinuousServo)
     assert status == Status.SUCCESS and leaf.feedback_message.startswith("stopped at iteration 1")
@@ -210,6 +211,7 @@ def test_continuous_servo_stops_once_a_capture_on_the_way_agrees_with_the_target
     assert status == Status.SUCCESS and len(iterations) == 3 and "stopped_below_mm" not in iterations[-1], "each estimate 0.1 mm on: never agrees"
 
 
+@pytest.mark.slow
 def test_continuous_servo_refuses_a_correction_beyond_the_bound(tmp_path: Path) -> None:
     status, leaf, plan, sim = run_servo(tmp_path, y=0.5, leaf_class=ContinuousServo)
     assert status == Status.FAILURE and "refused" in leaf.feedback_message

@@ -111,6 +111,7 @@ def collector(recipe: Any, plan: Any, worker: BackendWorker, tmp_path: Path, sam
     return leaf, context
 
 
+@pytest.mark.slow
 def test_collection_commits_one_insertion_and_puts_the_part_back(
     inserted: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client, tmp_path: Path
 ) -> None:

@@ -106,6 +106,7 @@ def test_a_force_fault_latches_the_reject_branch_moves_nothing_and_the_run_exits
     assert "max_force_n" in summary["fault"] and not any(r["success"] for r in summary["records"])
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120, method="thread")
 def test_a_move_timeout_latches_and_no_cycle_after_it_is_a_success(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
     cell_path = ur_cell("127.78.1.3", {"command_timeout_s": 0.05})
