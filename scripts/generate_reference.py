@@ -33,7 +33,7 @@ from core.board_job import BoardJob  # noqa: E402
 from core.cell_config import CellConfig  # noqa: E402
 from core.recipe import Recipe  # noqa: E402
 from sim.config import SimBackendConfig  # noqa: E402
-from ur.config import URBackendConfig  # noqa: E402
+from ur.config import CameraSource, GenICamSource, URBackendConfig  # noqa: E402
 
 SECTIONS: tuple[tuple[str, str, type[pydantic.BaseModel]], ...] = (
     ("Component recipe", "`configs/components/*.yaml`, millimetres and degrees", Recipe),
@@ -41,6 +41,8 @@ SECTIONS: tuple[tuple[str, str, type[pydantic.BaseModel]], ...] = (
     ("Cell config", "`configs/cells/*.yaml`; `extends:` names the files it builds on, its own keys over theirs", CellConfig),
     ("Simulated backend", "`backend:` with `type: sim` (the profiles and tolerance sets set most of it)", SimBackendConfig),
     ("UR backend", "`backend:` with `type: ur`", URBackendConfig),
+    ("UR backend: an OpenCV camera", "`backend.cameras.<name>:` (the default `driver`)", CameraSource),
+    ("UR backend: a GenICam camera", "`backend.cameras.<name>:` with `driver: genicam` (`ur/genicam.py`)", GenICamSource),
 )
 
 _CONSTRAINTS = {annotated_types.Gt: (">", "gt"), annotated_types.Ge: (">=", "ge"), annotated_types.Lt: ("<", "lt"),

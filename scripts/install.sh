@@ -55,6 +55,16 @@ if ! command -v chromium >/dev/null 2>&1; then
   fi
 fi
 
+# Machine-vision cameras (the `genicam` extra, in the test extra too): Aravis's GigE Vision camera
+# emulator for the tests (aravis-tools), and what PyGObject, which has no wheels, builds against.
+GENICAM_PACKAGES="aravis-tools libgirepository1.0-dev libcairo2-dev pkg-config gcc"
+if ! command -v arv-fake-gv-camera-0.8 >/dev/null 2>&1 || ! dpkg -s libgirepository1.0-dev libcairo2-dev pkg-config gcc >/dev/null 2>&1; then
+  echo "servocell: installing Aravis's camera emulator and PyGObject's build dependencies"
+  $SUDO apt-get update -q
+  # shellcheck disable=SC2086
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q $GENICAM_PACKAGES
+fi
+
 # Python 3.11 where there is one (the torch and torchvision wheels this project pins have files for it).
 PYTHON=${PYTHON:-$(command -v python3.11 || command -v python3)}
 if ! "$PYTHON" -c 'import sys; assert sys.version_info >= (3, 11)' 2>/dev/null; then

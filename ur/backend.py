@@ -1,4 +1,4 @@
-"""The UR backend: the cell protocol over a UR arm (ur_rtde), a Robotiq gripper and OpenCV cameras."""
+"""The UR backend: the cell protocol over a UR arm (ur_rtde), a Robotiq gripper and OpenCV or GenICam cameras."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from core.plan import plan_for
 from core.probing import legs_of
 from core.recipe import Recipe
 from ur.arm import ContactReading, URArm, descent_target
-from ur.cameras import OpenCVCamera, capture_all
+from ur.cameras import camera_for, capture_all
 from ur.config import URBackendConfig
 from ur.driver import ArmProcess
 from ur.robotiq import OBJECT_CLOSING_CONTACT, RobotiqGripper
@@ -66,7 +66,7 @@ class URBackend:
         gripper = settings.gripper
         self._gripper = RobotiqGripper(gripper.host or settings.robot.host, gripper.port, gripper.timeout_s)
         calibration = {camera.name: camera for camera in cell.cameras}
-        self._cameras = {name: OpenCVCamera(calibration[name], source) for name, source in settings.cameras.items()}
+        self._cameras = {name: camera_for(calibration[name], source) for name, source in settings.cameras.items()}
         self._zones = allowed_zones(cell, settings, recipes)
         self._gripper_fault: str | None = None
         self._grab_pool: ThreadPoolExecutor | None = None  # one thread per camera, from connect to disconnect

@@ -1,4 +1,5 @@
-"""Table-mounted cameras through OpenCV: a device, a video or stream, or a replayed set of images.
+"""Table-mounted cameras: through OpenCV (a device, a video or stream, or a replayed set of images)
+or, for machine-vision cameras, through Aravis (`ur/genicam.py`).
 
 Frames are full-sensor images in the calibrated resolution; the requested window is cut from
 them, so the crop code sees exactly what it sees in the simulator."""
@@ -7,9 +8,10 @@ from __future__ import annotations
 
 import glob
 import logging
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -18,11 +20,25 @@ from numpy.typing import NDArray
 from core.backend import Frame, PixelWindow
 from core.cell_config import CameraConfig
 from core.errors import BackendError
-from ur.config import CameraSource
+from ur.config import CameraSettings, CameraSource, GenICamSource
 
 logger = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+class Camera(Protocol):
+    """What the UR backend asks of a camera driver: open and close, and one fresh frame of a window,
+    stamped on the cell's clock."""
+
+    @property
+    def name(self) -> str: ...
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def grab(self, window: PixelWindow, clock: Callable[[], float]) -> Frame: ...
 
 
 class OpenCVCamera:
@@ -94,8 +110,18 @@ class OpenCVCamera:
         return Frame(self.name, np.ascontiguousarray(rgb), window, timestamp_s, received_s)
 
 
+def camera_for(calibration: CameraConfig, source: CameraSettings) -> Camera:
+    """The driver for a camera's source (`backend.cameras.<name>.driver`); GenICam's module, and so
+    Aravis, only where a camera uses it."""
+    if isinstance(source, GenICamSource):
+        from ur.genicam import GenICamCamera
+
+        return GenICamCamera(calibration, source)
+    return OpenCVCamera(calibration, source)
+
+
 def capture_all(
-    cameras: dict[str, OpenCVCamera], windows: dict[str, PixelWindow], clock: Any, together: bool = True,
+    cameras: Mapping[str, Camera], windows: dict[str, PixelWindow], clock: Any, together: bool = True,
     pool: ThreadPoolExecutor | None = None,
 ) -> dict[str, Frame]:
     """One fresh frame from each named camera: all grabs started at once (on `pool`, one thread per

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, ValidationInfo, field_validator
+from pydantic import Discriminator, Field, Tag, ValidationInfo, field_validator
 
 from core.config_loading import StrictModel
 
@@ -59,9 +60,10 @@ class GripperSettings(StrictModel):
 
 
 class CameraSource(StrictModel):
-    """Where one camera's images come from: a device index, a device path, a video file or URL,
-    or a glob of image files (replayed in order, for tests and dry runs)."""
+    """Where one camera's images come from through OpenCV: a device index, a device path, a video
+    file or URL, or a glob of image files (replayed in order, for tests and dry runs)."""
 
+    driver: Literal["opencv"] = "opencv"
     source: int | str
 
     @field_validator("source")
@@ -72,6 +74,47 @@ class CameraSource(StrictModel):
             path = Path(value)
             return str(path if path.is_absolute() else (Path(base) / path))
         return value
+
+
+class GenICamSource(StrictModel):
+    """A machine-vision camera (GigE Vision or USB3 Vision) through Aravis's GenICam access
+    (`ur/genicam.py`): its features are set and read back when the cell connects."""
+
+    driver: Literal["genicam"]
+    device: str = Field(description="the camera as Aravis names it: its device id (vendor-model-serial), serial number or IP address")
+    pixel_format: str = Field("Mono8", description="GenICam PixelFormat (Mono8, RGB8, BayerRG8, ...): one the camera offers")
+    exposure_us: Positive = Field(10000.0, description="ExposureTime; read back, and every frame carries it")
+    gain_db: Annotated[float, Field(ge=0)] | None = Field(None, description="Gain (none: as the camera is set)")
+    trigger: Literal["software"] = Field("software", description=(
+        "software: the host sends TriggerSoftware for every frame and bounds the camera's clock by the command's round trip"))
+    trigger_latency_s: tuple[float, float] = Field((0.0, 0.001), description=(
+        "[earliest, latest]: the frame's stamp at least `earliest` after the trigger command was sent and at most "
+        "`latest` after it was acknowledged (a data sheet's trigger latency and jitter; a camera that stamps when its "
+        "exposure starts: [0, about 1 ms]): the bounds on where the camera's clock lies on the host's"))
+
+    @field_validator("trigger_latency_s")
+    @classmethod
+    def _ordered(cls, value: tuple[float, float]) -> tuple[float, float]:
+        if not all(map(math.isfinite, value)) or value[0] > value[1]:
+            raise ValueError("trigger_latency_s must be two finite seconds, the earliest first")
+        return value
+    frame_timeout_s: Positive = Field(1.0, description="a frame not in memory this long after its trigger is a fault of the camera")
+    buffers: Annotated[int, Field(ge=2, le=64)] = 4
+
+    @property
+    def describe(self) -> str:
+        return f"GenICam device {self.device!r}"
+
+
+def _camera_driver(value: object) -> str:
+    if isinstance(value, dict):
+        return str(value.get("driver", "opencv"))
+    return str(getattr(value, "driver", "opencv"))
+
+
+CameraSettings = Annotated[
+    Annotated[CameraSource, Tag("opencv")] | Annotated[GenICamSource, Tag("genicam")], Discriminator(_camera_driver)
+]
 
 
 class TravelLimits(StrictModel):
@@ -89,5 +132,5 @@ class URBackendConfig(StrictModel):
         (180.0, 0.0, 0.0), description="the robot's TCP frame relative to the part frame (fixed-axis x, y, z)"
     )
     gripper: GripperSettings = GripperSettings(host=None)
-    cameras: dict[str, CameraSource]
+    cameras: dict[str, CameraSettings]
     travel_limits: TravelLimits = TravelLimits()
