@@ -5,12 +5,17 @@ shares)."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
+import yaml
 
 from core.backend import PixelWindow
 from core.errors import BackendError
-from tests.loopback.genicam import FakeGigECamera, genicam_unavailable
+from tests.loopback import LoopbackController
+from tests.loopback.genicam import SENSOR_PX, FakeGigECamera, genicam_unavailable
 from tests.test_genicam import calibration, source, wall_clock
 from ur.genicam import GenICamCamera
 
@@ -40,3 +45,39 @@ def test_a_frame_that_never_comes_and_a_camera_pulled_off_the_network_are_faults
             assert time.monotonic() - started < 5.0
         finally:
             camera.close()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
+@pytest.mark.timeout(120, method="thread")
+def test_a_ur_cell_with_a_genicam_camera_connects_inserts_and_disconnects(tmp_path: Path) -> None:
+    """The loopback UR controller and one emulated GigE Vision camera beside a replayed one: the cell
+    opens the GenICam camera when it connects (its features set and read back) and releases it at the end."""
+    pytest.importorskip("rtde_control")
+    from tests.test_ur_cell import UR_CELL, loopback_world, run_cell, summary_of
+
+    data = yaml.safe_load(UR_CELL.read_text())
+    data["backend"]["robot"]["host"] = "127.78.0.21"
+    for camera in data["cameras"]:
+        width, height = (SENSOR_PX if camera["name"] == "cam_left" else (camera["intrinsics"]["width"], camera["intrinsics"]["height"]))
+        camera["intrinsics"].update({"width": width, "height": height, "cx": width / 2, "cy": height / 2})
+        image = np.full((height, width, 3), 40, np.uint8)
+        cv2.imwrite(str(tmp_path / f"{camera['name']}-0.png"), image)
+        data["backend"]["cameras"][camera["name"]] = {"source": str(tmp_path / f"{camera['name']}-*.png")}
+    data["backend"]["cameras"]["cam_left"] = {"driver": "genicam", "device": "SC03", "exposure_us": 5000.0}
+    cell_path = tmp_path / "ur-genicam.yaml"
+    cell_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    with FakeGigECamera("SC03"), LoopbackController("127.78.0.21", loopback_world(cell_path)):
+        code, output = run_cell(cell_path, tmp_path / "ws", "--insertions", "1", "--no-learning", "--no-snapshots")
+        assert code == 0, output
+        reopened = GenICamCamera(calibration(), source(device="SC03"))
+        reopened.open()  # the cell let go of it: another controller may take it
+        reopened.close()
+    assert summary_of(tmp_path / "ws")["records"][0]["success"]
+    bad = yaml.safe_load(cell_path.read_text())
+    bad["backend"]["cameras"]["cam_left"]["pixel_format"] = "Mono16"
+    cell_path.write_text(yaml.safe_dump(bad, sort_keys=False))
+    with FakeGigECamera("SC03"), LoopbackController("127.78.0.21", loopback_world(cell_path)):
+        code, output = run_cell(cell_path, tmp_path / "ws2", "--insertions", "1", "--no-learning", "--no-snapshots")
+    assert code == 2 and "Traceback" not in output, output
+    assert "backend.cameras.cam_left.pixel_format" in output and "Mono16 is not one the cell converts" in output, output
