@@ -145,14 +145,17 @@ class Evaluation:
         write_json_atomic(path, wanted)
 
     # -- configuration ---------------------------------------------------------------------
-    def _servo_ready(self, component: Component) -> bool:
+    def _servo_ready(self, component: Component, extension_pending_ok: bool = False) -> bool:
+        """A final model in use that loads; unless `extension_pending_ok`, with its ensemble complete."""
         recipe = component.recipe
         component_dir = self.workspace.component_dir(recipe.name)
         try:
             state = ServoState.load(component_dir, recipe.collection.insertions)
         except ValueError as exc:
             raise EvaluationError(str(exc)) from None
-        if not state.enabled or state.model is None or state.stage != FINAL or wants_extension(state, recipe):
+        if not state.enabled or state.model is None or state.stage != FINAL:
+            return False
+        if not extension_pending_ok and wants_extension(state, recipe):
             return False
         try:
             load_for_recipe(component_dir / state.model, recipe)
@@ -184,7 +187,10 @@ class Evaluation:
             self._stage(recipe.name, f"configuring: cycle {record['index'] + 1}, {what}")
 
         CycleRunner(recipe, component.path, self.cell, self.cell_path, self.workspace, options, on_cycle).run()
-        if not self._servo_ready(component):
+        if not self._servo_ready(component) and self._servo_ready(component, extension_pending_ok=True):
+            logger.warning("%s: servoing is final, but its ensemble's further networks did not finish within %d cycles: "
+                           "the trials use the final model in use", recipe.name, self.options.max_configuration_cycles)
+        elif not self._servo_ready(component):
             raise EvaluationError(
                 f"{recipe.name}: servoing did not switch on within {self.options.max_configuration_cycles} cycles; "
                 f"see {ComponentDir(component_dir).servo_state} and the run's {EVENTS_FILE}"
