@@ -50,11 +50,15 @@ def test_a_frame_that_never_comes_and_a_camera_pulled_off_the_network_are_faults
 @pytest.mark.slow
 @pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
 @pytest.mark.timeout(120, method="thread")
-def test_a_ur_cell_with_a_genicam_camera_connects_inserts_and_disconnects(tmp_path: Path) -> None:
+def test_a_ur_cell_with_a_genicam_camera_connects_inserts_and_is_commissioned(tmp_path: Path) -> None:
     """The loopback UR controller and one emulated GigE Vision camera beside a replayed one: the cell
-    opens the GenICam camera when it connects (its features set and read back) and releases it at the end."""
+    opens the GenICam camera when it connects (its features set and read back) and releases it at the
+    end; `cell commission` reads a full frame and the servo window from it."""
     pytest.importorskip("rtde_control")
-    from tests.test_ur_cell import UR_CELL, loopback_world, run_cell, summary_of
+    from typer.testing import CliRunner
+
+    from cell.cli.main import app
+    from tests.test_ur_cell import LED, UR_CELL, loopback_world, run_cell, summary_of
 
     data = yaml.safe_load(UR_CELL.read_text())
     data["backend"]["robot"]["host"] = "127.78.0.21"
@@ -62,6 +66,7 @@ def test_a_ur_cell_with_a_genicam_camera_connects_inserts_and_disconnects(tmp_pa
         width, height = (SENSOR_PX if camera["name"] == "cam_left" else (camera["intrinsics"]["width"], camera["intrinsics"]["height"]))
         camera["intrinsics"].update({"width": width, "height": height, "cx": width / 2, "cy": height / 2})
         image = np.full((height, width, 3), 40, np.uint8)
+        cv2.circle(image, (width // 2, height // 2), 60, (0, 160, 200), -1)
         cv2.imwrite(str(tmp_path / f"{camera['name']}-0.png"), image)
         data["backend"]["cameras"][camera["name"]] = {"source": str(tmp_path / f"{camera['name']}-*.png")}
     data["backend"]["cameras"]["cam_left"] = {"driver": "genicam", "device": "SC03", "exposure_us": 5000.0}
@@ -74,6 +79,11 @@ def test_a_ur_cell_with_a_genicam_camera_connects_inserts_and_disconnects(tmp_pa
         reopened.open()  # the cell let go of it: another controller may take it
         reopened.close()
     assert summary_of(tmp_path / "ws")["records"][0]["success"]
+    with FakeGigECamera("SC03"), LoopbackController("127.78.0.21", loopback_world(cell_path, time_scale=8.0)):
+        result = CliRunner().invoke(app, ["commission", str(cell_path), str(LED), "--out", str(tmp_path / "commissioned")])
+    assert "OK   cameras: cam_left 2048 x 2048" in result.output, result.output  # a full frame through GenICam
+    window = cv2.imread(str(tmp_path / "commissioned" / "led-cam_left.png"))
+    assert window is not None and window.shape == (320, 320, 3) and window.std() > 1, "its servo window, read out as a region"
     bad = yaml.safe_load(cell_path.read_text())
     bad["backend"]["cameras"]["cam_left"]["pixel_format"] = "Mono16"
     cell_path.write_text(yaml.safe_dump(bad, sort_keys=False))
