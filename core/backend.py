@@ -124,6 +124,16 @@ class CellBackend(Protocol):
 
 
 @runtime_checkable
+class KnowsCameraClocks(Protocol):
+    """A cell whose cameras stamp frames on clocks of their own, mapped onto the cell's."""
+
+    def camera_clock_uncertainty_s(self) -> dict[str, float | None]:
+        """Per camera: how well its clock is known on the cell's (half the width of its bounds; None:
+        not a camera with a clock of its own, or no frame yet)."""
+        ...
+
+
+@runtime_checkable
 class MovesWhileCapturing(Protocol):
     """A cell that can capture while the arm moves (continuous servoing): moves are commanded
     without waiting (a new one takes over from the arm's current motion), and the arm's reported

@@ -81,7 +81,8 @@ def test_a_ur_cell_with_a_genicam_camera_connects_inserts_and_is_commissioned(tm
     assert summary_of(tmp_path / "ws")["records"][0]["success"]
     with FakeGigECamera("SC03"), LoopbackController("127.78.0.21", loopback_world(cell_path, time_scale=8.0)):
         result = CliRunner().invoke(app, ["commission", str(cell_path), str(LED), "--out", str(tmp_path / "commissioned")])
-    assert "OK   cameras: cam_left 2048 x 2048" in result.output, result.output  # a full frame through GenICam
+    assert "OK   cameras: cam_left 2048 x 2048 (exposure 5.00 ms, its clock known to +-" in result.output, result.output  # full frames through GenICam
+    assert "cam_right 2448 x 2048 (no exposure time)" in result.output, "OpenCV says nothing of its exposure"
     window = cv2.imread(str(tmp_path / "commissioned" / "led-cam_left.png"))
     assert window is not None and window.shape == (320, 320, 3) and window.std() > 1, "its servo window, read out as a region"
     bad = yaml.safe_load(cell_path.read_text())

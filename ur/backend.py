@@ -281,6 +281,9 @@ class URBackend:
         self._gripper_action(self._settings.gripper.open_position)
 
     # -- cameras ---------------------------------------------------------------------------
+    def camera_clock_uncertainty_s(self) -> dict[str, float | None]:
+        return {name: getattr(camera, "clock_uncertainty_s", None) for name, camera in self._cameras.items()}
+
     def capture(self, windows: dict[str, PixelWindow], settle_to_mm: float | None = None) -> dict[str, Frame]:
         # no commissioned vibration mode on this backend yet: the exposure starts when asked
         self._arm.check()

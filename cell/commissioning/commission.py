@@ -12,9 +12,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from core.backend import CellBackend, PixelWindow
+from core.backend import CellBackend, KnowsCameraClocks, PixelWindow
 from core.cameras import project
-from core.cell_config import CellConfig
+from core.cell_config import CameraConfig, CellConfig
 from core.crops import crop_corners, servo_views
 from core.errors import CellError
 from core.geometry import MM
@@ -47,9 +47,19 @@ def check_gripper(backend: CellBackend) -> Step:
 
 
 def check_frames(backend: CellBackend, cell: CellConfig) -> Step:
+    """A full frame from every camera, at the calibrated size and not blank; two in a row, whose
+    stamps keep their order and come before their receipt; what each camera says of its exposure and
+    of its own clock."""
     windows = {c.name: PixelWindow(0, 0, c.intrinsics.width, c.intrinsics.height) for c in cell.cameras}
+    first = backend.capture(windows)
     frames = backend.capture(windows)
     problems = []
+    for name, later in frames.items():
+        earlier = first.get(name)
+        if earlier is not None and not earlier.timestamp_s < later.timestamp_s:
+            problems.append(f"{name}'s second frame is stamped {later.timestamp_s - earlier.timestamp_s:+.4f} s after its first")
+        if later.received_s is not None and later.timestamp_s > later.received_s:
+            problems.append(f"{name}'s frame is stamped {later.timestamp_s - later.received_s:.4f} s after it was received")
     for camera in cell.cameras:
         frame = frames.get(camera.name)
         if frame is None:
@@ -62,7 +72,16 @@ def check_frames(backend: CellBackend, cell: CellConfig) -> Step:
             problems.append(f"{camera.name}'s frame is blank (lens cap? light?)")
     if problems:
         return Step("cameras", False, "; ".join(problems))
-    return Step("cameras", True, ", ".join(f"{c.name} {c.intrinsics.width} x {c.intrinsics.height}" for c in cell.cameras))
+    clocks = backend.camera_clock_uncertainty_s() if isinstance(backend, KnowsCameraClocks) else {}
+
+    def described(camera: CameraConfig) -> str:
+        frame, clock = frames[camera.name], clocks.get(camera.name)
+        said = [f"exposure {frame.exposure_s * 1e3:.2f} ms"] if frame.exposure_s > 0 else ["no exposure time"]
+        if clock is not None:
+            said.append(f"its clock known to +-{clock * 1e3:.1f} ms")
+        return f"{camera.name} {camera.intrinsics.width} x {camera.intrinsics.height} ({', '.join(said)})"
+
+    return Step("cameras", True, ", ".join(described(c) for c in cell.cameras))
 
 
 def hole_images(backend: CellBackend, cell: CellConfig, recipes: Sequence[Recipe], out_dir: Path) -> Step:
