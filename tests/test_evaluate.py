@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -10,7 +11,8 @@ import pytest
 from typer.testing import CliRunner
 
 from cell.cli.main import app
-from tests.conftest import SIM_CELL
+from core.cell_config import load_cell_config
+from tests.conftest import SIM_CELL, cell_command
 from tests.test_autonomy import TINY
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -96,3 +98,27 @@ def test_evaluate_configures_pairs_reports_and_resumes(write_recipe: Callable[..
 
     code, output = evaluate(recipe, workspace, out, "--seed", "3")
     assert code == 2 and "options.json" in output and "seed" in output
+
+
+@pytest.mark.slow
+def test_an_evaluation_in_a_cell_that_never_probed_the_contact_probes_it_before_its_trials(
+    trained_led: tuple[Path, Path], tmp_path: Path,
+) -> None:
+    """Trained models evaluated in another cell: the contact learnt elsewhere is not this cell's, so a
+    few spiral-only cycles learn it first, and no trial descends through the stiffest contact's band."""
+    recipe, trained = trained_led
+    workspace = tmp_path / "ws"
+    shutil.copytree(trained, workspace)
+    contact = workspace / "led" / "contact.json"
+    elsewhere = {**json.loads(contact.read_text()), "cell": "another-cell"}
+    contact.write_text(json.dumps(elsewhere))
+    output = cell_command("evaluate", str(recipe), "--cell", str(SIM_CELL), "--workspace", str(workspace), "--out",
+                          str(tmp_path / "out"), "--trials", "2", "--no-snapshots")["output"]
+    assert "probing the contact in this cell" in output, output
+    learnt = json.loads(contact.read_text())
+    assert learnt["cell"] == load_cell_config(SIM_CELL).name and learnt["stiffness_n_per_m"] is not None
+    report = json.loads((tmp_path / "out" / "evaluation.json").read_text())
+    servoed = report["components"]["led"]["records"]["vs"]
+    first_point = [r for r in servoed if r["success"] and r["attempts"] == 1]
+    assert first_point, "a trial that went in at its first attempt"
+    assert all(r["time_s"] < 1.0 for r in first_point), [r["time_s"] for r in first_point]  # the 1000 N/mm band alone is ~1.4 s

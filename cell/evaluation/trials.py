@@ -33,6 +33,8 @@ from models.loading import load_for_recipe
 
 logger = logging.getLogger(__name__)
 
+CONTACT_PROBE_CYCLES = 2  # spiral-only cycles that teach a cell a component's contact before its trials
+
 SERVOED_MODES = ("vs", "vs_continuous", "vs_stop_and_go", "paper_vs")
 SERVO_MODE_OF = {"vs_continuous": "continuous", "vs_stop_and_go": "stop_and_go"}
 
@@ -118,6 +120,7 @@ class Evaluation:
         else:
             for component in self.components:
                 configuration = self._configure(component)
+                self._probe_contact(component)
                 trials = {mode: self._run_mode(component, mode) for mode in modes_for(component.recipe)}
                 results[component.recipe.name] = {"configuration": configuration, "trials": trials,
                                                   "servo_mode": component.recipe.servo.mode}
@@ -197,6 +200,24 @@ class Evaluation:
             )
         return configuration_report(component_dir, configured_now=True, wall_s=time.monotonic() - started)
 
+    def _probe_contact(self, component: Component) -> None:
+        """A component whose contact this cell has never probed (its `contact.json` missing or another
+        cell's, as when trained models are evaluated on another profile) runs a few spiral-only cycles
+        first: the paired trials all start from what they learnt, as a cell's later runs do, instead of
+        each descending through the stiffest contact's slow band."""
+        recipe = component.recipe
+        path = ComponentDir(self.workspace.component_dir(recipe.name)).contact
+        try:
+            known = path.is_file() and json.loads(path.read_text(encoding="utf-8")).get("cell") == self.cell.name
+        except (OSError, ValueError):
+            known = False
+        if known:
+            return
+        self._stage(recipe.name, f"probing the contact in this cell: {CONTACT_PROBE_CYCLES} spiral-only cycles")
+        options = RunOptions(insertions=CONTACT_PROBE_CYCLES, seed=self.options.seed, initial_error_mm=self.options.error_radius_mm,
+                             record_snapshots=False, learning=False)
+        CycleRunner(recipe, component.path, self.cell, self.cell_path, self.workspace, options).run()
+
     # -- paired trials ---------------------------------------------------------------------
     def _trial_file(self, name: str, mode: str) -> Path:
         return self.out_dir / "trials" / name / f"{mode}.jsonl"
@@ -264,6 +285,8 @@ class Evaluation:
         """Every component configured here first (its training on the cell's own executor), then all
         their remaining trials at once on `executor`."""
         configurations = {c.recipe.name: self._configure(c) for c in self.components}
+        for component in self.components:
+            self._probe_contact(component)
         trials = {(c.recipe.name, mode): self._missing(c, mode) for c in self.components for mode in modes_for(c.recipe)}
         work = [left for _, left in trials.values() if left is not None]
 
