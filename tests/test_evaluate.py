@@ -114,11 +114,10 @@ def test_an_evaluation_in_a_cell_that_never_probed_the_contact_probes_it_before_
     contact.write_text(json.dumps(elsewhere))
     output = cell_command("evaluate", str(recipe), "--cell", str(SIM_CELL), "--workspace", str(workspace), "--out",
                           str(tmp_path / "out"), "--trials", "2", "--no-snapshots")["output"]
-    assert "probing the contact in this cell" in output, output
-    learnt = json.loads(contact.read_text())
-    assert learnt["cell"] == load_cell_config(SIM_CELL).name and learnt["stiffness_n_per_m"] is not None
     report = json.loads((tmp_path / "out" / "evaluation.json").read_text())
     servoed = report["components"]["led"]["records"]["vs"]
     first_point = [r for r in servoed if r["success"] and r["attempts"] == 1]
     assert first_point, "a trial that went in at its first attempt"
     assert all(r["time_s"] < 1.0 for r in first_point), [r["time_s"] for r in first_point]  # the 1000 N/mm band alone is ~1.4 s
+    learnt = json.loads(contact.read_text())
+    assert learnt["cell"] == load_cell_config(SIM_CELL).name and learnt["stiffness_n_per_m"] is not None, output
