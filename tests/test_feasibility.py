@@ -114,6 +114,7 @@ def write_generated(directory: Path, component: str, changes: dict[tuple[str, st
     return path
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(recipe_changes)
 def test_generated_recipes_never_make_a_traceback_and_name_the_file(tmp_path: Path, generated: tuple[str, dict]) -> None:

@@ -20,7 +20,7 @@ from ur.config import CameraSource, GenICamSource, URBackendConfig
 from ur.genicam import ClockBounds, GenICamCamera, to_rgb
 
 UNAVAILABLE = genicam_unavailable()
-needs_emulator = pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
+# Tests with the emulator are in the slow tier: its discovery waits out a broadcast each time a camera opens.
 SERIAL = "SC01"
 
 
@@ -47,7 +47,8 @@ def wall_clock() -> float:
     return time.monotonic()
 
 
-@needs_emulator
+@pytest.mark.slow
+@pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
 def test_a_camera_is_found_by_serial_and_its_features_read_back(emulator: FakeGigECamera) -> None:
     camera = GenICamCamera(calibration(), source(gain_db=2.0))
     camera.open()
@@ -63,7 +64,8 @@ def test_a_camera_is_found_by_serial_and_its_features_read_back(emulator: FakeGi
     by_id.close()
 
 
-@needs_emulator
+@pytest.mark.slow
+@pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
 @pytest.mark.parametrize(("changes", "field", "says"), [
     ({"device": "NO-SUCH-CAMERA"}, "device", f"Aravis-Fake-{SERIAL}"),
     ({"pixel_format": "BayerRG12p"}, "pixel_format", "BayerRG12p is not offered (it offers "),
@@ -79,13 +81,15 @@ def test_a_camera_that_cannot_do_what_the_config_asks_names_the_camera_and_the_f
     assert message.startswith(f"backend.cameras.cam_left.{field}: camera 'cam_left'") and says in message, message
 
 
-@needs_emulator
+@pytest.mark.slow
+@pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
 def test_a_sensor_other_than_the_calibrated_one_is_refused(emulator: FakeGigECamera) -> None:
     with pytest.raises(BackendError, match="its sensor is 2048x2048 px but the calibration says 2448x2048"):
         GenICamCamera(calibration(2448, 2048), source()).open()
 
 
-@needs_emulator
+@pytest.mark.slow
+@pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
 def test_triggered_frames_hold_the_window_carry_their_exposure_and_are_stamped_on_the_cells_clock(emulator: FakeGigECamera) -> None:
     # The emulator stamps a triggered frame on the first of its 25 Hz ticks after the trigger, later when its
     # thread waits for a busy CPU: a latency of 0 to 100 ms (a real camera stamps its exposure's start

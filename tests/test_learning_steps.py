@@ -125,6 +125,7 @@ def test_collection_commits_one_insertion_and_puts_the_part_back(
     assert "part re-inserted" in leaf.feedback_message
 
 
+@pytest.mark.slow
 def test_a_preempted_collection_leaves_nothing_in_the_dataset(
     inserted: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client, tmp_path: Path
 ) -> None:
@@ -258,6 +259,7 @@ def test_monitor_that_cannot_save_fails_with_the_reason(tmp_path: Path, cycle: p
     assert cycle.get(keys.FAILURE_REASON).startswith("MonitorServo: could not save the servo state")
 
 
+@pytest.mark.slow
 def test_a_learning_step_that_fails_after_an_insertion_leaves_it_a_success(
     tmp_path: Path, write_recipe: Callable[..., Path], monkeypatch: pytest.MonkeyPatch
 ) -> None:

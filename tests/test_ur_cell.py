@@ -98,6 +98,7 @@ def test_cell_run_inserts_by_spiral_search_through_ur_rtde(ur_cell: Callable[...
         assert record["true_initial_error_mm"] is None, "a real cell has no hidden truth"
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120, method="thread")
 def test_a_gripper_whose_status_lags_by_50_ms_still_grasps_and_inserts(ur_cell: Callable[..., Path], tmp_path: Path) -> None:
     cell_path = ur_cell("127.78.0.9")

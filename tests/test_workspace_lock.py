@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from core.errors import CellError
 from core.workspace import WRITER_LOCK, WorkspaceBusy, component_writer
 from tests.conftest import COMPONENTS, SIM_CELL, wait_for
@@ -63,6 +65,7 @@ def test_a_second_writer_refuses_within_a_second_naming_the_first_and_readers_st
         first.wait()
 
 
+@pytest.mark.slow
 def test_a_lock_left_by_a_killed_writer_is_taken_over(tmp_path: Path) -> None:
     workspace = tmp_path / "ws"
     first = start_long_run(workspace)
