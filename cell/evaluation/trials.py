@@ -26,6 +26,7 @@ from cell.evaluation.summary import configuration_report, summarize
 from cell.running.runner import CycleRunner, RunOptions
 from core.cell_config import CellConfig
 from core.errors import CellError, ModelError
+from core.probing import ContactKnowledge
 from core.recipe import Recipe
 from core.servo_state import FINAL, ServoState, wants_extension
 from core.workspace import EVENTS_FILE, ComponentDir, Workspace, component_writer, write_json_atomic, write_text_atomic
@@ -190,10 +191,11 @@ class Evaluation:
             self._stage(recipe.name, f"configuring: cycle {record['index'] + 1}, {what}")
 
         CycleRunner(recipe, component.path, self.cell, self.cell_path, self.workspace, options, on_cycle).run()
-        if not self._servo_ready(component) and self._servo_ready(component, extension_pending_ok=True):
+        ready = self._servo_ready(component)
+        if not ready and self._servo_ready(component, extension_pending_ok=True):
             logger.warning("%s: servoing is final, but its ensemble's further networks did not finish within %d cycles: "
                            "the trials use the final model in use", recipe.name, self.options.max_configuration_cycles)
-        elif not self._servo_ready(component):
+        elif not ready:
             raise EvaluationError(
                 f"{recipe.name}: servoing did not switch on within {self.options.max_configuration_cycles} cycles; "
                 f"see {ComponentDir(component_dir).servo_state} and the run's {EVENTS_FILE}"
@@ -208,7 +210,7 @@ class Evaluation:
         recipe = component.recipe
         path = ComponentDir(self.workspace.component_dir(recipe.name)).contact
         try:
-            known = path.is_file() and json.loads(path.read_text(encoding="utf-8")).get("cell") == self.cell.name
+            known = path.is_file() and ContactKnowledge(self.cell.probe).load(json.loads(path.read_text(encoding="utf-8")), self.cell.name)
         except (OSError, ValueError):
             known = False
         if known:
