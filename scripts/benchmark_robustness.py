@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from cell.evaluation.trials import EvaluationOptions, mode_run
+from cell.evaluation.trials import EvaluationOptions, contact_known, mode_run, probe_contact
 from cell.running.runner import CycleRunner
 from core.cell_config import CellConfig, load_cell_config
 from core.config_loading import read_yaml_with_extends
@@ -64,7 +64,10 @@ def run_trials(cell: CellConfig, cell_path: Path, workspace: Workspace, componen
                trials: int, seed: int) -> list[dict[str, Any]]:
     recipe_path = ROOT / "configs" / "components" / f"{component}.yaml"
     options = EvaluationOptions(trials=trials, error_radius_mm=1.0, seed=seed, record_snapshots=False)
-    recipe, run_cell, run_options = mode_run(load_recipe(recipe_path), cell, method, options, 0, trials)
+    recipe = load_recipe(recipe_path)
+    if not contact_known(workspace, recipe, cell):
+        probe_contact(recipe, recipe_path, cell, cell_path, workspace, options)
+    recipe, run_cell, run_options = mode_run(recipe, cell, method, options, 0, trials)
     return CycleRunner(recipe, recipe_path, run_cell, cell_path, workspace, run_options).run().records
 
 

@@ -203,22 +203,9 @@ class Evaluation:
         return configuration_report(component_dir, configured_now=True, wall_s=time.monotonic() - started)
 
     def _probe_contact(self, component: Component) -> None:
-        """A component whose contact this cell has never probed (its `contact.json` missing or another
-        cell's, as when trained models are evaluated on another profile) runs a few spiral-only cycles
-        first: the paired trials all start from what they learnt, as a cell's later runs do, instead of
-        each descending through the stiffest contact's slow band."""
-        recipe = component.recipe
-        path = ComponentDir(self.workspace.component_dir(recipe.name)).contact
-        try:
-            known = path.is_file() and ContactKnowledge(self.cell.probe).load(json.loads(path.read_text(encoding="utf-8")), self.cell.name)
-        except (OSError, ValueError):
-            known = False
-        if known:
-            return
-        self._stage(recipe.name, f"probing the contact in this cell: {CONTACT_PROBE_CYCLES} spiral-only cycles")
-        options = RunOptions(insertions=CONTACT_PROBE_CYCLES, seed=self.options.seed, initial_error_mm=self.options.error_radius_mm,
-                             record_snapshots=False, learning=False)
-        CycleRunner(recipe, component.path, self.cell, self.cell_path, self.workspace, options).run()
+        if not contact_known(self.workspace, component.recipe, self.cell):
+            self._stage(component.recipe.name, f"probing the contact in this cell: {CONTACT_PROBE_CYCLES} spiral-only cycles")
+            probe_contact(component.recipe, component.path, self.cell, self.cell_path, self.workspace, self.options)
 
     # -- paired trials ---------------------------------------------------------------------
     def _trial_file(self, name: str, mode: str) -> Path:
@@ -309,6 +296,25 @@ class Evaluation:
         logger.debug("%s: %s", component, text)
         if self.progress is not None:
             self.progress.stage(component, text)
+
+
+def contact_known(workspace: Workspace, recipe: Recipe, cell: CellConfig) -> bool:
+    """Whether this cell has probed the component's contact (its `contact.json` there and this cell's)."""
+    path = ComponentDir(workspace.component_dir(recipe.name)).contact
+    try:
+        return path.is_file() and ContactKnowledge(cell.probe).load(json.loads(path.read_text(encoding="utf-8")), cell.name)
+    except (OSError, ValueError):
+        return False
+
+
+def probe_contact(recipe: Recipe, recipe_path: Path, cell: CellConfig, cell_path: Path, workspace: Workspace,
+                  options: EvaluationOptions) -> None:
+    """A few spiral-only cycles that teach this cell the component's contact, so that trials on models
+    trained elsewhere (another profile, another world) start from what it learnt, as a cell's later runs
+    do, instead of each descending through the stiffest contact's slow band."""
+    run_options = RunOptions(insertions=CONTACT_PROBE_CYCLES, seed=options.seed, initial_error_mm=options.error_radius_mm,
+                             record_snapshots=False, learning=False)
+    CycleRunner(recipe, recipe_path, cell, cell_path, workspace, run_options).run()
 
 
 def mode_run(
