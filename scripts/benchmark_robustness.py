@@ -10,7 +10,9 @@ same seeded trials (trial i meets the same world draws and approach error for bo
 W must hold a servoing model for every component (configured under the published world:
 `cell evaluate` or `cell run` on configs/cells/sim.yaml); the sweep uses those models everywhere.
 The contact physics (edge break, buckling) is the published set's in every world: it is the part's
-mechanics, not a tolerance. Writes OUT/robustness.md, OUT/robustness.png and OUT/robustness.json."""
+mechanics, not a tolerance. The optics (the lenses' distortion and depth of field, the board's print)
+stay as published in every world but their own: the models learnt that picture, and a world without
+it would measure the change of picture under every factor (`optics x0` measures it once). Writes OUT/robustness.md, OUT/robustness.png and OUT/robustness.json."""
 
 from __future__ import annotations
 
@@ -31,7 +33,6 @@ from core.config_loading import read_yaml_with_extends
 from core.recipe import load_recipe
 from core.workspace import Workspace, write_json_atomic
 from sim.config import SimBackendConfig
-from sim.optics import Optics
 from sim.tolerances import FACTORS, Uncertainty, Vibration, scaled_tolerances
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,6 +40,7 @@ CELLS = {"paper": ROOT / "configs" / "cells" / "sim.yaml", "modern": ROOT / "con
 IDEAL = ROOT / "configs" / "cells" / "tolerances" / "ideal.yaml"
 COMPONENTS = ("ph", "led", "c1", "dsub", "c2")
 METHODS = {"vs": "the cell's servoing", "paper_vs": "the paper's Algorithm 1"}
+BASELINE = "baseline"  # every factor ideal but the optics, which stay as published
 
 
 def worlds(levels: list[float], all_levels: list[float]) -> list[tuple[str, float]]:
@@ -53,10 +55,10 @@ def world_cell(cell: CellConfig, cell_path: Path, factor: str, level: float) -> 
     ideal = (Uncertainty.model_validate(ideal_backend["uncertainty"]), Vibration.model_validate(ideal_backend["vibration"]))
     scales = {} if factor == "none" else (dict.fromkeys(FACTORS, level) if factor == "all" else {factor: level})
     uncertainty, vibration = scaled_tolerances((settings.uncertainty, settings.vibration), ideal, scales)
-    optics = settings.optics.scaled(scales["optics"]) if "optics" in scales else Optics()
+    optics = settings.optics.scaled(scales["optics"]) if "optics" in scales else settings.optics
     backend = {**cell.backend, "uncertainty": uncertainty.model_dump(mode="json"), "vibration": vibration.model_dump(mode="json"),
                "optics": optics.model_dump(mode="json"), "tolerance_scale": 1.0}
-    label = "ideal" if factor == "none" else f"{factor} x{level:g}"
+    label = BASELINE if factor == "none" else f"{factor} x{level:g}"
     return cell.model_copy(update={"backend": backend, "tolerances": f"sweep: {label}"})
 
 
@@ -91,6 +93,33 @@ def figures(records: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+LOSS_KINDS = (  # the failure reason's words -> what lost the part
+    ("within the servoed budget", "the servoed budget"),
+    ("spiral search exhausted", "the whole spiral"),
+    ("pin-to-pin shifts", "the budget, the pin-to-pin shifts and the whole spiral"),
+)
+
+
+def loss_kind(reason: str | None) -> str:
+    for words, kind in LOSS_KINDS[::-1]:
+        if reason and words in reason:
+            return kind
+    return reason.split(":")[0] if reason else "unknown"
+
+
+def losses(by_component: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """Each good part that was not inserted: `<component> trial <i> (<what rejected it>, <residual> mm)`."""
+    lost = []
+    for component in COMPONENTS:
+        for record in by_component.get(component, []):
+            if record["success"] or record.get("part_insertable") is False or record["outcome"] == "grasp_failed":
+                continue
+            residual = record.get("residual_after_servo_mm")
+            lost.append(f"{component.upper()} trial {record['index'] + 1} ({loss_kind(record.get('failure_reason'))}"
+                        + (f", {residual:.2f} mm off after servoing" if residual is not None else "") + ")")
+    return lost
+
+
 def _fmt(value: Any, digits: int = 2) -> str:
     if value is None:
         return ""
@@ -104,7 +133,8 @@ def write_report(results: dict[str, Any], out: Path, command: str) -> None:
         f"Produced by `{command}` at commit `{results['commit']}` ({results['trials']} trials per component, "
         f"5 components, approach errors uniform in a disc of 1.0 mm, seed {results['seed']}; models configured "
         "under the published tolerance set). Each factor is alone at the given multiple of its published figure "
-        "(configs/cells/tolerances/published.yaml) with every other factor as in the ideal world; `all` scales "
+        "(configs/cells/tolerances/published.yaml) with every other factor as in the ideal world but the optics, "
+        "which stay as published (the models learnt that picture; `optics x0` is the flat one), as in the baseline row; `all` scales "
         "every factor together. Columns per method: inserted (of the parts that could go in), first-point hits, "
         "mean insertion time on the cell clock (s), mean residual after servoing against the simulator's truth "
         "(mm), parts that could not go in and the mean cell time until they were rejected (s).",
@@ -122,42 +152,62 @@ def write_report(results: dict[str, Any], out: Path, command: str) -> None:
                           _fmt(f["mean_time_s"]), _fmt(f["mean_residual_mm"], 3),
                           f"{f['uninsertable']}" + (f" ({_fmt(f['uninsertable_mean_reject_s'], 1)})" if f["uninsertable"] else "")]
             lines.append(f"| {row['world']} | " + " | ".join(cells) + " |")
+        lines += ["", "Good parts not inserted (the sim's truth: they could go in), by world and method:", ""]
+        lost_any = False
+        for row in rows:
+            for method in METHODS:
+                if row.get(f"{method}_lost"):
+                    lost_any = True
+                    lines.append(f"- {row['world']}, {METHODS[method]}: " + "; ".join(row[f"{method}_lost"]))
+        if not lost_any:
+            lines.append("- none")
         lines.append("")
     lines += ["![first-point hits and inserted parts against each factor's multiple](robustness.png)", ""]
     (out / "robustness.md").write_text("\n".join(lines), encoding="utf-8")
 
 
 def plot(results: dict[str, Any], out: Path) -> None:
+    """Per factor, against its multiple: the first-point hit rate (top block) and the mean insertion
+    time of the parts that went in (bottom block, log scale), per method and hardware profile."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     factors = [*FACTORS, "all"]
-    columns = 3
+    columns = 5
     rows_n = math.ceil(len(factors) / columns)
-    figure, axes = plt.subplots(rows_n, columns, figsize=(4.2 * columns, 3.0 * rows_n), sharey=True, squeeze=False)
+    figure, axes = plt.subplots(2 * rows_n, columns, figsize=(3.6 * columns, 2.7 * 2 * rows_n), squeeze=False)
     styles = {"paper": "-", "modern": "--"}
     colours = {"vs": "tab:blue", "paper_vs": "tab:orange"}
-    for axis, factor in zip(axes.flat, factors, strict=False):
+    for number, factor in enumerate(factors):
+        rate_axis = axes[number // columns][number % columns]
+        time_axis = axes[rows_n + number // columns][number % columns]
         for profile, rows in results["profiles"].items():
             baseline = next(row for row in rows if row["factor"] == "none")
-            series = [baseline] + [row for row in rows if row["factor"] == factor]
+            series = [baseline] + sorted((row for row in rows if row["factor"] == factor), key=lambda row: row["level"])
             levels = [row["level"] for row in series]
             for method in METHODS:
+                label = f"{METHODS[method]}, {profile}"
                 rate = [row[method]["first_point"] / max(row[method]["trials"], 1) for row in series]
-                axis.plot(levels, rate, styles.get(profile, ":"), color=colours[method], marker="o",
-                          label=f"{METHODS[method]}, {profile}")
-        axis.set_title(factor)
-        axis.set_xlabel("x published")
-        axis.set_ylim(-0.05, 1.05)
-        axis.grid(alpha=0.3)
-    for axis in axes.flat[len(factors):]:
-        axis.axis("off")
+                rate_axis.plot(levels, rate, styles.get(profile, ":"), color=colours[method], marker="o", label=label)
+                times = [row[method]["mean_time_s"] if row[method]["mean_time_s"] is not None else math.nan for row in series]
+                time_axis.plot(levels, times, styles.get(profile, ":"), color=colours[method], marker="o", label=label)
+        rate_axis.set_title(f"{factor}: first point")
+        rate_axis.set_ylim(-0.05, 1.05)
+        time_axis.set_title(f"{factor}: mean time")
+        time_axis.set_yscale("log")
+        for axis in (rate_axis, time_axis):
+            axis.set_xlabel("x published")
+            axis.grid(alpha=0.3)
+    for number in range(len(factors), rows_n * columns):
+        axes[number // columns][number % columns].axis("off")
+        axes[rows_n + number // columns][number % columns].axis("off")
     axes[0][0].set_ylabel("first-point hit rate")
+    axes[rows_n][0].set_ylabel("mean insertion time (s)")
     axes[0][0].legend(fontsize=7, loc="lower left")
     figure.tight_layout()
-    figure.savefig(out / "robustness.png", dpi=110)
+    figure.savefig(out / "robustness.png", dpi=100)
     plt.close(figure)
 
 
@@ -176,20 +226,21 @@ def main() -> None:
     parser.add_argument("--factors", nargs="+", choices=list(FACTORS), default=list(FACTORS), help="the factors swept alone")
     parser.add_argument("--trials", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--report-only", action="store_true", help="write the report from OUT's stored trials, run none")
     args = parser.parse_args()
     workspace = Workspace(args.workspace)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     args.out.mkdir(parents=True, exist_ok=True)
     store = args.out / "robustness-trials.json"  # every trial's figures, by profile, world, method and component: a rerun adds to it
     trials: dict[str, Any] = json.loads(store.read_text()) if store.is_file() else {}
-    for profile in args.profiles:
+    for profile in [] if args.report_only else args.profiles:
         cell_path = CELLS[profile]
         cell = load_cell_config(cell_path)
         for factor, level in worlds(args.levels, args.all_levels):
             if factor not in (*args.factors, "none", "all"):
                 continue
             world = world_cell(cell, cell_path, factor, level)
-            name = "ideal" if factor == "none" else f"{factor} x{level:g}"
+            name = BASELINE if factor == "none" else f"{factor} x{level:g}"
             started = time.monotonic()
             for method in METHODS:
                 for component in args.components:
@@ -209,6 +260,7 @@ def main() -> None:
             for method in METHODS:
                 records = [record for component in COMPONENTS for record in entry.get(method, {}).get(component, [])]
                 row[method] = figures(records)
+                row[f"{method}_lost"] = losses(entry.get(method, {}))
                 row[f"{method}_components"] = sorted(entry.get(method, {}))
             rows.append(row)
         results["profiles"][profile] = rows
