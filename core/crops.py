@@ -99,19 +99,31 @@ def cut_crop(frame: Frame, camera: CameraConfig, geometry: CropGeometry) -> NDAr
 
 @dataclass(frozen=True)
 class ServoViews:
-    """Per camera: its calibration, its crop geometry and the sensor window read out for it."""
+    """Per camera: its calibration, its crop geometry and the sensor window read out for it; the
+    point on the board all the crops are centred on."""
 
     cameras: dict[str, CameraConfig]
     crops: dict[str, CropGeometry]
     windows: dict[str, PixelWindow]
+    centre: Vector
+
+
+def crop_centre(recipe: Recipe, plan: CyclePlan) -> Vector:
+    """Where the crops look: the nominal hole of the component's origin, or of `servo.crop_pin`."""
+    if recipe.servo.crop_pin is None:
+        return np.asarray(plan.hole, dtype=float)
+    a, b = plan.pin_offsets[recipe.servo.crop_pin]
+    return np.asarray(plan.hole, dtype=float) + a * plan.basis[0] + b * plan.basis[1]
 
 
 def servo_views(cell: CellConfig, recipe: Recipe, plan: CyclePlan) -> ServoViews:
     cameras = {camera.name: camera for camera in cell.cameras}
     size, span = recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM
-    crops = {name: crop_geometry(camera, plan.hole, plan.direction, size, span) for name, camera in cameras.items()}
+    centre = crop_centre(recipe, plan)
+    crops = {name: crop_geometry(camera, centre, plan.direction, size, span) for name, camera in cameras.items()}
     return ServoViews(
         cameras=cameras,
         crops=crops,
-        windows={name: crop_window(camera, plan.hole, crops[name]) for name, camera in cameras.items()},
+        windows={name: crop_window(camera, centre, crops[name]) for name, camera in cameras.items()},
+        centre=centre,
     )

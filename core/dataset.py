@@ -44,14 +44,18 @@ class DatasetError(Exception):
 class CropParameters:
     size_px: int
     span_mm: float
+    pin: int | None = None  # the pin whose hole the crops are centred on (None: the component's origin)
 
     @classmethod
     def of(cls, recipe: Recipe) -> CropParameters:
         """The crops a recipe's servoing asks for (the dataset and every model must match them)."""
-        return cls(recipe.servo.crop_size_px, recipe.servo.crop_span_mm)
+        return cls(recipe.servo.crop_size_px, recipe.servo.crop_span_mm, recipe.servo.crop_pin)
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        values = asdict(self)
+        if self.pin is None:  # as datasets and models recorded it before crops could be centred on a pin
+            del values["pin"]
+        return values
 
 
 @dataclass(frozen=True)

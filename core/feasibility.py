@@ -15,7 +15,7 @@ from core.cell_config import CameraConfig, CellConfig
 from core.errors import CellError
 from core.geometry import MM, Vector
 from core.plan import CyclePlan, plan_for
-from core.recipe import Recipe, pad_centres_on_board
+from core.recipe import Pin, Recipe, pad_centres_on_board
 
 ProblemSink = Callable[..., None]  # (field, message, path=the recipe's)
 
@@ -120,32 +120,38 @@ def _check_reach(recipe: Recipe, plan: CyclePlan, cell: CellConfig, cell_path: P
 
 
 def _check_camera(recipe: Recipe, plan: CyclePlan, camera: CameraConfig, cell_path: Path, problem: ProblemSink) -> None:
-    from core.crops import crop_corners, crop_geometry, crop_window
+    from core.crops import crop_centre, crop_corners, crop_geometry, crop_window
 
     k = camera.intrinsics
+    centre = crop_centre(recipe, plan)
     try:
-        geometry = crop_geometry(camera, plan.hole, plan.direction, recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM)
-        window = crop_window(camera, plan.hole, geometry)
+        geometry = crop_geometry(camera, centre, plan.direction, recipe.servo.crop_size_px, recipe.servo.crop_span_mm * MM)
+        window = crop_window(camera, centre, geometry)
     except ValueError as exc:
         problem("target.board_position_mm", f"camera {camera.name} ({cell_path}): {exc}")
         return
-    corners = crop_corners(camera, plan.hole, geometry)
-    for label, point in [("the hole", plan.hole), *(("the crop's corner", c) for c in corners)]:
+    corners = crop_corners(camera, centre, geometry)
+    pin = recipe.servo.crop_pin
+    looked_at = ("the hole", plan.hole, "target.board_position_mm") if pin is None else (f"pins[{pin}]'s hole", centre, "servo.crop_pin")
+    for label, point, field in [looked_at, *(("the crop's corner", c, "servo.crop_span_mm") for c in corners)]:
         (u, v), _ = _projection(camera, point)
         if not (0 <= u < k.width and 0 <= v < k.height):
-            field = "servo.crop_span_mm" if label != "the hole" else "target.board_position_mm"
             problem(field, f"{label} at {_mm(point)} is outside camera {camera.name}'s sensor (pixel {u:.0f}, {v:.0f})")
             return
         inside = (window.x0 + WINDOW_MARGIN_PX <= u <= window.x0 + window.width - WINDOW_MARGIN_PX
                   and window.y0 + WINDOW_MARGIN_PX <= v <= window.y0 + window.height - WINDOW_MARGIN_PX)
         if not inside:
-            field = "servo.crop_span_mm" if label != "the hole" else "target.board_position_mm"
             problem(field, f"{label} falls outside camera {camera.name}'s {window.width} px readout window "
                            f"(pixel {u:.0f}, {v:.0f}; window_px in {cell_path})")
             return
-    shown = [i for i, pin in enumerate(recipe.pins) if max(abs(c) for c in pin.position_mm) + pin.pad_diameter_mm / 2 <= recipe.servo.crop_span_mm / 2]
+    origin = (0.0, 0.0) if pin is None else recipe.pins[pin].position_mm
+
+    def reach(candidate: Pin) -> float:  # how far from the crop's centre its pad reaches, per axis
+        return max(abs(c - o) for c, o in zip(candidate.position_mm, origin, strict=True)) + candidate.pad_diameter_mm / 2
+
+    shown = [i for i, candidate in enumerate(recipe.pins) if reach(candidate) <= recipe.servo.crop_span_mm / 2]
     if not shown:
-        nearest = min(max(abs(c) for c in pin.position_mm) + pin.pad_diameter_mm / 2 for pin in recipe.pins)
+        nearest = min(reach(candidate) for candidate in recipe.pins)
         problem("servo.crop_span_mm", f"{recipe.servo.crop_span_mm:g} mm shows no pin with its pad "
                                       f"(the nearest needs {2 * nearest:.2f} mm)")
 

@@ -39,11 +39,14 @@ def _segment_hits_box(start: Vector, end: Vector, low: Vector, high: Vector) -> 
 
 
 def _crop_points(recipe: Recipe, cell: CellConfig) -> list[Vector]:
-    """The crop's centre (the nominal hole) and the middles of its four edges, on the board."""
+    """The crop's centre (the nominal hole, or `servo.crop_pin`'s) and the middles of its four edges, on the board."""
+    from core.crops import crop_centre
+
     plan = plan_for(recipe, cell)
+    centre = crop_centre(recipe, plan)
     half = recipe.servo.crop_span_mm * MM / 2
     a, b = plan.basis
-    return [plan.hole, *(plan.hole + sign * half * axis for axis in (a, b) for sign in (-1.0, 1.0))]
+    return [centre, *(centre + sign * half * axis for axis in (a, b) for sign in (-1.0, 1.0))]
 
 
 def hidden_by(recipe: Recipe, neighbour: Recipe, cell: CellConfig, camera_position: Vector) -> int:

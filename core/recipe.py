@@ -125,6 +125,7 @@ class Servo(StrictModel):
     max_correction_mm: PositiveMm = 2.0
     mode: Annotated[Literal["stop_and_go", "continuous"], Field(description="continuous: captures while the arm moves, each applied to the arm's pose at its exposure (the default: faster and as accurate on every component, measured with cell evaluate); stop_and_go: the arm comes to rest for every capture (the paper's Algorithm 1)")] = "continuous"
     stop_sigmas: Annotated[float | None, Field(gt=0, description="stop servoing once the predicted correction plus this many of the model's held-out errors lies inside the clearance radius, where the spiral's first point inserts (none: always n_iters)")] = 3.0
+    crop_pin: Annotated[int | None, Field(ge=0, description="centre the crops on this pin's hole instead of the component's origin (an index into pins): along a row of like pins a view of the middle looks the same shifted half a pitch either way, a view of an end pin does not (none: the origin)")] = None
 
 
 class Collection(StrictModel):
@@ -218,6 +219,8 @@ class Recipe(StrictModel):
                         f"pins[{i}] and pins[{j}] are {distance:.3f} mm apart: their pads "
                         f"({a.pad_diameter_mm} and {b.pad_diameter_mm} mm) overlap"
                     )
+        if self.servo.crop_pin is not None and self.servo.crop_pin >= len(self.pins):
+            raise ValueError(f"servo.crop_pin {self.servo.crop_pin}: there are only {len(self.pins)} pins (0 to {len(self.pins) - 1})")
         if self.collection.insertions <= self.training.validation_insertions:
             raise ValueError(
                 f"collection.insertions ({self.collection.insertions}) must exceed "
@@ -244,10 +247,12 @@ class Recipe(StrictModel):
         import hashlib
         import json
 
-        relevant = {
+        relevant: dict[str, object] = {
             "body": self.body.model_dump(), "pins": [pin.model_dump() for pin in self.pins],
             "target": self.target.model_dump(), "crop": [self.servo.crop_size_px, self.servo.crop_span_mm],
         }
+        if self.servo.crop_pin is not None:  # only then, so that the datasets of recipes without it stay theirs
+            relevant["crop_pin"] = self.servo.crop_pin
         return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
 
 

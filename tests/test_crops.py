@@ -66,3 +66,34 @@ def test_the_readout_window_holds_the_whole_crop(span_mm: float) -> None:
             assert window.width == camera.window_px, "a crop that fits keeps the configured window"
         else:
             assert window.width > camera.window_px
+
+
+def test_crops_centred_on_a_pin_look_at_its_hole_and_keep_apart_from_the_origins_data() -> None:
+    from core.crops import servo_views
+    from core.dataset import CropParameters
+    from core.feasibility import check_recipe_in_cell
+    from core.plan import plan_for
+    from core.recipe import load_recipe
+    from tests.conftest import COMPONENTS
+
+    cell = load_cell_config(SIM_CELL)
+    header = load_recipe(COMPONENTS / "ph.yaml")
+    end = header.model_copy(update={"servo": header.servo.model_copy(update={"crop_pin": 5})})
+    plan = plan_for(header, cell)
+    middle, at_end = servo_views(cell, header, plan), servo_views(cell, end, plan)
+    np.testing.assert_allclose(middle.centre, plan.hole)
+    expected = plan.hole + plan.pin_offsets[5][0] * plan.basis[0] + plan.pin_offsets[5][1] * plan.basis[1]
+    np.testing.assert_allclose(at_end.centre, expected)
+    assert abs(float(np.linalg.norm(at_end.centre - plan.hole)) / MM - 6.35) < 1e-6  # the header's last pin
+    from core.crops import crop_corners
+
+    for name, camera in at_end.cameras.items():
+        window = at_end.windows[name]
+        for point in [at_end.centre, *crop_corners(camera, at_end.centre, at_end.crops[name])]:
+            (u, v), _ = project(camera, point)
+            assert window.x0 <= u < window.x0 + window.width and window.y0 <= v < window.y0 + window.height
+        assert at_end.windows[name] != middle.windows[name]
+    assert CropParameters.of(header).as_dict() == {"size_px": 128, "span_mm": 6.0}  # what datasets recorded before
+    assert CropParameters.of(end).as_dict() == {"size_px": 128, "span_mm": 6.0, "pin": 5}
+    assert header.appearance_hash() != end.appearance_hash()
+    assert check_recipe_in_cell(end, COMPONENTS / "ph.yaml", cell, SIM_CELL) == []

@@ -46,6 +46,8 @@ BAD_RECIPES = [
     ({"grasp": {"max_retries": -1}}, "grasp.max_retries", "greater than or equal to 0"),
     ({"target": {"insertion_direction": [0.0, 0.0, 0.0]}}, "target.insertion_direction", "zero vector"),
     ({"spiral": {"tolerance_mm": 0.5}}, None, "exceeds the component's insertion tolerance"),
+    ({"servo": {"crop_pin": -1}}, "servo.crop_pin", "greater than or equal to 0"),
+    ({"servo": {"crop_pin": 2}}, None, "servo.crop_pin 2: there are only 2 pins (0 to 1)"),
 ]
 
 

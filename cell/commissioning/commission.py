@@ -101,7 +101,7 @@ def hole_images(backend: CellBackend, cell: CellConfig, recipes: Sequence[Recipe
             (u, v), depth = project(camera, plan.hole)
             centre = np.array([u, v]) - offset
             radius = max(3, round(recipe.pins[0].hole_diameter_mm * MM * camera.intrinsics.fx / depth / 2)) if recipe.pins else 6
-            corners = [project(camera, c)[0] - offset for c in crop_corners(camera, plan.hole, views.crops[name])]
+            corners = [project(camera, c)[0] - offset for c in crop_corners(camera, views.centre, views.crops[name])]
             outline = np.array([corners[0], corners[1], corners[3], corners[2]], dtype=np.int32)
             cv2.polylines(image, [outline], True, (0, 200, 255), 1)
             cv2.circle(image, (round(centre[0]), round(centre[1])), int(radius), (0, 0, 255), 1)
