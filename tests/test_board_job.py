@@ -92,8 +92,9 @@ def test_a_component_hidden_by_one_inserted_before_it_is_refused_with_the_order_
     path = write_job(components=[str(COMPONENTS / f"{name}.yaml") for name in ("dsub", "ph")])
     code, errors = check(path)
     assert code == 2 and errors == [
-        f"error: {path}: components[1]: 'ph': 'dsub', inserted before it, hides part of its crop from camera 'cam_right' "
-        "(4 of 5 crop points); insert 'ph' before 'dsub'"
+        f"error: {path}: components[1]: 'ph': 'dsub', inserted before it, hides part of its crop from camera '{camera}' "
+        f"({hidden} of 5 crop points); insert 'ph' before 'dsub'"
+        for camera, hidden in (("cam_left", 3), ("cam_right", 4))  # the header's crops are on its last pin, next to the D-sub
     ]
     assert check(write_job(components=[str(COMPONENTS / f"{name}.yaml") for name in ("ph", "dsub")])) == (0, [])
 

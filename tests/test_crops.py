@@ -77,8 +77,9 @@ def test_crops_centred_on_a_pin_look_at_its_hole_and_keep_apart_from_the_origins
     from tests.conftest import COMPONENTS
 
     cell = load_cell_config(SIM_CELL)
-    header = load_recipe(COMPONENTS / "ph.yaml")
-    end = header.model_copy(update={"servo": header.servo.model_copy(update={"crop_pin": 5})})
+    shipped = load_recipe(COMPONENTS / "ph.yaml")
+    header = shipped.model_copy(update={"servo": shipped.servo.model_copy(update={"crop_pin": None})})
+    end = shipped.model_copy(update={"servo": shipped.servo.model_copy(update={"crop_pin": 5})})
     plan = plan_for(header, cell)
     middle, at_end = servo_views(cell, header, plan), servo_views(cell, end, plan)
     np.testing.assert_allclose(middle.centre, plan.hole)
