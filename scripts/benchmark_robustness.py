@@ -184,12 +184,13 @@ def plot(results: dict[str, Any], out: Path) -> None:
         rate_axis = axes[number // columns][number % columns]
         time_axis = axes[rows_n + number // columns][number % columns]
         for profile, rows in results["profiles"].items():
-            baseline = next(row for row in rows if row["factor"] == "none")
-            series = [baseline] + sorted((row for row in rows if row["factor"] == factor), key=lambda row: row["level"])
+            own = sorted((row for row in rows if row["factor"] == factor), key=lambda row: row["level"])
+            # the baseline is every factor at 0 but the optics, at 1: a point of every factor's line but the optics'
+            series = own if factor == "optics" else [row for row in rows if row["factor"] == "none"] + own
             levels = [row["level"] for row in series]
             for method in METHODS:
                 label = f"{METHODS[method]}, {profile}"
-                rate = [row[method]["first_point"] / max(row[method]["trials"], 1) for row in series]
+                rate = [row[method]["first_point"] / row[method]["trials"] if row[method]["trials"] else math.nan for row in series]
                 rate_axis.plot(levels, rate, styles.get(profile, ":"), color=colours[method], marker="o", label=label)
                 times = [row[method]["mean_time_s"] if row[method]["mean_time_s"] is not None else math.nan for row in series]
                 time_axis.plot(levels, times, styles.get(profile, ":"), color=colours[method], marker="o", label=label)
