@@ -162,7 +162,7 @@ def write_report(results: dict[str, Any], out: Path, command: str) -> None:
         if not lost_any:
             lines.append("- none")
         lines.append("")
-    lines += ["![first-point hits and inserted parts against each factor's multiple](robustness.png)", ""]
+    lines += ["![first-point hit rate and mean insertion time against each factor's multiple](robustness.png)", ""]
     (out / "robustness.md").write_text("\n".join(lines), encoding="utf-8")
 
 
