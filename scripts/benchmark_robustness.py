@@ -93,15 +93,15 @@ def figures(records: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-LOSS_KINDS = (  # the failure reason's words -> what lost the part
+LOSS_KINDS = (  # the failure reason's words -> what lost the part, the most specific first
+    ("pin-to-pin shifts", "the budget, the pin-to-pin shifts and the whole spiral"),
     ("within the servoed budget", "the servoed budget"),
     ("spiral search exhausted", "the whole spiral"),
-    ("pin-to-pin shifts", "the budget, the pin-to-pin shifts and the whole spiral"),
 )
 
 
 def loss_kind(reason: str | None) -> str:
-    for words, kind in LOSS_KINDS[::-1]:
+    for words, kind in LOSS_KINDS:
         if reason and words in reason:
             return kind
     return reason.split(":")[0] if reason else "unknown"

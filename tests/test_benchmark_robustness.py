@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 from core.cell_config import load_cell_config
 from sim.config import SimBackendConfig
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.conftest import load_script
 
 
 def _sweep() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("benchmark_robustness", ROOT / "scripts" / "benchmark_robustness.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmark_robustness")
 
 
 def _backend(sweep: ModuleType, factor: str, level: float) -> SimBackendConfig:
