@@ -98,9 +98,10 @@ def hole_images(backend: CellBackend, cell: CellConfig, recipes: Sequence[Recipe
             camera = views.cameras[name]
             image = cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR)
             offset = np.array([frame.window.x0, frame.window.y0], dtype=float)
-            (u, v), depth = project(camera, plan.hole)
+            (u, v), depth = project(camera, views.centre)  # the hole the crops look at (`servo.crop_pin`'s, or the origin's)
             centre = np.array([u, v]) - offset
-            radius = max(3, round(recipe.pins[0].hole_diameter_mm * MM * camera.intrinsics.fx / depth / 2)) if recipe.pins else 6
+            marked = recipe.pins[recipe.servo.crop_pin or 0]
+            radius = max(3, round(marked.hole_diameter_mm * MM * camera.intrinsics.fx / depth / 2))
             corners = [project(camera, c)[0] - offset for c in crop_corners(camera, views.centre, views.crops[name])]
             outline = np.array([corners[0], corners[1], corners[3], corners[2]], dtype=np.int32)
             cv2.polylines(image, [outline], True, (0, 200, 255), 1)
