@@ -26,6 +26,7 @@ SERVO_REFUSED = f"{CYCLE}/servo_refused"
 SEARCH_BUDGET = f"{CYCLE}/search_budget_m"  # after servoing: how far from its start the spiral may look (None: its whole radius)
 SEARCH_FINE_RADIUS = f"{CYCLE}/search_fine_radius_m"  # after servoing: out to where it looks at half its tolerance first (None: nowhere)
 SEARCH_FALLBACK_START = f"{CYCLE}/search_fallback_start"  # after servoing beyond the labels' reach: where the whole spiral runs if the budget finds nothing
+SEARCH_AIM_CHECK = f"{CYCLE}/search_aim_check"  # the look that decided whether a fruitless servoed search beyond the labels' reach ran the whole spiral
 MONITOR_VERDICT = f"{CYCLE}/monitor_verdict"  # the drift monitor's figures after this cycle's insertion
 LEARNING_FAILURE = f"{CYCLE}/learning_failure"  # why learning failed after a successful insertion
 
@@ -51,6 +52,7 @@ CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
     SEARCH_BUDGET: None,
     SEARCH_FINE_RADIUS: None,
     SEARCH_FALLBACK_START: None,
+    SEARCH_AIM_CHECK: None,
     MONITOR_VERDICT: None,
     LEARNING_FAILURE: None,
 }

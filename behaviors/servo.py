@@ -58,60 +58,16 @@ class VisualServo(BackendAction):
         self._context = context_from(self.name, kwargs)
 
     def _predict_job(self, while_moving: bool = False, settle_to_mm: float | None = None) -> Job:
-        """Capture, predict and solve for the correction. At rest the correction is relative to the
-        arm's reported pose; `while_moving`, relative to the reported pose at the middle of each
-        camera's exposure (the first camera's pose is the reference: each camera's scalar is moved
-        onto it along its own error direction)."""
-        context = self._context
-        assert context is not None
-        predictor, model = context.predictor, context.state.model
-
-        def predict(backend: CellBackend) -> _Prediction:
-            if predictor is None:
-                raise RuntimeError("servoing is enabled but no model is loaded")
-            tcp = None if while_moving else backend.tcp_pose()
-            capture_started = backend.now()
-            crops, frames, cut_s = context.capture_crops(backend, settle_to_mm)
-            crop_files = None if context.crop_log is None else context.crop_log.save(context.recipe.name, crops)
-            # waiting for the arm to come to rest before the first exposure is the move's, not the camera's
-            settle_s = max(0.0, min(frame["timestamp_s"] for frame in frames.values()) - capture_started)
-            capture_s = backend.now() - capture_started - cut_s - settle_s
-            started = time.perf_counter()
-            names = list(crops)
-            y = predictor.predict([crops[name] for name in names])
-            q = [
-                float(denormalize(float(y_j), context.crops[name].focal_px, context.crops[name].size_px, context.crops[name].depth_m))
-                for name, y_j in zip(names, y, strict=True)
-            ]
-            directions = [context.crops[name].error_direction for name in names]
-            inference_s = time.perf_counter() - started
-            exposed_at: dict[str, Pose] = {}
-            if tcp is None:
-                assert isinstance(backend, MovesWhileCapturing)
-                exposed_at = {name: backend.tcp_pose_at(frames[name]["mid_exposure_s"]) for name in names}
-                tcp = exposed_at[names[0]]
-                q = [q_j + float(np.dot(u, exposed_at[name].position - tcp.position)) for name, q_j, u in zip(names, q, directions, strict=True)]
-            started = time.perf_counter()
-            correction = solve_inplane_error(directions, q)
-            inference_s += time.perf_counter() - started
-            backend.account_compute(inference_s)
-            cameras = {
-                name: {"exposed_s": round(frame["timestamp_s"] - capture_started, 6),
-                       "received_s": None if frame["received_s"] is None else round(frame["received_s"] - capture_started, 6)}
-                for name, frame in frames.items()
-            }
-            for name, pose in exposed_at.items():
-                cameras[name]["tcp_at_exposure_mm"] = [round(float(v) / MM, 5) for v in pose.position]  # type: ignore[assignment]
-            return _Prediction(tcp, correction, {name: q_j / MM for name, q_j in zip(names, q, strict=True)},
-                               settle_s, capture_s, cut_s + inference_s, cameras, model, crop_files)
-
-        return predict
+        assert self._context is not None
+        return prediction_job(self._context, while_moving, settle_to_mm)
 
     def _hand_over_to_search(self, start: Pose, aimed: Pose) -> None:
         """Servoing succeeded: the spiral starts where it aimed, and need look only as far as the model's
         error reaches, first at half its tolerance near the aim. Where servoing went farther from the
         approach than the collection's labels reach, the model extrapolated and its held-out error does
-        not bound it: if the budget finds nothing, the whole spiral runs from the approach."""
+        not bound it: if the budget finds nothing, the search tries the pin-to-pin shifts of the aim, looks at
+        the aim from inside the labels' reach, and runs the whole spiral from the approach unless that look
+        puts the hole within the budget of the aim."""
         assert self._context is not None
         self.blackboard.set(keys.SEARCH_START, aimed)
         val_rmse_mm, search = self._context.state.val_rmse_mm, self._search
@@ -184,6 +140,55 @@ class VisualServo(BackendAction):
         self._hand_over_to_search(start, target)
         self.feedback_message = f"{self._n_iters} iterations, last correction {records[-1]['correction_norm_mm']:.4f} mm"
         return Status.SUCCESS
+
+
+def prediction_job(context: ServoContext, while_moving: bool = False, settle_to_mm: float | None = None) -> Job:
+    """Capture, predict and solve for the correction. At rest the correction is relative to the
+    arm's reported pose; `while_moving`, relative to the reported pose at the middle of each
+    camera's exposure (the first camera's pose is the reference: each camera's scalar is moved
+    onto it along its own error direction)."""
+    predictor, model = context.predictor, context.state.model
+
+    def predict(backend: CellBackend) -> _Prediction:
+        if predictor is None:
+            raise RuntimeError("servoing is enabled but no model is loaded")
+        tcp = None if while_moving else backend.tcp_pose()
+        capture_started = backend.now()
+        crops, frames, cut_s = context.capture_crops(backend, settle_to_mm)
+        crop_files = None if context.crop_log is None else context.crop_log.save(context.recipe.name, crops)
+        # waiting for the arm to come to rest before the first exposure is the move's, not the camera's
+        settle_s = max(0.0, min(frame["timestamp_s"] for frame in frames.values()) - capture_started)
+        capture_s = backend.now() - capture_started - cut_s - settle_s
+        started = time.perf_counter()
+        names = list(crops)
+        y = predictor.predict([crops[name] for name in names])
+        q = [
+            float(denormalize(float(y_j), context.crops[name].focal_px, context.crops[name].size_px, context.crops[name].depth_m))
+            for name, y_j in zip(names, y, strict=True)
+        ]
+        directions = [context.crops[name].error_direction for name in names]
+        inference_s = time.perf_counter() - started
+        exposed_at: dict[str, Pose] = {}
+        if tcp is None:
+            assert isinstance(backend, MovesWhileCapturing)
+            exposed_at = {name: backend.tcp_pose_at(frames[name]["mid_exposure_s"]) for name in names}
+            tcp = exposed_at[names[0]]
+            q = [q_j + float(np.dot(u, exposed_at[name].position - tcp.position)) for name, q_j, u in zip(names, q, directions, strict=True)]
+        started = time.perf_counter()
+        correction = solve_inplane_error(directions, q)
+        inference_s += time.perf_counter() - started
+        backend.account_compute(inference_s)
+        cameras = {
+            name: {"exposed_s": round(frame["timestamp_s"] - capture_started, 6),
+                   "received_s": None if frame["received_s"] is None else round(frame["received_s"] - capture_started, 6)}
+            for name, frame in frames.items()
+        }
+        for name, pose in exposed_at.items():
+            cameras[name]["tcp_at_exposure_mm"] = [round(float(v) / MM, 5) for v in pose.position]  # type: ignore[assignment]
+        return _Prediction(tcp, correction, {name: q_j / MM for name, q_j in zip(names, q, strict=True)},
+                           settle_s, capture_s, cut_s + inference_s, cameras, model, crop_files)
+
+    return predict
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,8 @@ from py_trees.common import Access, Status
 
 from behaviors import keys
 from behaviors.base import BackendAction, Job, Steps
+from behaviors.context import ServoContext
+from behaviors.servo import prediction_job
 from core.backend import CellBackend, InsertionAttempt
 from core.geometry import MM, Pose
 from core.plan import CyclePlan
@@ -41,15 +43,22 @@ class SpiralSearch(BackendAction):
         self._offsets = spiral_offsets(parameters.tolerance_mm * MM, parameters.search_radius_mm * MM)
         self._radius_mm = parameters.search_radius_mm
         self._tolerance_m = parameters.tolerance_mm * MM
+        self._context: ServoContext | None = None
         self.blackboard.register_key(keys.SEARCH_START, access=Access.READ)
         self.blackboard.register_key(keys.SEARCH_BUDGET, access=Access.READ)
         self.blackboard.register_key(keys.SEARCH_FINE_RADIUS, access=Access.READ)
         self.blackboard.register_key(keys.SEARCH_FALLBACK_START, access=Access.READ)
+        self.blackboard.register_key(keys.SEARCH_AIM_CHECK, access=Access.WRITE)
         self.blackboard.register_key(keys.ATTEMPTS, access=Access.WRITE)
         self.blackboard.register_key(keys.INSERTED_AT, access=Access.WRITE)
         self.blackboard.register_key(keys.INSERTED_S, access=Access.WRITE)
         self.blackboard.register_key(keys.SEARCH_STARTED_S, access=Access.WRITE)
         self.blackboard.register_key(keys.SEARCH_ENDED_S, access=Access.WRITE)
+
+    def setup(self, **kwargs: Any) -> None:
+        super().setup(**kwargs)
+        context = kwargs.get("servo")
+        self._context = context if isinstance(context, ServoContext) else None
 
     @property
     def pattern_size(self) -> int:
@@ -89,11 +98,48 @@ class SpiralSearch(BackendAction):
                 return True
         return False
 
+    def _look_at_aim(self, aim: Pose, approach: Pose, budget: float) -> Generator[Job, Any, dict[str, Any] | None]:
+        """One capture at rest from half the labels' reach off `aim` towards `approach`: where the model
+        then puts the hole, against the aim (None: no servoing context to look with)."""
+        context = self._context
+        if context is None or context.predictor is None:
+            return None
+        towards = approach.position - aim.position
+        distance = float(np.linalg.norm(towards))
+        if distance == 0.0:
+            return None
+        look_m = min(0.5 * context.recipe.collection.max_inplane_offset_mm * MM, distance)
+        look = aim.with_position(aim.position + towards / distance * look_m)
+        self.feedback_message = "looking at the aim from inside the labels' reach"
+
+        def move(backend: CellBackend) -> float:
+            backend.move_linear(look, fine=True)
+            return backend.now()
+
+        yield move
+        prediction = yield prediction_job(context)
+        estimate = prediction.tcp.position + prediction.correction
+        from_aim = float(np.linalg.norm(estimate - aim.position))
+        ended = yield (lambda backend: backend.now())
+        self.blackboard.set(keys.SEARCH_ENDED_S, ended)
+        check = {
+            "look_from_aim_mm": round(look_m / MM, 5),
+            "estimate_from_aim_mm": round(from_aim / MM, 5),
+            "budget_mm": round(budget / MM, 5),
+            "aim_stands": from_aim <= budget,
+            "correction_mm": [round(float(v) / MM, 5) for v in prediction.correction],
+        }
+        self.blackboard.set(keys.SEARCH_AIM_CHECK, check)
+        logger.info("looked at the aim from %.2f mm off: the model puts the hole %.3f mm from it (budget %.3f mm)",
+                    look_m / MM, from_aim / MM, budget / MM)
+        return check
+
     def steps(self) -> Steps:
         start = self.blackboard.get(keys.SEARCH_START)
         start = start if start is not None else self._plan.hover
         budget, fine_radius = self.blackboard.get(keys.SEARCH_BUDGET), self.blackboard.get(keys.SEARCH_FINE_RADIUS)
         self.blackboard.set(keys.ATTEMPTS, 0)
+        self.blackboard.set(keys.SEARCH_AIM_CHECK, None)
         if budget is None:
             if (yield from self._search(start, self._offsets, 0)):
                 return Status.SUCCESS
@@ -127,6 +173,13 @@ class SpiralSearch(BackendAction):
                 if (yield from self._search(start, coarse + shift, tried)):
                     return Status.SUCCESS
                 tried += len(coarse)
+            check = yield from self._look_at_aim(start, fallback, budget)
+            if check is not None and check["aim_stands"]:
+                self.fail(f"no insertion within the servoed budget ({len(offsets)} attempts) nor at {len(aliases)} pin-to-pin "
+                          f"shifts of the aim; servoing had gone beyond the labels' reach, but a look from "
+                          f"{check['look_from_aim_mm']:.2f} mm off the aim put the hole {check['estimate_from_aim_mm']:.3f} mm from "
+                          "it, inside the budget: rejected as a part that cannot be inserted (leads bent beyond the clearance?)")
+                return Status.FAILURE
             if (yield from self._search(fallback, self._offsets, tried)):
                 return Status.SUCCESS
             self.fail(f"no insertion within the servoed budget ({len(offsets)} attempts), at {len(aliases)} pin-to-pin shifts "

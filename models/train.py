@@ -28,7 +28,7 @@ from models.regressor import Y_SCALE, Ensemble, build_regressor, compute_device,
 FORMAT_VERSION = 1
 
 
-def augment(batch: torch.Tensor, generator: torch.Generator, max_shift: int = 3) -> torch.Tensor:
+def augment(batch: torch.Tensor, generator: torch.Generator, max_shift: int) -> torch.Tensor:
     """Brightness/contrast jitter and small shifts of the whole crop. Both keep the label exact:
     the error is the pins' offset from the holes, which a shift of the whole picture preserves."""
     x = batch.permute(0, 3, 1, 2).float().div_(255.0)
@@ -42,6 +42,11 @@ def augment(batch: torch.Tensor, generator: torch.Generator, max_shift: int = 3)
         h, w = x.shape[2], x.shape[3]
         x = torch.stack([padded[i, :, dy : dy + h, dx : dx + w] for i, (dy, dx) in enumerate(offsets.tolist())])
     return (x.mul(255.0)).round_().to(torch.uint8).permute(0, 2, 3, 1)
+
+
+def augment_shift_px(config: TrainConfig) -> int:
+    """The training's `shift_augment_mm` in the crop's pixels."""
+    return round(config.training.shift_augment_mm / config.crop.span_mm * config.crop.size_px)
 
 
 def predict(model: nn.Module, images: torch.Tensor, batch_size: int = 64, input_px: int | None = None) -> torch.Tensor:
@@ -117,6 +122,7 @@ def _fit_member(
     stale = 0
     stop_reason = "max_epochs"
     n = train_set.images.shape[0]
+    shift_px = augment_shift_px(config)
     for epoch in range(config.training.max_epochs):
         if epoch >= planned_epochs:
             stop_reason = "time_budget"
@@ -132,7 +138,7 @@ def _fit_member(
                 continue  # batch norm needs two samples
             images = train_set.images[index]
             if config.augment:
-                images = augment(images, generator)
+                images = augment(images, generator, shift_px)
             target = (train_set.y[index] / Y_SCALE).to(device)
             x = to_input(images, config.training.input_px).to(device).contiguous(memory_format=torch.channels_last)
             loss = functional.mse_loss(model(x).squeeze(1), target)

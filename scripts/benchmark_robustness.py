@@ -94,6 +94,7 @@ def figures(records: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 LOSS_KINDS = (  # the failure reason's words -> what lost the part, the most specific first
+    ("a look from", "the budget, the pin-to-pin shifts and a look at the aim"),
     ("pin-to-pin shifts", "the budget, the pin-to-pin shifts and the whole spiral"),
     ("within the servoed budget", "the servoed budget"),
     ("spiral search exhausted", "the whole spiral"),

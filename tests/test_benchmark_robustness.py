@@ -45,10 +45,14 @@ def test_the_report_names_each_good_part_lost_and_what_rejected_it_and_not_the_p
     sweep = _sweep()
     budget = "no insertion within the servoed budget: 49 attempts within 0.247 mm of where servoing put the part"
     spiral = "spiral search exhausted: 1159 attempts within 1.5 mm, no insertion"
+    looked = ("no insertion within the servoed budget (67 attempts) nor at 1 pin-to-pin shifts of the aim; servoing had gone "
+              "beyond the labels' reach, but a look from 0.50 mm off the aim put the hole 0.031 mm from it, inside the budget")
     trials = {"led": [_record(0, True), _record(1, False, reason=budget, residual=0.19)],
-              "c2": [_record(0, False, insertable=False, reason=budget, residual=0.03), _record(1, False, reason=spiral)]}
+              "c2": [_record(0, False, insertable=False, reason=budget, residual=0.03), _record(1, False, reason=spiral),
+                     _record(2, False, reason=looked)]}
     lost = sweep.losses(trials)
-    assert lost == ["LED trial 2 (the servoed budget, 0.19 mm off after servoing)", "C2 trial 2 (the whole spiral)"]
+    assert lost == ["LED trial 2 (the servoed budget, 0.19 mm off after servoing)", "C2 trial 2 (the whole spiral)",
+                    "C2 trial 3 (the budget, the pin-to-pin shifts and a look at the aim)"]
     row = {"world": "lead_tips x2", "factor": "lead_tips", "level": 2.0}
     for method in sweep.METHODS:
         row[method] = sweep.figures([record for records in trials.values() for record in records])
@@ -58,4 +62,4 @@ def test_the_report_names_each_good_part_lost_and_what_rejected_it_and_not_the_p
     report = (tmp_path / "robustness.md").read_text(encoding="utf-8")
     assert "- lead_tips x2, the cell's servoing: LED trial 2 (the servoed budget, 0.19 mm off after servoing); C2 trial 2" in report
     assert "the paper's Algorithm 1: LED" not in report
-    assert "| lead_tips x2 | 1/3 | 1/4 |" in report  # inserted of the insertable, first point of all trials
+    assert "| lead_tips x2 | 1/4 | 1/5 |" in report  # inserted of the insertable, first point of all trials

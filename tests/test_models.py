@@ -275,3 +275,25 @@ def test_an_extension_keeps_the_model_s_network_and_trains_only_the_others_on_it
     assert all(torch.equal(kept[key], value) for key, value in first.items())
     with pytest.raises(ModelError, match="already 2 networks"):
         train(dataset.root, tmp_path / "again", config(max_epochs=1, ensemble_members=2, extend_from=str(tmp_path / "extended" / CHECKPOINT)))
+
+
+def test_the_shift_augmentation_moves_the_whole_picture_by_up_to_the_recipes_millimetres_in_crop_pixels() -> None:
+    import torch
+
+    from models.train import augment, augment_shift_px
+
+    config = TrainConfig(component="led", recipe_hash="x", crop=CropParameters(128, 5.0), training=Training(shift_augment_mm=0.5))
+    shift_px = augment_shift_px(config)
+    assert shift_px == 13, "0.5 mm of a 5 mm crop at 128 px"
+    image = np.zeros((1, 128, 128, 3), dtype=np.uint8)
+    image[0, 64, 64] = 255  # one bright point: where it lands is the shift
+    batch = torch.from_numpy(np.repeat(image, 400, axis=0))
+    shifted = augment(batch, torch.Generator().manual_seed(0), shift_px).numpy()
+    moved = []
+    for picture in shifted:
+        rows, cols = np.nonzero(picture[..., 0] > 128)
+        assert len(rows) == 1, "the point is moved, not smeared or lost"
+        moved.append((int(rows[0]) - 64, int(cols[0]) - 64))
+    offsets = np.array(moved)
+    assert np.abs(offsets).max() == shift_px, "up to the shift, never beyond"
+    assert len({tuple(o) for o in offsets}) > 200, "shifts spread over the square, both axes"

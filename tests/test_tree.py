@@ -168,9 +168,10 @@ def test_exhausted_spiral_rejects_the_part(write_cell: Callable[..., Path]) -> N
 
 
 def run_servoed_search(sim: SimBackend, recipe: Any, plan: Any, aimed_off_mm: float, fallback: bool,
-                       budget_mm: float | None = 0.2) -> tuple[Status, dict[str, Any], Any]:
+                       budget_mm: float | None = 0.2, context: Any = None) -> tuple[Status, dict[str, Any], Any]:
     """SpiralSearch alone, the part held above its hole, as servoing would hand over: the aim
-    `aimed_off_mm` off the hover pose, a 0.2 mm budget and, with `fallback`, the approach (the hover pose)."""
+    `aimed_off_mm` off the hover pose, a 0.2 mm budget and, with `fallback`, the approach (the hover
+    pose); set up with `context`'s servoing where one is given."""
     from behaviors.spiral_search import SpiralSearch
 
     worker = BackendWorker(sim)
@@ -187,7 +188,7 @@ def run_servoed_search(sim: SimBackend, recipe: Any, plan: Any, aimed_off_mm: fl
         client.set(keys.SEARCH_FINE_RADIUS, None if budget_mm is None else 0.05 * MM)
         client.set(keys.SEARCH_FALLBACK_START, plan.hover if fallback else None)
         tree = py_trees.trees.BehaviourTree(leaf)
-        tree.setup(worker=worker)
+        tree.setup(worker=worker, **({} if context is None else {"servo": context}))
         status = tick_until_done(tree, worker)
         return status, {key: client.get(key) for key in keys.CYCLE_KEYS_WITH_DEFAULTS}, leaf
     finally:
@@ -208,6 +209,56 @@ def test_a_servoed_search_that_finds_nothing_rejects_unless_servoing_went_beyond
     status, values, leaf = run_servoed_search(sim, recipe, plan, aimed_off_mm=1.2, fallback=True)
     assert status == Status.SUCCESS, values[keys.FAILURE_REASON]
     assert within_budget < values[keys.ATTEMPTS] < within_budget + leaf.pattern_size
+    assert float(np.linalg.norm(values[keys.INSERTED_AT] - plan.hover.position)) < 0.5 * MM, "found from the approach"
+
+
+class SeesOneError:
+    """A model whose every look says the hole is `error_mm` (in-plane, the plan's basis) from the TCP."""
+
+    def __init__(self, context: Any, plan: Any, error_mm: tuple[float, float]) -> None:
+        from core.servo_geometry import normalize
+
+        error = (error_mm[0] * plan.basis[0] + error_mm[1] * plan.basis[1]) * MM
+        self.y = np.array([float(normalize(float(np.dot(crop.error_direction, error)), crop.focal_px, crop.size_px, crop.depth_m))
+                           for crop in context.crops.values()])
+        self.path = Path("sees-one-error")
+        self.metadata: dict[str, Any] = {}
+
+    def predict(self, crops: list[np.ndarray]) -> np.ndarray:
+        return self.y.copy()
+
+
+def test_a_fruitless_search_beyond_the_labels_reach_looks_at_its_aim_before_the_whole_spiral(
+        write_cell: Callable[..., Path], tmp_path: Path) -> None:
+    """The aim 1.2 mm off the approach, the hole at the approach. A look from half the labels' reach
+    off the aim (towards the approach) that puts the hole back at the aim makes the aim stand: the
+    part is rejected without the whole spiral. A look that puts it elsewhere runs the whole spiral,
+    which finds the hole."""
+    from core.spiral import servoed_offsets
+
+    cell = write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}})
+    sim, recipe, plan = sim_backend("led", cell)
+    look_mm = 0.5 * recipe.collection.max_inplane_offset_mm
+    back_to_aim = make_context(tmp_path / "a", recipe, plan)
+    back_to_aim.predictor = SeesOneError(back_to_aim, plan, (look_mm, 0.0))  # the look is look_mm towards -basis[0]
+    status, values, leaf = run_servoed_search(sim, recipe, plan, aimed_off_mm=1.2, fallback=True, context=back_to_aim)
+    assert status == Status.FAILURE
+    assert "inside the budget" in values[keys.FAILURE_REASON]
+    check = values[keys.SEARCH_AIM_CHECK]
+    assert check["aim_stands"] and check["look_from_aim_mm"] == pytest.approx(look_mm)
+    assert check["estimate_from_aim_mm"] < 0.05
+    tolerance = recipe.spiral.tolerance_mm * MM
+    budget_and_aliases = len(servoed_offsets(tolerance, 0.05 * MM, 0.2 * MM)) + len(servoed_offsets(tolerance, 0.0, 0.2 * MM))
+    assert values[keys.ATTEMPTS] == budget_and_aliases, "the budget and the one pin-to-pin shift within reach, no whole spiral"
+
+    sim, recipe, plan = sim_backend("led", cell)
+    elsewhere = make_context(tmp_path / "b", recipe, plan)
+    elsewhere.predictor = SeesOneError(elsewhere, plan, (0.0, 0.0))  # the hole where the look is: 0.5 mm off the aim
+    status, values, leaf = run_servoed_search(sim, recipe, plan, aimed_off_mm=1.2, fallback=True, context=elsewhere)
+    assert status == Status.SUCCESS, values[keys.FAILURE_REASON]
+    assert not values[keys.SEARCH_AIM_CHECK]["aim_stands"]
+    assert values[keys.SEARCH_AIM_CHECK]["estimate_from_aim_mm"] == pytest.approx(look_mm, abs=0.02)
+    assert budget_and_aliases < values[keys.ATTEMPTS] < budget_and_aliases + leaf.pattern_size
     assert float(np.linalg.norm(values[keys.INSERTED_AT] - plan.hover.position)) < 0.5 * MM, "found from the approach"
 
 

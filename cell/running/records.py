@@ -51,6 +51,7 @@ class CycleRecord:
     learning_failure: str | None  # a learning step failed after the insertion (which stands)
     probe_forces_n: list[float]  # each insertion attempt's peak force (a stub's, or what guiding the leads in took)
     probe_peak_force_n: float | None  # the highest of them
+    search_aim_check: dict[str, Any] | None = None  # a fruitless servoed search beyond the labels' reach: the look that checked its aim
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -100,6 +101,7 @@ def cycle_record(
         learning_failure=get(keys.LEARNING_FAILURE),
         probe_forces_n=[round(float(f), 2) for f in probe_forces_n],
         probe_peak_force_n=round(float(max(probe_forces_n)), 2) if probe_forces_n else None,
+        search_aim_check=get(keys.SEARCH_AIM_CHECK),
     )
 
 
