@@ -148,7 +148,7 @@ class Training(StrictModel):
     learning_rate: LearningRate = 1e-3
     weight_decay: Annotated[float, Field(ge=0, description="AdamW's decoupled weight decay (0: plain Adam)")] = 0.0
     batch_size: Annotated[int, Field(ge=1)] = 32
-    shift_augment_mm: Annotated[float, Field(ge=0, description="each training crop's whole picture shifted by up to this much along each axis, which keeps its label (the pins' offset from their holes) and takes away where in the crop they sit, which a board placed elsewhere in its fixture moves (0.5: over 3 std of a tooling-pin fixture's 0.15 mm, configs/cells/tolerances/published.yaml; with the 0.12 mm this replaced, the LED's servoing left a board 0.3 mm std off by up to 0.47 mm, docs/robustness.md)")] = 0.5
+    shift_augment_mm: Annotated[float, Field(ge=0, description="each training crop's whole picture shifted by up to this much along each axis, which keeps its label (the pins' offset from their holes) and takes away where in the crop they sit, which a board placed elsewhere in its fixture moves (0.5: over 3 std of a tooling-pin fixture's 0.15 mm, configs/cells/tolerances/published.yaml; with the 0.12 mm this replaced, the LED's servoing left a board placed at twice that scatter up to 0.35 mm off, docs/learning.md)")] = 0.5
     max_epochs: Annotated[int, Field(ge=1)] = 30
     keep_epoch: Annotated[Literal["best", "last"], Field(description=(
         "last: the schedule's last epoch, whose held-out figure the held-out insertions chose nothing for; best: the epoch "

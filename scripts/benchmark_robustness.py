@@ -214,7 +214,7 @@ def plot(results: dict[str, Any], out: Path) -> None:
 
 
 KEPT = ("index", "outcome", "success", "part_insertable", "center_hit", "time_s", "attempts",
-        "residual_after_servo_mm", "rejected_after_s", "servo_used", "failure_reason")
+        "residual_after_servo_mm", "rejected_after_s", "servo_used", "failure_reason", "search_aim_check")
 
 
 def main() -> None:
