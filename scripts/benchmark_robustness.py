@@ -109,14 +109,16 @@ def loss_kind(reason: str | None) -> str:
 
 
 def losses(by_component: dict[str, list[dict[str, Any]]]) -> list[str]:
-    """Each good part that was not inserted: `<component> trial <i> (<what rejected it>, <residual> mm)`."""
+    """Each good part that was not inserted: `<component> trial <i> (<what rejected it>, <approach error>, <residual>)`,
+    the errors the simulator's truth (an approach beyond the recipe's search radius is one no search promises to find)."""
     lost = []
     for component in COMPONENTS:
         for record in by_component.get(component, []):
             if record["success"] or record.get("part_insertable") is False or record["outcome"] == "grasp_failed":
                 continue
-            residual = record.get("residual_after_servo_mm")
+            residual, approach = record.get("residual_after_servo_mm"), record.get("true_initial_error_mm")
             lost.append(f"{component.upper()} trial {record['index'] + 1} ({loss_kind(record.get('failure_reason'))}"
+                        + (f", {approach:.2f} mm off at the approach" if approach is not None else "")
                         + (f", {residual:.2f} mm off after servoing" if residual is not None else "") + ")")
     return lost
 
@@ -214,7 +216,8 @@ def plot(results: dict[str, Any], out: Path) -> None:
 
 
 KEPT = ("index", "outcome", "success", "part_insertable", "center_hit", "time_s", "attempts",
-        "residual_after_servo_mm", "rejected_after_s", "servo_used", "failure_reason", "search_aim_check")
+        "residual_after_servo_mm", "rejected_after_s", "servo_used", "failure_reason", "search_aim_check",
+        "true_initial_error_mm")
 
 
 def main() -> None:

@@ -49,10 +49,10 @@ def test_the_report_names_each_good_part_lost_and_what_rejected_it_and_not_the_p
               "beyond the labels' reach, but a look from 0.50 mm off the aim put the hole 0.031 mm from it, inside the budget")
     trials = {"led": [_record(0, True), _record(1, False, reason=budget, residual=0.19)],
               "c2": [_record(0, False, insertable=False, reason=budget, residual=0.03), _record(1, False, reason=spiral),
-                     _record(2, False, reason=looked)]}
+                     _record(2, False, reason=looked) | {"true_initial_error_mm": 1.83}]}
     lost = sweep.losses(trials)
     assert lost == ["LED trial 2 (the servoed budget, 0.19 mm off after servoing)", "C2 trial 2 (the whole spiral)",
-                    "C2 trial 3 (the budget, the pin-to-pin shifts and a look at the aim)"]
+                    "C2 trial 3 (the budget, the pin-to-pin shifts and a look at the aim, 1.83 mm off at the approach)"]
     row = {"world": "lead_tips x2", "factor": "lead_tips", "level": 2.0}
     for method in sweep.METHODS:
         row[method] = sweep.figures([record for records in trials.values() for record in records])
