@@ -43,6 +43,8 @@ class RefineCenter(BackendAction):
     CHORDS = 3
     GROWTHS = 2
 
+    default_phase = "collect"
+
     def __init__(self, name: str, plan: CyclePlan, tolerance_mm: float, steps: int, enabled: bool = True) -> None:
         super().__init__(name)
         self._plan = plan
@@ -117,6 +119,8 @@ class CollectData(BackendAction):
     """Visit sampled TCP positions around the label origin, capture and label every camera, re-insert,
     then commit the insertion to the dataset in one atomic step. One sample per job; a failed or
     preempted collection leaves nothing of itself in the dataset."""
+
+    default_phase = "collect"
 
     def __init__(self, name: str, plan: CyclePlan) -> None:
         super().__init__(name)

@@ -16,6 +16,8 @@ from core.backend import CellBackend, Frame, PixelWindow
 class RecordFrames(BackendAction):
     """Writes one PNG per camera into `directory_for()`; the directory is chosen per cycle."""
 
+    default_phase = "record"
+
     def __init__(self, name: str, windows: Mapping[str, PixelWindow], directory_for: Callable[[], Path]) -> None:
         super().__init__(name)
         self._windows = dict(windows)

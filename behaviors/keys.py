@@ -29,6 +29,7 @@ SEARCH_FALLBACK_START = f"{CYCLE}/search_fallback_start"  # after servoing beyon
 SEARCH_AIM_CHECK = f"{CYCLE}/search_aim_check"  # the look that decided whether a fruitless servoed search beyond the labels' reach ran the whole spiral
 MONITOR_VERDICT = f"{CYCLE}/monitor_verdict"  # the drift monitor's figures after this cycle's insertion
 LEARNING_FAILURE = f"{CYCLE}/learning_failure"  # why learning failed after a successful insertion
+PHASES = f"{CYCLE}/phases"  # the cycle's time split: each timed leaf's jobs on the cell clock (behaviors.base.PhaseSpan)
 
 CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
     APPROACH_OFFSET: None,
@@ -55,6 +56,7 @@ CYCLE_KEYS_WITH_DEFAULTS: dict[str, object] = {
     SEARCH_AIM_CHECK: None,
     MONITOR_VERDICT: None,
     LEARNING_FAILURE: None,
+    PHASES: None,
 }
 
 ON_BOARD = "/board/on_board"  # a board job: this component is already in its holes on the board in the fixture

@@ -9,7 +9,7 @@ import numpy as np
 from py_trees.common import Access, Status
 
 from behaviors import keys
-from behaviors.base import BackendAction
+from behaviors.base import BackendAction, Steps
 from core.backend import CellBackend, InsertionAttempt
 from core.geometry import Pose
 from core.plan import CyclePlan
@@ -20,8 +20,8 @@ PoseFn = Callable[[CellBackend], Pose]
 class MoveTo(BackendAction):
     """Linear move to a pose computed, when the leaf starts, from the backend's current state."""
 
-    def __init__(self, name: str, target: PoseFn, fine: bool = False) -> None:
-        super().__init__(name)
+    def __init__(self, name: str, target: PoseFn, fine: bool = False, phase: str | None = None) -> None:
+        super().__init__(name, phase)
         self._target = target
         self._fine = fine
         self.running_message = "moving"
@@ -62,19 +62,22 @@ class MoveAboveHole(BackendAction):
         self.blackboard.register_key(keys.SEARCH_START, access=Access.WRITE)
         self.blackboard.register_key(keys.INSERTION_STARTED_S, access=Access.WRITE)
 
-    def job(self) -> Callable[[CellBackend], Any]:
+    def steps(self) -> Steps:
         offset = self.blackboard.get(keys.APPROACH_OFFSET)
         offset = np.zeros(2) if offset is None else np.asarray(offset, dtype=float)
         hover = self._plan.hover_with_offset(offset)
         transit = hover.with_position(hover.position + (self._plan.above_hole.position - self._plan.hover.position))
+        self.phase = "transit"
+        yield lambda backend: backend.move_linear(transit)
+        self.phase = "approach"
 
-        def move(backend: CellBackend) -> tuple[Pose, float]:
-            backend.move_linear(transit)
+        def descend(backend: CellBackend) -> tuple[Pose, float]:
             backend.move_linear(hover, fine=True)
             backend.zero_force_sensor()
             return hover, backend.now()
 
-        return move
+        result = yield descend
+        return self.finish(result)
 
     def finish(self, result: tuple[Pose, float]) -> Status:
         hover, started = result
@@ -86,8 +89,8 @@ class MoveAboveHole(BackendAction):
 
 
 class OpenGripper(BackendAction):
-    def __init__(self, name: str) -> None:
-        super().__init__(name)
+    def __init__(self, name: str, phase: str | None = None) -> None:
+        super().__init__(name, phase)
         self.running_message = "opening"
 
     def job(self) -> Callable[[CellBackend], Any]:
@@ -96,6 +99,8 @@ class OpenGripper(BackendAction):
 
 class CloseGripper(BackendAction):
     """Close on the part; FAILURE when the gripper reports that it holds nothing."""
+
+    default_phase = "grasp"
 
     def __init__(self, name: str) -> None:
         super().__init__(name)
@@ -118,6 +123,8 @@ class CloseGripper(BackendAction):
 class ReinsertPart(BackendAction):
     """After a learning step failed with the part out of its hole: put it back where the spiral
     inserted it (one guarded attempt there); FAILURE when it does not go in."""
+
+    default_phase = "collect"
 
     def __init__(self, name: str, plan: CyclePlan) -> None:
         super().__init__(name)

@@ -33,6 +33,8 @@ class VisualServo(BackendAction):
     the first prediction small enough that, with `stop_sigmas` of the model's held-out error, the
     TCP is already inside the clearance radius."""
 
+    default_phase = "servo"
+
     def __init__(
         self, name: str, plan: CyclePlan, n_iters: int, max_correction_mm: float,
         clearance_radius_mm: float | None = None, stop_sigmas: float | None = None,

@@ -37,6 +37,8 @@ class SpiralSearch(BackendAction):
     half that centred within the fine radius too (`core.spiral.servoed_offsets`). A region thinner than
     that everywhere may be stepped over."""
 
+    default_phase = "insert"
+
     def __init__(self, name: str, plan: CyclePlan, parameters: SpiralParameters) -> None:
         super().__init__(name)
         self._plan = plan

@@ -28,11 +28,11 @@ def grasp_from_feeder(recipe: Recipe, plan: CyclePlan) -> Behaviour:
         "GraspFromFeeder",
         memory=True,
         children=[
-            OpenGripper("OpenGripper"),
-            MoveTo("MoveToFeeder", fixed(plan.feeder_approach)),
-            MoveTo("DescendToPart", fixed(plan.feeder_pick), fine=True),
+            OpenGripper("OpenGripper", phase="grasp"),
+            MoveTo("MoveToFeeder", fixed(plan.feeder_approach), phase="return"),
+            MoveTo("DescendToPart", fixed(plan.feeder_pick), fine=True, phase="grasp"),
             CloseGripper("CloseGripper"),
-            MoveTo("LiftFromFeeder", fixed(plan.feeder_approach)),
+            MoveTo("LiftFromFeeder", fixed(plan.feeder_approach), phase="lift"),
         ],
     )
     return py_trees.decorators.Retry("GraspWithRetry", attempt, num_failures=recipe.grasp.max_retries + 1)
@@ -83,9 +83,9 @@ def reject_part(plan: CyclePlan, safe_height_m: float, name: str = "RejectPart")
         name,
         memory=True,
         children=[
-            MoveTo("RetractFromBoard", retreat_along(plan, safe_height_m)),
-            MoveTo("MoveToReject", fixed(plan.reject)),
-            OpenGripper("DropInReject"),
+            MoveTo("RetractFromBoard", retreat_along(plan, safe_height_m), phase="reject"),
+            MoveTo("MoveToReject", fixed(plan.reject), phase="reject"),
+            OpenGripper("DropInReject", phase="reject"),
             ReportRejected("ReportRejected"),
         ],
     )
@@ -118,7 +118,7 @@ def build_cycle(
     release = Sequence(
         "ReleaseAndRetract",
         memory=True,
-        children=[OpenGripper("ReleasePart"), MoveTo("Retract", retreat_along(plan, safe_height_m))],
+        children=[OpenGripper("ReleasePart", phase="release"), MoveTo("Retract", retreat_along(plan, safe_height_m), phase="retract")],
     )
     steps = [grasp_from_feeder(recipe, plan), insert]
     if learning and collect:

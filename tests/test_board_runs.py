@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 from cell.cli.main import app
 from cell.running.backends import create_backend
 from cell.running.board_records import job_board_records, job_cycle_records
+from cell.running.job_report import split_lines
 from cell.running.job_runner import JobOptions, JobRunner
 from cell.running.runner import RunInterrupted
 from cell.running.status import job_status
@@ -82,6 +83,10 @@ def test_one_tree_servoes_one_component_while_another_collects(
     [led], [c1] = records["led"], records["c1"]
     assert led["success"] and led["servo_used"] and led["collected_insertion"] is None
     assert c1["success"] and not c1["servo_used"] and c1["collected_insertion"] == 0
+    assert "servo" in led["phase_s"] and "collect" not in led["phase_s"] and "collect" in c1["phase_s"]
+    assert led["phases"][0]["start_s"] + sum(led["phase_s"].values()) <= c1["phases"][0]["start_s"], "the LED's cycle, then the C1's"
+    split = split_lines(["led", "c1"], records)
+    assert [line.split()[0] for line in split[1:]] == ["servoed", "led"], "the split's table: the servoed LED alone"
     [board] = job_board_records(Path(summary["run_dir"]))
     assert summary["last_board"] == board and summary["boards_recorded"] == 1
     assert board["complete"] and board["servoed"] == ["led"] and summary["sim_truth"]["dropped_parts"] == 0
@@ -89,7 +94,7 @@ def test_one_tree_servoes_one_component_while_another_collects(
     names = [node["name"] for node in json.loads(lines[0])["nodes"]]
     assert {"Job[test-board]", "Cycle[led]", "Cycle[c1]", "TrainingGate[led]", "TrainingGate[c1]"} <= set(names)
     keys = {change["key"] for line in lines[1:] for change in json.loads(line)["blackboard"]}
-    assert "/led/cycle/servo_iterations" in keys and "/c1/cycle/collected_insertion" in keys
+    assert "/led/cycle/servo_iterations" in keys and "/c1/cycle/collected_insertion" in keys and "/led/cycle/phases" in keys
     assert not any(key.startswith("/cycle/") for key in keys), "every cycle key lives under its component"
     watched = [json.loads(line)["components"] for line in lines[1:] if "components" in json.loads(line)]
     assert watched[-1]["led"]["servoing"] is True and watched[-1]["c1"]["servoing"] is False

@@ -87,7 +87,7 @@ def summary_records(workspace: Path, seed: int, component: str = "c2", cell: Pat
     return json.loads((only_run_dir(workspace, component) / "summary.json").read_text())["records"]
 
 
-TIMES = {"time_s", "cycle_time_s", "time_split_s"}
+TIMES = {"time_s", "cycle_time_s", "time_split_s", "phases", "phase_s"}
 
 
 @pytest.mark.slow

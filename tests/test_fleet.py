@@ -40,7 +40,7 @@ if importlib.util.find_spec("ray") is None or importlib.util.find_spec("mlflow")
 
 # figures the host measures (compute time; the capture time it is taken from): they differ between any two runs
 LONG_TRAINING = {"training": {"max_epochs": 500, "patience": None, "max_minutes": 3.0}}
-HOST_MEASURED = ("inference_s", "capture_s", "time_split_s", "mean_time_split_s")
+HOST_MEASURED = ("inference_s", "capture_s", "time_split_s", "mean_time_split_s", "phases", "phase_s")
 
 
 @contextmanager

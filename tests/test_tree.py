@@ -144,6 +144,30 @@ def test_cycle_inserts_and_releases(write_cell: Callable[..., Path]) -> None:
     assert sim.true_tcp_pose().position[2] == pytest.approx(plan.above_hole.position[2], abs=6 * sim._settings.arm.reached_std_m)
 
 
+def test_a_cycle_records_its_time_split_phase_by_phase_on_the_cell_clock(write_cell: Callable[..., Path]) -> None:
+    sim, recipe, plan = sim_backend("c1", write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}}))
+    started_s = sim.now()
+    status, values, _ = run_cycle(sim, recipe, plan, (0.4, 0.0))
+    ended_s = sim.now()
+    assert status == Status.SUCCESS
+    phases = values[keys.PHASES]
+    assert [(p["phase"], p["leaf"]) for p in phases] == [
+        ("grasp", "OpenGripper"), ("return", "MoveToFeeder"), ("grasp", "DescendToPart"), ("grasp", "CloseGripper"),
+        ("lift", "LiftFromFeeder"), ("transit", "MoveAboveHole"), ("approach", "MoveAboveHole"),
+        ("insert", "SpiralSearch"), ("release", "ReleasePart"), ("retract", "Retract"),
+    ]
+    assert all(p["duration_s"] > 0 for p in phases)
+    ends = [p["start_s"] + p["duration_s"] for p in phases]
+    assert all(end <= following["start_s"] + 1e-4 for end, following in zip(ends, phases[1:], strict=False)), "spans overlap"
+    assert started_s <= phases[0]["start_s"] and ends[-1] <= ended_s + 1e-4
+    # the spans are the cycle: only the controller's ticks between leaves are left out
+    assert sum(p["duration_s"] for p in phases) > 0.97 * (ended_s - started_s)
+    insert = phases[7]
+    assert insert["start_s"] == pytest.approx(values[keys.SEARCH_STARTED_S], abs=1e-3)
+    assert insert["start_s"] + insert["duration_s"] == pytest.approx(values[keys.INSERTED_S], abs=1e-3)
+    assert values[keys.ATTEMPTS] > 1, "the search's attempts are one span, not one each"
+
+
 def test_grasp_failure_retries_a_bounded_number_of_times(write_cell: Callable[..., Path]) -> None:
     sim, recipe, plan = sim_backend("led", write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 1.0}}}))
     status, values, tree = run_cycle(sim, recipe, plan)

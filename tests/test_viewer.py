@@ -168,7 +168,7 @@ def test_snapshots_prints_failed_ticks_as_py_trees_js_lines(viewer_run: Path) ->
 def test_the_server_draws_plots_serves_crops_and_nothing_outside_the_workspace(served: tuple[str, str], viewer_run: Path) -> None:
     url, run = served
     query = urllib.parse.urlencode({"run": run})
-    for plot in ("cycles", "monitor"):
+    for plot in ("cycles", "monitor", "phases"):
         with urllib.request.urlopen(f"{url}plot/{plot}.svg?{query}", timeout=30) as response:
             assert response.headers["content-type"].startswith("image/svg+xml") and b"<svg" in response.read()
     workspace = get_json(url + "api/workspace")

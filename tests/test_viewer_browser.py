@@ -151,3 +151,21 @@ def test_the_workspace_page_lists_the_components_servo_state_models_and_runs(pag
         page.click("a.run-link")
         page.wait_for_selector("svg#tree g.node")
         assert page.inner_text("#title") == f"run led/runs/{viewer_run.name}"
+
+
+def test_the_plots_tab_draws_each_cycles_time_split_as_a_gantt_chart(page: Any, viewer_run: Path) -> None:
+    records = json.loads((viewer_run / "summary.json").read_text())["records"]
+    timed = [r for r in records if r["phases"]]
+    assert timed and any(r["servo_used"] for r in timed), "the recorded run's cycles carry their time split, servoed ones too"
+    run = f"led/runs/{viewer_run.name}"
+    with CellProcess("view", str(viewer_run), "--port", "0") as server:
+        url = server.wait_for_url()
+        page.goto(f"{url}#/run?run={run}&i=0&tab=plots")
+        page.wait_for_selector("svg#tree g.node")
+        page.click("#tab-plots")
+        page.wait_for_function("document.querySelector('#plot-phases')?.complete && document.querySelector('#plot-phases').naturalWidth > 0")
+        drawn = page.evaluate("fetch(document.querySelector('#plot-phases').src).then(r => r.text())")
+    for record in timed:
+        assert f"cycle {record['index']}" in drawn
+    for phase in {span["phase"] for r in timed for span in r["phases"]}:
+        assert phase in drawn, f"the legend names {phase}"

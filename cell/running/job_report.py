@@ -23,6 +23,26 @@ def _fmt(value: float | None, unit: str = " s") -> str:
     return "-" if value is None else f"{value:.1f}{unit}"
 
 
+STEADY_PHASES = ("return", "grasp", "lift", "transit", "approach", "servo", "insert", "release", "retract")
+
+
+def split_lines(components: list[str], records: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """Where a servoed cycle's time goes (feeder to feeder, collecting nothing): the mean per phase."""
+    rows = []
+    for name in components:
+        steady = [r for r in records.get(name, []) if r["success"] and r["servo_used"] and r.get("phase_s")
+                  and r["collected_insertion"] is None]
+        if not steady:
+            continue
+        means = {phase: sum(r["phase_s"].get(phase, 0.0) for r in steady) / len(steady) for phase in STEADY_PHASES}
+        cycle = sum(r["cycle_time_s"] for r in steady) / len(steady)
+        rows.append(f"{name:<10} " + " ".join(f"{means[phase]:>8.2f}" for phase in STEADY_PHASES) + f" {cycle:>8.2f} {len(steady):>7}")
+    if not rows:
+        return []
+    header = f"{'servoed':<10} " + " ".join(f"{phase:>8}" for phase in STEADY_PHASES) + f" {'cycle':>8} {'cycles':>7}"
+    return ["time split of the servoed cycles that collected nothing (mean s, cell clock):", header, *rows]
+
+
 def job_report(summary: dict[str, Any], records: dict[str, list[dict[str, Any]]]) -> str:
     """`records`: each component's cycle records (`board_records.job_cycle_records`)."""
     boards = summary.get("board_aggregate") or {}
@@ -50,6 +70,7 @@ def job_report(summary: dict[str, Any], records: dict[str, list[dict[str, Any]]]
             f"{_fmt(servoed_mean):>9} {hits:>5}/{len(servoed):<6} "
             f"{'-' if first_servo is None else first_servo:>17} {'-' if final_board is None else final_board:>17}"
         )
+    lines.extend(split_lines(summary.get("components", list(records)), records))
     lines.extend(cost_lines(costs))
     if summary.get("run_dir"):
         lines.append(f"run directory {summary['run_dir']}")

@@ -52,6 +52,8 @@ class CycleRecord:
     probe_forces_n: list[float]  # each insertion attempt's peak force (a stub's, or what guiding the leads in took)
     probe_peak_force_n: float | None  # the highest of them
     search_aim_check: dict[str, Any] | None = None  # a fruitless servoed search beyond the labels' reach: the look that checked its aim
+    phases: list[dict[str, Any]] | None = None  # every timed job of the cycle: phase, leaf, start (cell clock) and duration
+    phase_s: dict[str, float] | None = None  # the cycle's time per phase (grasp, lift, transit, approach, servo, ...)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -102,7 +104,19 @@ def cycle_record(
         probe_forces_n=[round(float(f), 2) for f in probe_forces_n],
         probe_peak_force_n=round(float(max(probe_forces_n)), 2) if probe_forces_n else None,
         search_aim_check=get(keys.SEARCH_AIM_CHECK),
+        phases=get(keys.PHASES),
+        phase_s=phase_totals(get(keys.PHASES)),
     )
+
+
+def phase_totals(phases: list[dict[str, Any]] | None) -> dict[str, float] | None:
+    """Seconds per phase, in the order the phases first ran."""
+    if not phases:
+        return None
+    totals: dict[str, float] = {}
+    for span in phases:
+        totals[span["phase"]] = totals.get(span["phase"], 0.0) + float(span["duration_s"])
+    return {phase: round(seconds, 4) for phase, seconds in totals.items()}
 
 
 def _time_split(

@@ -165,6 +165,11 @@ def plot_cycles(request: Request) -> Response:
     return _svg(plots.cycles_plot([log.records[k] for k in sorted(log.records)]))
 
 
+def plot_phases(request: Request) -> Response:
+    log = _state(request).run_log(request.query_params.get("run"))
+    return _svg(plots.phases_plot(list(log.cycle_records)))
+
+
 def plot_monitor(request: Request) -> Response:
     log = _state(request).run_log(request.query_params.get("run"))
     return _svg(plots.monitor_plot([log.records[k] for k in sorted(log.records)]))
@@ -210,6 +215,7 @@ def create_app(state: ViewerState, hosts: frozenset[str] = LOOPBACK_NAMES) -> St
         Route("/api/evaluation", api_evaluation),
         Route("/plot/cycles.svg", plot_cycles),
         Route("/plot/monitor.svg", plot_monitor),
+        Route("/plot/phases.svg", plot_phases),
         Route("/plot/training.svg", plot_training),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import threading
+from dataclasses import dataclass
 from typing import Any
 
 _LOCK = threading.Lock()  # matplotlib's font cache and text layout are not meant for concurrent figures
@@ -70,6 +71,70 @@ def cycles_plot(records: list[dict[str, Any]]) -> bytes:
         residual_ax.set_xlabel("cycle")
         for axis in (time_ax, attempts_ax, hit_ax, residual_ax):
             axis.grid(True, alpha=0.3)
+        return _svg(figure)
+
+
+PHASE_COLOURS = {
+    "return": "tab:gray", "grasp": "tab:brown", "lift": "tab:pink", "transit": "tab:olive", "approach": "tab:cyan",
+    "servo": "tab:blue", "insert": "tab:orange", "collect": "tab:purple", "record": "tab:green",
+    "release": "gold", "retract": "darkkhaki", "reject": "tab:red",
+}
+GANTT_ROWS = 40
+
+
+@dataclass(frozen=True)
+class GanttBar:
+    phase: str
+    start_s: float  # from the row's start
+    duration_s: float
+    component: str | None = None
+
+
+def gantt_rows(records: list[dict[str, Any]]) -> list[tuple[str, list[GanttBar]]]:
+    """One row per cycle (a run of one component) or per board (a board job: its components' cycles
+    one after the other), each bar's start measured from the row's first; records without a time
+    split are left out."""
+    timed = [r for r in records if r.get("phases")]
+    rows: dict[str, list[tuple[str | None, dict[str, Any]]]] = {}
+    for record in timed:
+        label = f"board {record['board']}" if "board" in record else f"cycle {record['index']}"
+        rows.setdefault(label, []).extend((record.get("component"), span) for span in record["phases"])
+    result = []
+    for label, spans in rows.items():
+        origin = min(float(span["start_s"]) for _, span in spans)
+        result.append((label, [GanttBar(span["phase"], float(span["start_s"]) - origin, float(span["duration_s"]), component)
+                               for component, span in spans]))
+    return result
+
+
+def phases_plot(records: list[dict[str, Any]]) -> bytes:
+    """The time split as a Gantt chart: per cycle (or per board), each phase's bar on the cell clock."""
+    rows = gantt_rows(records)
+    if not rows:
+        return _message("no cycle with a time split yet")
+    from matplotlib.patches import Patch
+
+    shown = rows[-GANTT_ROWS:]
+    with _LOCK:
+        figure, (axis,) = _figure(1, 0.6 + 0.22 * len(shown))
+        used: dict[str, None] = {}
+        for row, (_, bars) in enumerate(shown):
+            for bar in bars:
+                used[bar.phase] = None
+                axis.barh(row, bar.duration_s, left=bar.start_s, height=0.7, color=PHASE_COLOURS.get(bar.phase, "black"))
+            components = [(bar.component, bar.start_s) for bar in bars if bar.component is not None]
+            for index, (component, start) in enumerate(components):
+                if index == 0 or component != components[index - 1][0]:
+                    axis.axvline(start, ymin=(row + 0.1) / len(shown), ymax=(row + 0.9) / len(shown), color="black", lw=0.8)
+                    axis.text(start, row - 0.42, f" {component}", fontsize=6, va="bottom")
+        axis.set_yticks(range(len(shown)), [label for label, _ in shown], fontsize=7)
+        axis.invert_yaxis()
+        axis.set_xlabel("cell clock from the row's start (s)")
+        title = "time split per board" if shown[0][0].startswith("board") else "time split per cycle"
+        axis.set_title(title + (f" (the last {len(shown)} of {len(rows)})" if len(rows) > len(shown) else ""), fontsize=9)
+        handles = [Patch(color=PHASE_COLOURS.get(phase, "black"), label=phase) for phase in used]
+        axis.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        axis.grid(True, axis="x", alpha=0.3)
         return _svg(figure)
 
 

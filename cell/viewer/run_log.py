@@ -86,6 +86,7 @@ class RunLog:
         self.ticks: list[dict[str, Any]] = []
         self.events: list[dict[str, Any]] = []
         self.records: dict[int, dict[str, Any]] = {}
+        self.cycle_records: list[dict[str, Any]] = []  # every cycle_finished, in order (a board job's: each component's)
         self._cycle_ticks: dict[int, list[int]] = {}  # cycle -> [first, last] tick index
         self._tick_wall: list[float] = []
         self._checkpoints: dict[int, dict[str, dict[str, Any]]] = {}
@@ -121,7 +122,9 @@ class RunLog:
                 self.events.append(event)
                 self.finished = self.finished or event.get("event") == "run_finished"
                 if event.get("event") == "cycle_finished" and "index" in event:
-                    self.records[int(event["index"])] = {k: v for k, v in event.items() if k not in ("event", "wall_time")}
+                    record = {k: v for k, v in event.items() if k not in ("event", "wall_time")}
+                    self.records[int(event["index"])] = record
+                    self.cycle_records.append(record)
 
     # -- what the page asks for -------------------------------------------------------------
     def timeline(self, since: int = 0) -> dict[str, Any]:

@@ -349,6 +349,7 @@ class RunPage {
     const component = this.run.split("/runs/")[0];
     const images = [
       el("h3", {}, "Cycles"), el("img", { class: "plot", id: "plot-cycles", src: "/plot/cycles.svg?" + new URLSearchParams({ run: this.run, t: stamp }) }),
+      el("h3", {}, "Time split (Gantt)"), el("img", { class: "plot", id: "plot-phases", src: "/plot/phases.svg?" + new URLSearchParams({ run: this.run, t: stamp }) }),
       el("h3", {}, "Drift monitor"), el("img", { class: "plot", id: "plot-monitor", src: "/plot/monitor.svg?" + new URLSearchParams({ run: this.run, t: stamp }) }),
       el("h3", {}, "Training curves"), el("div", { id: "training-curves" }),
     ];
