@@ -154,6 +154,7 @@ class ServoContext:
         backend.account_compute(cut_s)
         meta = {
             name: {"timestamp_s": frame.timestamp_s, "received_s": frame.received_s, "mid_exposure_s": frame.mid_exposure_s,
+                   "exposure_s": frame.exposure_s,
                    "window": [frame.window.x0, frame.window.y0, frame.window.width, frame.window.height]}
             for name, frame in frames.items()
         }

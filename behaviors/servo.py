@@ -181,7 +181,7 @@ def prediction_job(context: ServoContext, while_moving: bool = False, settle_to_
         inference_s += time.perf_counter() - started
         backend.account_compute(inference_s)
         cameras = {
-            name: {"exposed_s": round(frame["timestamp_s"] - capture_started, 6),
+            name: {"exposed_s": round(frame["timestamp_s"] - capture_started, 6), "exposure_s": round(frame["exposure_s"], 6),
                    "received_s": None if frame["received_s"] is None else round(frame["received_s"] - capture_started, 6)}
             for name, frame in frames.items()
         }
@@ -215,7 +215,7 @@ class _Prediction:
             "correction_norm_mm": round(float(np.linalg.norm(self.correction)) / MM, 5),
             "settle_s": round(self.settle_s, 5),
             "capture_s": round(self.capture_s, 5),
-            "cameras": self.cameras,  # each camera's exposure start and frame in memory, from the capture's start
+            "cameras": self.cameras,  # each camera's exposure start and frame in memory, from the capture's start, and its exposure time (0: not known)
             "inference_s": round(self.compute_s, 5),  # crops, forward pass and least squares
             "model": self.model,
             **({} if self.crop_files is None else {"crops": self.crop_files}),
