@@ -272,7 +272,8 @@ def main() -> None:
     write_json_atomic(args.out / "robustness.json", results)
     command = ("python scripts/benchmark_robustness.py --workspace W --profiles " + " ".join(args.profiles)
                + f" --trials {args.trials} --levels " + " ".join(f"{v:g}" for v in args.levels)
-               + " --all-levels " + " ".join(f"{v:g}" for v in args.all_levels))
+               + " --all-levels " + " ".join(f"{v:g}" for v in args.all_levels)
+               + ("" if args.factors == list(FACTORS) else " --factors " + " ".join(args.factors)))
     write_report(results, args.out, command)
     plot(results, args.out)
 
