@@ -143,7 +143,8 @@ class BackendAction(py_trees.behaviour.Behaviour):
         """Once, when the leaf stops: its spans join the cycle's (the tree's snapshots record each write)."""
         spans, self._spans = self._spans, []
         if spans:
-            self.blackboard.set(keys.PHASES, [*(self.blackboard.get(keys.PHASES) or []), *spans])
+            earlier = self.blackboard.get(keys.PHASES) if self.blackboard.exists(keys.PHASES) else None
+            self.blackboard.set(keys.PHASES, [*(earlier or []), *spans])
 
     def update(self) -> Status:
         if self._outcome is not None:

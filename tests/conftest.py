@@ -129,6 +129,9 @@ SMALL_LEARNING = {
     "servo": {"crop_size_px": 64, "crop_span_mm": 5.0, "max_correction_mm": 1.5},
     "collection": {"insertions": 6, "samples_per_insertion": 30, "refine_steps": 4, "more_insertions": 1},
     "training": {"max_epochs": 10, "batch_size": 16, "validation_insertions": 1, "rmse_threshold_mm": 0.2, "max_minutes": 3.0,
+                 # 3 px of the 64 px crop, as before the 0.5 mm default: ten epochs on 180 crops do not learn through
+                 # the default's shifts (the like-the-rest model of test_gate_on_hard_data: 0.204 mm against its 0.2)
+                 "shift_augment_mm": 0.25,
                  "ensemble_members": 1,  # one network: the shared fixtures' models (the extension: test_staged_gate, test_evaluate)
                  "final_confidence": None},  # one held-out insertion bounds nothing (the bound: test_gate_on_hard_data)
     "monitor": {"min_first_point_ratio": 0.0, "max_mean_offset_mm": 100.0},

@@ -91,6 +91,26 @@ def test_move_leaf_returns_running_without_blocking_and_stops_on_preemption() ->
         worker.shutdown()
 
 
+def test_a_timed_leaf_alone_notes_its_span_where_no_cycle_set_the_keys() -> None:
+    sim, _, plan = sim_backend("led")
+    worker = BackendWorker(sim)
+    worker.start()
+    try:
+        worker.call(lambda b: b.connect())
+        leaf = MoveTo("MoveToFeeder", fixed(plan.feeder_approach), phase="return")
+        tree = py_trees.trees.BehaviourTree(leaf)
+        tree.setup(worker=worker)
+        started_s = sim.now()
+        assert tick_until_done(tree, worker) == Status.SUCCESS
+        reader = py_trees.blackboard.Client(name="reader")
+        reader.register_key(keys.PHASES, access=Access.READ)
+        [span] = reader.get(keys.PHASES)
+        assert span["phase"] == "return" and span["leaf"] == "MoveToFeeder"
+        assert span["start_s"] == pytest.approx(started_s, abs=1e-3) and span["start_s"] + span["duration_s"] == pytest.approx(sim.now(), abs=1e-3)
+    finally:
+        worker.shutdown()
+
+
 def test_servo_gate_is_off_until_the_component_has_a_validated_model(tmp_path: Path) -> None:
     _, recipe, plan = sim_backend("led")
     gate = ServoEnabled("ServoEnabled")

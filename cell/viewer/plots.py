@@ -112,10 +112,10 @@ def phases_plot(records: list[dict[str, Any]]) -> bytes:
     rows = gantt_rows(records)
     if not rows:
         return _message("no cycle with a time split yet")
-    from matplotlib.patches import Patch
-
     shown = rows[-GANTT_ROWS:]
-    with _LOCK:
+    with _LOCK:  # matplotlib imported under the lock too: a first import from two request threads at once half-loads it
+        from matplotlib.patches import Patch
+
         figure, (axis,) = _figure(1, 0.6 + 0.22 * len(shown))
         used: dict[str, None] = {}
         for row, (_, bars) in enumerate(shown):
