@@ -47,9 +47,9 @@ def test_a_frame_that_never_comes_and_a_camera_pulled_off_the_network_are_faults
             camera.close()
 
 
-def genicam_cell(tmp_path: Path, host: str) -> Path:
+def genicam_cell(tmp_path: Path, host: str, serial: str = "SC03") -> Path:
     """The UR cell on the loopback controller at `host`, its cam_left the emulated GigE Vision camera
-    (serial SC03, 5 ms exposure) and its cam_right a replayed still."""
+    `serial` (5 ms exposure) and its cam_right a replayed still."""
     from tests.test_ur_cell import UR_CELL
 
     data = yaml.safe_load(UR_CELL.read_text())
@@ -61,7 +61,7 @@ def genicam_cell(tmp_path: Path, host: str) -> Path:
         cv2.circle(image, (width // 2, height // 2), 60, (0, 160, 200), -1)
         cv2.imwrite(str(tmp_path / f"{camera['name']}-0.png"), image)
         data["backend"]["cameras"][camera["name"]] = {"source": str(tmp_path / f"{camera['name']}-*.png")}
-    data["backend"]["cameras"]["cam_left"] = {"driver": "genicam", "device": "SC03", "exposure_us": 5000.0}
+    data["backend"]["cameras"]["cam_left"] = {"driver": "genicam", "device": serial, "exposure_us": 5000.0}
     cell_path = tmp_path / "ur-genicam.yaml"
     cell_path.write_text(yaml.safe_dump(data, sort_keys=False))
     return cell_path
@@ -93,7 +93,7 @@ def test_a_ur_cell_with_a_genicam_camera_connects_inserts_and_is_commissioned(tm
     assert "OK   cameras: cam_left 2048 x 2048 (exposure 5.00 ms, its clock known to +-" in result.output, result.output  # full frames through GenICam
     assert "cam_right 2448 x 2048 (no exposure time)" in result.output, "OpenCV says nothing of its exposure"
     window = cv2.imread(str(tmp_path / "commissioned" / "led-cam_left.png"))
-    assert window is not None and window.shape == (320, 320, 3) and window.std() > 1, "its servo window, read out as a region"
+    assert window is not None and window.shape == (320, 320, 3) and window.std() > 1, f"its servo window, read out as a region: {result.output}"
     bad = yaml.safe_load(cell_path.read_text())
     bad["backend"]["cameras"]["cam_left"]["pixel_format"] = "Mono16"
     cell_path.write_text(yaml.safe_dump(bad, sort_keys=False))
@@ -102,43 +102,3 @@ def test_a_ur_cell_with_a_genicam_camera_connects_inserts_and_is_commissioned(tm
     assert code == 2 and "Traceback" not in output, output
     assert "backend.cameras.cam_left.pixel_format" in output and "Mono16 is not one the cell converts" in output, output
 
-
-@pytest.mark.slow
-@pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
-@pytest.mark.timeout(240, method="thread")
-def test_a_servoed_cycle_through_a_genicam_camera_records_each_frames_exposure(
-    tmp_path: Path, trained_led: tuple[Path, Path]
-) -> None:
-    """Servoing on the loopback UR controller with the emulated camera as cam_left: every servo
-    iteration's record carries the exposure that camera read back, and none for the replayed one."""
-    pytest.importorskip("rtde_control")
-    import json
-    import shutil
-
-    from typer.testing import CliRunner
-
-    from cell.cli.main import app
-    from tests.conftest import deep_update
-    from tests.test_ur_cell import loopback_world
-
-    recipe, trained = trained_led
-    workspace = tmp_path / "ws"
-    shutil.copytree(trained, workspace)
-    # the emulator's test pattern means nothing to the model: let its corrections through, keep the spiral short
-    changes = {"servo": {"max_correction_mm": 4.0}, "spiral": {"search_radius_mm": 0.3}}
-    servoed = tmp_path / "led.yaml"
-    servoed.write_text(yaml.safe_dump(deep_update(yaml.safe_load(recipe.read_text()), changes), sort_keys=False))
-    cell_path = genicam_cell(tmp_path, "127.78.0.23")
-    with FakeGigECamera("SC03"), LoopbackController("127.78.0.23", loopback_world(cell_path, time_scale=1.0)):
-        result = CliRunner().invoke(app, ["run", str(servoed), "--cell", str(cell_path), "--workspace", str(workspace),
-                                          "--insertions", "1", "--no-snapshots"])
-    assert result.exit_code == 0, result.output
-    run_dir = sorted((workspace / "led" / "runs").iterdir())[-1]
-    [record] = json.loads((run_dir / "summary.json").read_text())["records"]
-    iterations = record["servo_iterations"]
-    assert iterations, "the cycle servoed"
-    for iteration in iterations:
-        left, right = iteration["cameras"]["cam_left"], iteration["cameras"]["cam_right"]
-        assert left["exposure_s"] == pytest.approx(0.005, rel=0.02), "the exposure the camera read back"
-        assert right["exposure_s"] == 0.0, "OpenCV knows no exposure time"
-        assert left["exposed_s"] < left["received_s"]

@@ -148,6 +148,11 @@ def test_servo_moves_by_the_predicted_correction(tmp_path: Path) -> None:
     scatter = 6 * sim._settings.arm.reached_std_m / MM  # each move ends within the arm's repeatability
     assert np.allclose((sim.true_tcp_pose().position - plan.hover.position) / MM, moved, atol=scatter)
     assert all(abs(q - 0.1) < 1e-6 for i in iterations for q in i["q_mm"].values())
+    timing = sim._settings.time_model.camera_timing
+    for iteration in iterations:  # every frame's exposure, as the camera gave it
+        assert {name: c["exposure_s"] for name, c in iteration["cameras"].items()} == {
+            name: pytest.approx(timing(name).exposure_s, abs=1e-6) for name in iteration["cameras"]}
+        assert all(c["exposure_s"] > 0 for c in iteration["cameras"].values())
 
 
 @pytest.mark.slow
