@@ -113,12 +113,7 @@ class SpiralSearch(BackendAction):
         look_m = min(0.5 * context.recipe.collection.max_inplane_offset_mm * MM, distance)
         look = aim.with_position(aim.position + towards / distance * look_m)
         self.feedback_message = "looking at the aim from inside the labels' reach"
-
-        def move(backend: CellBackend) -> float:
-            backend.move_linear(look, fine=True)
-            return backend.now()
-
-        yield move
+        yield lambda backend: backend.move_linear(look, fine=True)
         prediction = yield prediction_job(context)
         estimate = prediction.tcp.position + prediction.correction
         from_aim = float(np.linalg.norm(estimate - aim.position))

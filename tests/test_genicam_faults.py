@@ -47,9 +47,9 @@ def test_a_frame_that_never_comes_and_a_camera_pulled_off_the_network_are_faults
             camera.close()
 
 
-def genicam_cell(tmp_path: Path, host: str, serial: str = "SC03") -> Path:
+def genicam_cell(tmp_path: Path, host: str) -> Path:
     """The UR cell on the loopback controller at `host`, its cam_left the emulated GigE Vision camera
-    `serial` (5 ms exposure) and its cam_right a replayed still."""
+    (serial SC03, 5 ms exposure) and its cam_right a replayed still."""
     from tests.test_ur_cell import UR_CELL
 
     data = yaml.safe_load(UR_CELL.read_text())
@@ -61,7 +61,7 @@ def genicam_cell(tmp_path: Path, host: str, serial: str = "SC03") -> Path:
         cv2.circle(image, (width // 2, height // 2), 60, (0, 160, 200), -1)
         cv2.imwrite(str(tmp_path / f"{camera['name']}-0.png"), image)
         data["backend"]["cameras"][camera["name"]] = {"source": str(tmp_path / f"{camera['name']}-*.png")}
-    data["backend"]["cameras"]["cam_left"] = {"driver": "genicam", "device": serial, "exposure_us": 5000.0}
+    data["backend"]["cameras"]["cam_left"] = {"driver": "genicam", "device": "SC03", "exposure_us": 5000.0}
     cell_path = tmp_path / "ur-genicam.yaml"
     cell_path.write_text(yaml.safe_dump(data, sort_keys=False))
     return cell_path

@@ -74,6 +74,7 @@ def cycle_record(
     success = status == Status.SUCCESS and inserted_at is not None
     attempts = int(get(keys.ATTEMPTS) or 0)
     iterations = get(keys.SERVO_ITERATIONS) or []
+    phases = get(keys.PHASES)
     retrospective = inplane_distance(inserted_at - approach.position, direction) / MM if success and approach is not None else None
     return CycleRecord(
         index=index,
@@ -104,8 +105,8 @@ def cycle_record(
         probe_forces_n=[round(float(f), 2) for f in probe_forces_n],
         probe_peak_force_n=round(float(max(probe_forces_n)), 2) if probe_forces_n else None,
         search_aim_check=get(keys.SEARCH_AIM_CHECK),
-        phases=get(keys.PHASES),
-        phase_s=phase_totals(get(keys.PHASES)),
+        phases=phases,
+        phase_s=phase_totals(phases),
     )
 
 
