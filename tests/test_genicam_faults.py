@@ -47,6 +47,25 @@ def test_a_frame_that_never_comes_and_a_camera_pulled_off_the_network_are_faults
             camera.close()
 
 
+
+@pytest.mark.slow
+@pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
+def test_a_frame_that_arrives_incomplete_is_triggered_again_before_it_is_a_fault_naming_the_camera(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """The emulator drops 3 of every 1000 stream packets: a full frame (some 2900 packets) is then
+    almost never whole, so every trigger brings an incomplete frame: two retries, then the fault."""
+    with FakeGigECamera("SC04", lost_packets_per_thousand=3):
+        camera = GenICamCamera(calibration(), source(device="SC04", incomplete_retries=2))
+        camera.open()
+        try:
+            with caplog.at_level("WARNING", logger="ur.genicam"):
+                with pytest.raises(BackendError, match=r"camera 'cam_left' .*3 frames in a row incomplete"):
+                    camera.grab(PixelWindow(x0=0, y0=0, width=SENSOR_PX[0], height=SENSOR_PX[1]), wall_clock)
+        finally:
+            camera.close()
+    retried = [r.getMessage() for r in caplog.records if "triggered again" in r.getMessage()]
+    assert len(retried) == 2 and "(2 of 2 retries)" in retried[-1], retried
+
 def genicam_cell(tmp_path: Path, host: str) -> Path:
     """The UR cell on the loopback controller at `host`, its cam_left the emulated GigE Vision camera
     (serial SC03, 5 ms exposure) and its cam_right a replayed still."""

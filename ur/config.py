@@ -100,6 +100,9 @@ class GenICamSource(StrictModel):
         return value
     frame_timeout_s: Positive = Field(1.0, description="a frame not in memory this long after its trigger is a fault of the camera")
     buffers: Annotated[int, Field(ge=2, le=64)] = 4
+    incomplete_retries: Annotated[int, Field(ge=0, le=10, description=(
+        "a frame that arrives incomplete (packets lost on a GigE link, or the first frame after the readout window "
+        "changed) is triggered again this many times before it is a fault of the camera"))] = 2
 
     @property
     def describe(self) -> str:

@@ -270,6 +270,18 @@ class GenICamCamera:
         width, height = self._sensor()  # read when it opened
         if window.x0 < 0 or window.y0 < 0 or window.x0 + window.width > width or window.y0 + window.height > height:
             raise BackendError(f"{self._describe()}: window {window} lies outside the sensor")
+        for attempt in range(self.source.incomplete_retries + 1):
+            frame = self._triggered_frame(window, clock)
+            if isinstance(frame, Frame):
+                return frame
+            if attempt < self.source.incomplete_retries:
+                logger.warning("%s: frame incomplete (%s), triggered again (%d of %d retries)", self._describe(), frame,
+                               attempt + 1, self.source.incomplete_retries)
+        raise BackendError(f"{self._describe()}: {self.source.incomplete_retries + 1} frames in a row incomplete "
+                           f"({frame}): packets lost on its link?")
+
+    def _triggered_frame(self, window: PixelWindow, clock: Callable[[], float]) -> Frame | str:
+        """One software-triggered frame holding `window`, or the buffer status of one that came incomplete."""
         glib = importlib.import_module("gi.repository.GLib")
         try:
             region = self._region_for(window)
@@ -290,7 +302,7 @@ class GenICamCamera:
         try:
             status = buffer.get_status()
             if status != self._aravis.BufferStatus.SUCCESS:
-                raise BackendError(f"{self._describe()}: frame incomplete ({status.value_nick}): packets lost on its link?")
+                return str(status.value_nick)
             camera_s = buffer.get_timestamp() * 1e-9
             earliest, latest = self.source.trigger_latency_s
             self.clock.observe(sent_s + earliest - camera_s, acknowledged_s + latest - camera_s)

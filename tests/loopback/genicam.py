@@ -30,16 +30,18 @@ def genicam_unavailable() -> str | None:
 
 class FakeGigECamera:
     """Context manager: the emulator answering as `serial` on the loopback until the block ends
-    (or `kill()`, a camera pulled off the network)."""
+    (or `kill()`, a camera pulled off the network), dropping that share of its stream's packets."""
 
-    def __init__(self, serial: str, start_timeout_s: float = 10.0) -> None:
+    def __init__(self, serial: str, start_timeout_s: float = 10.0, lost_packets_per_thousand: int = 0) -> None:
         self.serial = serial
+        self._lost_per_thousand = lost_packets_per_thousand
         self.device_id = f"Aravis-Fake-{serial}"
         self._start_timeout_s = start_timeout_s
         self._process: subprocess.Popen[bytes] | None = None
 
     def __enter__(self) -> FakeGigECamera:
-        self._process = subprocess.Popen([EMULATOR, "-i", ADDRESS, "-s", self.serial],
+        lossy = ["-r", str(self._lost_per_thousand)] if self._lost_per_thousand else []
+        self._process = subprocess.Popen([EMULATOR, "-i", ADDRESS, "-s", self.serial, *lossy],
                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         aravis = _aravis()
         deadline = time.monotonic() + self._start_timeout_s
