@@ -121,3 +121,43 @@ def test_a_ur_cell_with_a_genicam_camera_connects_inserts_and_is_commissioned(tm
     assert code == 2 and "Traceback" not in output, output
     assert "backend.cameras.cam_left.pixel_format" in output and "Mono16 is not one the cell converts" in output, output
 
+
+@pytest.mark.slow
+@pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
+@pytest.mark.timeout(240, method="thread")
+def test_a_servoed_cycle_through_a_genicam_camera_records_each_frames_exposure(
+    tmp_path: Path, trained_led: tuple[Path, Path]
+) -> None:
+    """Servoing on the loopback UR controller with the emulated camera as cam_left: every servo
+    iteration's record carries the exposure that camera read back, and none for the replayed one."""
+    pytest.importorskip("rtde_control")
+    import json
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from cell.cli.main import app
+    from tests.conftest import deep_update
+    from tests.test_ur_cell import loopback_world
+
+    recipe, trained = trained_led
+    workspace = tmp_path / "ws"
+    shutil.copytree(trained, workspace)
+    # the emulator's test pattern means nothing to the model: let its corrections through, keep the spiral short
+    changes = {"servo": {"max_correction_mm": 4.0}, "spiral": {"search_radius_mm": 0.3}}
+    servoed = tmp_path / "led.yaml"
+    servoed.write_text(yaml.safe_dump(deep_update(yaml.safe_load(recipe.read_text()), changes), sort_keys=False))
+    cell_path = genicam_cell(tmp_path, "127.78.0.23")
+    with FakeGigECamera("SC03"), LoopbackController("127.78.0.23", loopback_world(cell_path, time_scale=1.0)):
+        result = CliRunner().invoke(app, ["run", str(servoed), "--cell", str(cell_path), "--workspace", str(workspace),
+                                          "--insertions", "1", "--no-snapshots"])
+    assert result.exit_code == 0, result.output
+    run_dir = sorted((workspace / "led" / "runs").iterdir())[-1]
+    [record] = json.loads((run_dir / "summary.json").read_text())["records"]
+    iterations = record["servo_iterations"]
+    assert iterations, "the cycle servoed"
+    for iteration in iterations:
+        left, right = iteration["cameras"]["cam_left"], iteration["cameras"]["cam_right"]
+        assert left["exposure_s"] == pytest.approx(0.005, rel=0.02), "the exposure the camera read back"
+        assert right["exposure_s"] == 0.0, "OpenCV knows no exposure time"
+        assert left["exposed_s"] < left["received_s"]
