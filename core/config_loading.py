@@ -13,6 +13,25 @@ from core.errors import ConfigError
 ModelT = TypeVar("ModelT", bound=pydantic.BaseModel)
 
 
+class Replacing(dict):  # type: ignore[type-arg]
+    """A mapping tagged `!replace` in YAML: in a file that `extends` others it takes the place of the
+    bases' mapping under its key instead of merging into it key by key (a real cell's cameras
+    that share no setting with the replayed stills of the cell it extends)."""
+
+
+class _Loader(yaml.SafeLoader):
+    pass
+
+
+def _replacing(loader: yaml.SafeLoader, node: yaml.Node) -> Replacing:
+    if not isinstance(node, yaml.MappingNode):
+        raise yaml.constructor.ConstructorError(None, None, "!replace tags a mapping", node.start_mark)
+    return Replacing(loader.construct_mapping(node, deep=True))
+
+
+_Loader.add_constructor("!replace", _replacing)
+
+
 class StrictModel(pydantic.BaseModel):
     """Base of every YAML-backed model: unknown keys are errors, values are immutable, and every
     number is finite (NaN and infinity are refused wherever they appear)."""
@@ -26,7 +45,7 @@ def read_yaml_mapping(path: Path) -> dict[str, object]:
     if not path.is_file():
         raise ConfigError(path, None, "not a file")
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_Loader)  # a SafeLoader that knows one tag more
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
@@ -40,11 +59,14 @@ def read_yaml_mapping(path: Path) -> dict[str, object]:
 
 
 def deep_merge(base: dict[str, object], changes: dict[str, object]) -> dict[str, object]:
-    """`changes` over `base`: mappings merge key by key, anything else is replaced."""
+    """`changes` over `base`: mappings merge key by key (but a `Replacing` one), anything else is replaced."""
     merged = dict(base)
     for key, value in changes.items():
         old = merged.get(key)
-        merged[key] = deep_merge(old, value) if isinstance(value, dict) and isinstance(old, dict) else value  # type: ignore[arg-type]
+        if isinstance(value, Replacing):
+            merged[key] = dict(value)
+        else:
+            merged[key] = deep_merge(old, value) if isinstance(value, dict) and isinstance(old, dict) else value  # type: ignore[arg-type]
     return merged
 
 

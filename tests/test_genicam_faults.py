@@ -20,6 +20,7 @@ from tests.test_genicam import calibration, source, wall_clock
 from ur.genicam import GenICamCamera
 
 UNAVAILABLE = genicam_unavailable()
+SHIPPED_GENICAM_CELL = Path(__file__).resolve().parents[1] / "configs" / "cells" / "ur-genicam.yaml"
 
 
 @pytest.mark.slow
@@ -128,8 +129,9 @@ def test_a_ur_cell_with_a_genicam_camera_connects_inserts_and_is_commissioned(tm
 def test_a_servoed_cycle_through_a_genicam_camera_records_each_frames_exposure(
     tmp_path: Path, trained_led: tuple[Path, Path]
 ) -> None:
-    """Servoing on the loopback UR controller with the emulated camera as cam_left: every servo
-    iteration's record carries the exposure that camera read back, and none for the replayed one."""
+    """The shipped `configs/cells/ur-genicam.yaml` as it is: servoing on the loopback UR controller with
+    the emulated camera as cam_left; every servo iteration's record carries the exposure that camera
+    read back, and none for the replayed one."""
     pytest.importorskip("rtde_control")
     import json
     import shutil
@@ -144,16 +146,18 @@ def test_a_servoed_cycle_through_a_genicam_camera_records_each_frames_exposure(
     workspace = tmp_path / "ws"
     shutil.copytree(trained, workspace)
     # the emulator's test pattern means nothing to the model: let its corrections through, keep the spiral short
-    changes = {"servo": {"max_correction_mm": 4.0}, "spiral": {"search_radius_mm": 0.3}}
+    # and search the whole (short) spiral from the aim, then from the approach, where the hole is
+    changes = {"servo": {"max_correction_mm": 4.0}, "spiral": {"search_radius_mm": 0.3, "servoed_budget_sigmas": None}}
     servoed = tmp_path / "led.yaml"
     servoed.write_text(yaml.safe_dump(deep_update(yaml.safe_load(recipe.read_text()), changes), sort_keys=False))
-    cell_path = genicam_cell(tmp_path, "127.78.0.23")
-    with FakeGigECamera("SC03"), LoopbackController("127.78.0.23", loopback_world(cell_path, time_scale=1.0)):
+    cell_path = SHIPPED_GENICAM_CELL
+    with FakeGigECamera("GV01"), LoopbackController("127.0.0.1", loopback_world(cell_path, time_scale=1.0)):
         result = CliRunner().invoke(app, ["run", str(servoed), "--cell", str(cell_path), "--workspace", str(workspace),
                                           "--insertions", "1", "--no-snapshots"])
     assert result.exit_code == 0, result.output
     run_dir = sorted((workspace / "led" / "runs").iterdir())[-1]
     [record] = json.loads((run_dir / "summary.json").read_text())["records"]
+    assert record["success"], record["failure_reason"]
     iterations = record["servo_iterations"]
     assert iterations, "the cycle servoed"
     for iteration in iterations:
