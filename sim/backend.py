@@ -77,6 +77,7 @@ class SimBackend:
         self._tcp = Pose(np.array([cell.board.position_mm[0] * MM, cell.board.position_mm[1] * MM, 0.25]))
         self._held: HeldPart | None = None
         self._gripper_tool: str | None = None
+        self._gripper_opened = False  # open, and nothing since: opening it again moves nothing
         self._inserted: dict[str, Pose] = {}
         self._board: BoardTruth | None = None
         self._lighting: LightingTruth | None = None
@@ -318,6 +319,7 @@ class SimBackend:
     def gripper_close(self) -> bool:
         self._finish_motion()
         self._time_s += self._settings.time_model.gripper_s
+        self._gripper_opened = False
         if self._held is not None:
             return True
         recipe = self._recipe_at_feeder()
@@ -340,7 +342,9 @@ class SimBackend:
 
     def gripper_open(self) -> None:
         self._finish_motion()
-        self._time_s += self._settings.time_model.gripper_s
+        model = self._settings.time_model
+        self._time_s += model.gripper_status_s if self._gripper_opened else model.gripper_s
+        self._gripper_opened = True
         if self._held is None:
             return
         name = self._held.recipe.name

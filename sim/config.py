@@ -54,6 +54,9 @@ class TimeModel(StrictModel):
     probe_acceleration_mm_s2: Positive = 1500.0
     contact_detect_s: NonNegative = 0.02  # the e-series force/torque sensor at 500 Hz, a few filtered samples
     gripper_s: NonNegative = 0.3  # Robotiq 2F-85 at 150 mm/s over about 40 mm of stroke, plus its object detection
+    # a gripper asked for where it already is (open, opened again) only answers its status: one request over the
+    # URCap socket (estimate: a few milliseconds on the controller's network)
+    gripper_status_s: NonNegative = 0.008
     trigger: Literal["software", "hardware"] = Field(
         default="software", description="software: one trigger command per camera, sent one after another (each camera then exposes "
         "and reads out on its own link); hardware: one trigger line, every exposure starts at once"

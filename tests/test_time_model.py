@@ -439,3 +439,16 @@ def test_waiting_for_the_arm_to_near_its_target_returns_before_it_stops() -> Non
     assert float(np.linalg.norm(sim._pose_at(sim.now() - 0.001).position - sim._move.end.position)) > 0.05 * MM, "not long after"
     sim.wait_for_motion()
     assert sim.now() >= sim._motion_end_s
+
+
+def test_a_gripper_stroke_costs_its_time_and_opening_an_open_gripper_only_its_status() -> None:
+    sim, _, _ = sim_backend("led")
+    model = sim._settings.time_model
+    charged = []
+    for action in (sim.gripper_open, sim.gripper_open, sim.gripper_close, sim.gripper_open, sim.gripper_open):
+        before = sim.now()
+        action()
+        charged.append(sim.now() - before)
+    stroke, status = model.gripper_s, model.gripper_status_s
+    assert status < stroke
+    assert charged == pytest.approx([stroke, status, stroke, stroke, status]), "the first open: its state unknown"
