@@ -352,6 +352,29 @@ def render_command(
         out.print(f"| {cost.variant} | {cost.ms_per_pair:.0f} | {cost.window_px[0]} x {cost.window_px[1]} px |", highlight=False, markup=False)
 
 
+@app.command(name="throughput")
+def throughput_command(
+    job: Annotated[Path, typer.Argument(help="a board job")] = Path("configs/boards/five-components.yaml"),
+    cells: Annotated[list[Path] | None, typer.Option("--cell", help="cell configs, each run in turn (default: the paper and the modern profile)")] = None,
+    workspace: Annotated[Path, typer.Option(help="a workspace where every component of the job servoes (copied, not changed)")] = DEFAULT_WORKSPACE,
+    boards: Annotated[int, typer.Option(min=1, help="boards counted")] = 10,
+    warmup: Annotated[int, typer.Option(min=0, help="boards run first and not counted (the cell learning its contact)")] = 2,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+) -> None:
+    """A board job's steady state, feeder to feeder: per component the mean servoed cycle and its time
+    split on the cell clock, per board its mean, under each cell (on a copy of the workspace)."""
+    configure_logging(False)
+    from benchmarks.throughput import run_throughput, table
+
+    for cell in cells or [Path("configs/cells/sim.yaml"), Path("configs/cells/sim-modern.yaml")]:
+        try:
+            result = run_throughput(job, cell, workspace, boards, warmup, seed)
+        except (CellError, RuntimeError, OSError) as exc:
+            fail(f"{cell}: {exc}")
+            return
+        out.print(f"\n{cell} (exit {result.exit_code}):\n" + table(result), highlight=False, markup=False)
+
+
 def _write_between_markers(doc: Path, text: str, begin: str, end: str, table: str) -> None:
     """`text` (the document as it is) with `table` between its markers, written to `doc`."""
     if begin not in text or end not in text:
