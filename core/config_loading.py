@@ -13,7 +13,7 @@ from core.errors import ConfigError
 ModelT = TypeVar("ModelT", bound=pydantic.BaseModel)
 
 
-class Replacing(dict):  # type: ignore[type-arg]
+class Replacing(dict[str, object]):
     """A mapping tagged `!replace` in YAML: in a file that `extends` others it takes the place of the
     bases' mapping under its key instead of merging into it key by key (a real cell's cameras
     that share no setting with the replayed stills of the cell it extends)."""
