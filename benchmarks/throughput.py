@@ -20,7 +20,7 @@ from typing import Any
 
 from cell.running.board_records import job_cycle_records
 from cell.running.job_report import STEADY_PHASES
-from core.workspace import JOBS_DIR, RUNS_DIR
+from core.workspace import EVENTS_FILE, JOBS_DIR, RUNS_DIR
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -60,7 +60,7 @@ def component_figures(name: str, records: list[dict[str, Any]]) -> ComponentFigu
 def board_times(run_dir: Path, warmup_boards: int) -> list[float]:
     """Each finished board's time on the cell clock after the warm-up, from the job's event log."""
     times = []
-    with (run_dir / "events.jsonl").open(encoding="utf-8") as stream:
+    with (run_dir / EVENTS_FILE).open(encoding="utf-8") as stream:
         for line in stream:
             event = json.loads(line)
             if event.get("event") == "board_finished" and event.get("complete") and event["board"] >= warmup_boards:
@@ -76,7 +76,7 @@ def run_throughput(job: Path, cell: Path, workspace: Path, boards: int, warmup_b
         command = [sys.executable, "-m", "cell.cli.main", "run", str(job), "--cell", str(cell), "--workspace", str(copy),
                    "--boards", str(warmup_boards + boards), "--seed", str(seed), "--no-snapshots"]
         done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
-        runs = sorted(copy.glob(f"{JOBS_DIR}/*/{RUNS_DIR}/*/events.jsonl"))
+        runs = sorted(copy.glob(f"{JOBS_DIR}/*/{RUNS_DIR}/*/{EVENTS_FILE}"))
         if not runs:
             raise RuntimeError(f"{' '.join(command)} wrote no job run: {done.stdout[-2000:]}{done.stderr[-2000:]}")
         run_dir = runs[-1].parent

@@ -258,9 +258,14 @@ def main() -> None:
             print(f"{profile} {name}: {time.monotonic() - started:.0f} s", flush=True)
     results: dict[str, Any] = {"commit": commit, "seed": args.seed, "trials": args.trials, "profiles": {},
                                "cells": {p: str(CELLS[p].relative_to(ROOT)) for p in trials}}
+    def world_order(item: tuple[str, dict[str, Any]]) -> tuple[int, float]:
+        factor = item[1]["factor"]
+        rank = 0 if factor == "none" else (1 + list(FACTORS).index(factor) if factor in FACTORS else len(FACTORS) + 1)
+        return rank, item[1]["level"]
+
     for profile, by_world in trials.items():
         rows = []
-        for name, entry in by_world.items():
+        for name, entry in sorted(by_world.items(), key=world_order):
             row: dict[str, Any] = {"world": name, "factor": entry["factor"], "level": entry["level"]}
             for method in METHODS:
                 records = [record for component in COMPONENTS for record in entry.get(method, {}).get(component, [])]
