@@ -8,7 +8,6 @@ measured the stack."""
 
 from __future__ import annotations
 
-import json
 import shutil
 import statistics
 import subprocess
@@ -18,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cell.running.board_records import job_cycle_records
-from cell.running.job_report import STEADY_PHASES
+from cell.running.board_records import job_board_records, job_cycle_records
+from cell.running.job_report import STEADY_PHASES, steady_cycles, steady_split
 from core.workspace import EVENTS_FILE, JOBS_DIR, RUNS_DIR
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,24 +47,18 @@ class ThroughputResult:
 
 
 def component_figures(name: str, records: list[dict[str, Any]]) -> ComponentFigures:
-    steady = [r for r in records if r["success"] and r["servo_used"] and r.get("phase_s") and r["collected_insertion"] is None]
-    phases = {phase: statistics.fmean(r["phase_s"].get(phase, 0.0) for r in steady) for phase in STEADY_PHASES} if steady else {}
+    steady = steady_cycles(records)
+    phases, cycle = steady_split(steady) if steady else ({}, None)
     return ComponentFigures(
         component=name, cycles=len(records), inserted=sum(bool(r["success"]) for r in records),
         first_point=sum(bool(r.get("center_hit")) for r in records), servoed_steady=len(steady),
-        mean_cycle_s=statistics.fmean(r["cycle_time_s"] for r in steady) if steady else None, phase_s=phases,
+        mean_cycle_s=cycle, phase_s=phases,
     )
 
 
 def board_times(run_dir: Path, warmup_boards: int) -> list[float]:
-    """Each finished board's time on the cell clock after the warm-up, from the job's event log."""
-    times = []
-    with (run_dir / EVENTS_FILE).open(encoding="utf-8") as stream:
-        for line in stream:
-            event = json.loads(line)
-            if event.get("event") == "board_finished" and event.get("complete") and event["board"] >= warmup_boards:
-                times.append(float(event["time_s"]))
-    return times
+    """Each complete board's time on the cell clock after the warm-up."""
+    return [float(board["time_s"]) for board in job_board_records(run_dir) if board["complete"] and board["board"] >= warmup_boards]
 
 
 def run_throughput(job: Path, cell: Path, workspace: Path, boards: int, warmup_boards: int, seed: int) -> ThroughputResult:

@@ -258,6 +258,7 @@ def main() -> None:
             print(f"{profile} {name}: {time.monotonic() - started:.0f} s", flush=True)
     results: dict[str, Any] = {"commit": commit, "seed": args.seed, "trials": args.trials, "profiles": {},
                                "cells": {p: str(CELLS[p].relative_to(ROOT)) for p in trials}}
+
     def world_order(item: tuple[str, dict[str, Any]]) -> tuple[int, float]:
         factor = item[1]["factor"]
         rank = 0 if factor == "none" else (1 + list(FACTORS).index(factor) if factor in FACTORS else len(FACTORS) + 1)

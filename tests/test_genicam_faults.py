@@ -48,7 +48,6 @@ def test_a_frame_that_never_comes_and_a_camera_pulled_off_the_network_are_faults
             camera.close()
 
 
-
 @pytest.mark.slow
 @pytest.mark.skipif(UNAVAILABLE is not None, reason=UNAVAILABLE or "")
 def test_a_frame_that_arrives_incomplete_is_triggered_again_before_it_is_a_fault_naming_the_camera(
@@ -66,6 +65,7 @@ def test_a_frame_that_arrives_incomplete_is_triggered_again_before_it_is_a_fault
             camera.close()
     retried = [r.getMessage() for r in caplog.records if "triggered again" in r.getMessage()]
     assert len(retried) == 2 and "(2 of 2 retries)" in retried[-1], retried
+
 
 def genicam_cell(tmp_path: Path, host: str) -> Path:
     """The UR cell on the loopback controller at `host`, its cam_left the emulated GigE Vision camera

@@ -26,16 +26,25 @@ def _fmt(value: float | None, unit: str = " s") -> str:
 STEADY_PHASES = ("return", "grasp", "lift", "transit", "approach", "servo", "insert", "release", "retract")
 
 
+def steady_cycles(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A component's servoed cycles that inserted and collected nothing: the board job's steady state."""
+    return [r for r in records if r["success"] and r["servo_used"] and r.get("phase_s") and r["collected_insertion"] is None]
+
+
+def steady_split(steady: list[dict[str, Any]]) -> tuple[dict[str, float], float]:
+    """The mean of each phase and of the whole cycle over `steady` (not empty), on the cell clock."""
+    means = {phase: sum(r["phase_s"].get(phase, 0.0) for r in steady) / len(steady) for phase in STEADY_PHASES}
+    return means, sum(r["cycle_time_s"] for r in steady) / len(steady)
+
+
 def split_lines(components: list[str], records: dict[str, list[dict[str, Any]]]) -> list[str]:
     """Where a servoed cycle's time goes (feeder to feeder, collecting nothing): the mean per phase."""
     rows = []
     for name in components:
-        steady = [r for r in records.get(name, []) if r["success"] and r["servo_used"] and r.get("phase_s")
-                  and r["collected_insertion"] is None]
+        steady = steady_cycles(records.get(name, []))
         if not steady:
             continue
-        means = {phase: sum(r["phase_s"].get(phase, 0.0) for r in steady) / len(steady) for phase in STEADY_PHASES}
-        cycle = sum(r["cycle_time_s"] for r in steady) / len(steady)
+        means, cycle = steady_split(steady)
         rows.append(f"{name:<10} " + " ".join(f"{means[phase]:>8.2f}" for phase in STEADY_PHASES) + f" {cycle:>8.2f} {len(steady):>7}")
     if not rows:
         return []
