@@ -88,6 +88,16 @@ def test_a_camera_without_a_source_is_named(write_ur_cell: Callable[..., Path]) 
         create_backend(cell, path, {COMPONENTS / "led.yaml": load_recipe(COMPONENTS / "led.yaml")}, np.random.default_rng(0))
 
 
+def test_a_gripper_width_map_maps_widths_to_positions_and_a_degenerate_one_is_named(write_ur_cell: Callable[..., Path]) -> None:
+    path = write_ur_cell(changes={"gripper": {"port": 63352, "width_map": [[10, 80.0], [210, 0.0]]}})
+    gripper = backend_settings(load_cell_config(path), path).gripper
+    assert gripper.position_for(80.0) == 10 and gripper.position_for(0.0) == 210 and gripper.position_for(40.0) == 110
+    assert gripper.position_for(120.0) == 0  # beyond the map: no further than the register allows
+    path = write_ur_cell(changes={"gripper": {"port": 63352, "width_map": [[10, 80.0], [10, 0.0]]}})
+    with pytest.raises(ConfigError, match=r"gripper\.width_map.*differ"):
+        backend_settings(load_cell_config(path), path)
+
+
 def test_connection_refused_is_one_line_and_fast(write_ur_cell: Callable[..., Path]) -> None:
     started = time.monotonic()
     cell = write_ur_cell("127.0.0.8")

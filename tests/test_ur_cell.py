@@ -431,3 +431,90 @@ def test_a_joint_move_whose_arc_leaves_the_workspace_is_refused_before_anything_
             assert moves_received() == moved + 1, "the refused joint move reached the controller"
         finally:
             backend.disconnect()
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_a_blended_corner_is_sent_as_one_path_and_the_arm_cuts_it_within_the_radius(
+    connected: tuple[URBackend, LoopbackController], observer: Observer, tmp_path: Path
+) -> None:
+    backend, ctl = connected
+    moves_logged = _moves_logged(ctl)
+    plan = plan_for(load_recipe(LED), load_cell_config(UR_CELL))
+    radius = 0.01
+    low = plan.above_hole.with_position(plan.above_hole.position + np.array([-0.1, 0.0, 0.0]))
+    corner, end = plan.above_hole, plan.above_hole.with_position(plan.above_hole.position - np.array([0.0, 0.0, 0.02]))
+    backend.move_linear(low)
+    moves = len(moves_logged())
+    backend.move_linear(corner, blend_m=radius)
+    assert len(moves_logged()) == moves, "a blended move waits for the one it blends into"
+    assert np.linalg.norm(observer.position() - low.position) < 1e-4
+    path = []
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        move = pool.submit(backend.move_linear, end)
+        while not move.done():
+            path.append(observer.position())
+            time.sleep(0.002)
+        move.result()
+    assert wait_for(lambda: len(moves_logged()) > moves, timeout_s=5)
+    assert len(moves_logged()) == moves + 1 and "movePath of 2 (movel movel)" in moves_logged()[-1], moves_logged()[moves:]
+    assert np.linalg.norm(backend.tcp_pose().position - end.position) < 1e-4
+    nearest = min(float(np.linalg.norm(point - corner.position)) for point in path)
+    assert 0.002 < nearest < radius, f"the arm passed {nearest * 1000:.2f} mm from the corner"
+
+
+def test_a_blend_whose_ball_leaves_the_workspace_is_refused_before_anything_is_sent(
+    connected: tuple[URBackend, LoopbackController]
+) -> None:
+    backend, ctl = connected
+    moves_logged = _moves_logged(ctl)
+    plan = plan_for(load_recipe(LED), load_cell_config(UR_CELL))
+    top = load_cell_config(UR_CELL).workspace.max_mm[2] * 1e-3
+    corner = plan.above_hole.with_position(np.array([plan.above_hole.position[0], plan.above_hole.position[1], top - 0.005]))
+    backend.move_linear(plan.above_hole)
+    assert wait_for(lambda: len(moves_logged()) >= 1, timeout_s=5)
+    moves = len(moves_logged())
+    backend.move_linear(corner, blend_m=0.02)
+    with pytest.raises(BackendError, match="outside the cell's workspace box"):
+        backend.move_linear(plan.above_hole)
+    # the move before the refused one runs alone and stops at its target, as the tree was told it would
+    assert np.linalg.norm(backend.tcp_pose().position - corner.position) < 1e-4
+    assert len(moves_logged()) == moves + 1 and "moveL to" in moves_logged()[-1], moves_logged()[moves:]
+
+
+def _moves_logged(ctl: LoopbackController) -> Callable[[], list[str]]:
+    def moves() -> list[str]:
+        return re.findall(r"move \d+: .*", ctl.log_path.read_text()) if ctl.log_path.exists() else []
+
+    return moves
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_the_fingers_open_to_a_commissioned_width_and_an_empty_gripper_opens_while_the_arm_moves_on(
+    ur_cell: Callable[..., Path], tmp_path: Path
+) -> None:
+    from ur.robotiq import OBJECT_MOVING, RobotiqGripper
+
+    cell_path = ur_cell("127.78.0.11")
+    data = yaml.safe_load(cell_path.read_text())
+    data["backend"]["gripper"]["width_map"] = [[0, 85.0], [227, 0.0]]
+    cell_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    cell = load_cell_config(cell_path)
+    with LoopbackController("127.78.0.11", loopback_world(cell_path, time_scale=1.0)):
+        backend = create_backend(cell, cell_path, {LED: load_recipe(LED)}, np.random.default_rng(0))
+        assert isinstance(backend, URBackend)
+        watcher = RobotiqGripper("127.78.0.11", 63352, 2.0)
+        backend.connect()
+        watcher.connect()
+        try:
+            backend.gripper_open()  # fully, and waits: the gripper may have held something
+            assert watcher.get("POS") == 0 and watcher.get("OBJ") != OBJECT_MOVING
+            backend.gripper_close()  # on nothing: shut
+            backend.gripper_open(0.014)
+            wanted = round(227 * (85.0 - 14.0) / 85.0)
+            assert watcher.get("PRE") == wanted
+            assert watcher.get("OBJ") == OBJECT_MOVING, "an empty gripper's opening did not run while the cell went on"
+            assert wait_for(lambda: watcher.get("OBJ") != OBJECT_MOVING, timeout_s=5)
+            assert abs(watcher.get("POS") - wanted) <= 1
+        finally:
+            watcher.disconnect()
+            backend.disconnect()

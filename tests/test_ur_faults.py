@@ -21,9 +21,9 @@ from tests.test_ur_cell import ur_cell as ur_cell  # the fixture
 
 pytest.importorskip("rtde_control")
 
-MOVE = re.compile(r"move \d+: moveL")
+MOVE = re.compile(r"move \d+: (moveL|moveJ_IK|movePath)")
 GRIPPER_COMMAND = re.compile(r"gripper: 'SET")
-TRANSIT = re.compile(r"moveL .* v=0\.25 ")  # motion.speed_mm_s
+TRANSIT = re.compile(r"movePath of \d+ \([a-z ]*movej")  # a blended path with a joint move in it
 
 
 def start_run(cell_path: Path, workspace: Path, *extra: str) -> subprocess.Popen[str]:
@@ -79,7 +79,7 @@ def test_ctrl_c_mid_move_stops_the_arm_and_nothing_moves_after_it(ur_cell: Calla
         transits = len(TRANSIT.findall("\n".join(log_lines(tmp_path / "ctl"))))
         assert wait_for(lambda: len(TRANSIT.findall("\n".join(log_lines(tmp_path / "ctl")))) > transits, timeout_s=60)
         sent_before = moves(log_lines(tmp_path / "ctl"))
-        run.send_signal(signal.SIGINT)  # a transit at 250 mm/s has just started: the arm is moving
+        run.send_signal(signal.SIGINT)  # a path with a transit has just started: the arm is moving
         code, stderr = finish(run, within_s=10)
         assert ctl.alive
     lines = log_lines(tmp_path / "ctl")
@@ -286,11 +286,11 @@ def test_a_lost_connection_is_reconnected_with_backoff_when_the_controller_comes
 def test_a_cycle_record_names_the_fault_that_failed_it_and_keeps_the_refusals_that_followed(
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:
-    """A protective stop while the part is lifted from the feeder: the grasp's retry is refused
-    (the fault is latched) until the cell recovers after the cycle. The record's cause is the stop."""
+    """A protective stop while the arm goes down to the part: the grasp's retry is refused (the
+    fault is latched) until the cell recovers after the cycle. The record's cause is the stop."""
     cell_path = ur_cell("127.78.1.20")
-    # MoveToFeeder, DescendToPart (fast, then its fine zone), LiftFromFeeder
-    world = {**stopping_world(cell_path), "protective_stop_in_move": 4}
+    # the first move is one blended path: MoveToFeeder, DescendToPart's fast leg and its fine zone
+    world = {**stopping_world(cell_path), "protective_stop_in_move": 1}
     with LoopbackController("127.78.1.20", world, log_dir=tmp_path / "ctl"):
         run = start_run(cell_path, tmp_path / "ws", "--insertions", "2")
         code, stderr = finish(run, within_s=90)
@@ -298,7 +298,7 @@ def test_a_cycle_record_names_the_fault_that_failed_it_and_keeps_the_refusals_th
     summary = summary_of(tmp_path / "ws")
     failed, after = summary["records"]
     assert not failed["success"] and failed["outcome"] == "grasp_failed"
-    assert failed["failure_reason"].startswith("LiftFromFeeder: ") and "protective stop" in failed["failure_reason"]
+    assert failed["failure_reason"].startswith("DescendToPart: ") and "protective stop" in failed["failure_reason"]
     assert failed["failure_follow_ups"], "the grasp's retry was refused"
-    assert all("(latched" in refusal and not refusal.startswith("LiftFromFeeder") for refusal in failed["failure_follow_ups"])
+    assert all("(latched" in refusal and not refusal.startswith("DescendToPart") for refusal in failed["failure_follow_ups"])
     assert "protective stop" in summary["recoveries"][0]["fault"] and after["success"]

@@ -108,6 +108,19 @@ class MotionStopped(BackendError):
     """The move was stopped on request (the leaf that started it was terminated)."""
 
 
+@dataclass(frozen=True)
+class Waypoint:
+    """One move of a blended path, in the robot's frame: a line (m/s, m/s^2) or a joint move to a
+    TCP pose (the leading joint's rad/s, rad/s^2), and how far before its target the next move takes
+    over (0: it stops there)."""
+
+    target: Pose
+    joint: bool
+    speed: float
+    acceleration: float
+    blend_m: float
+
+
 def pose_to_vector(pose: Pose) -> list[float]:
     rotation_vector, _ = cv2.Rodrigues(np.asarray(pose.rotation, dtype=float))
     return [float(v) for v in pose.position] + [float(v) for v in rotation_vector.ravel()]
@@ -348,6 +361,30 @@ class URArm:
         speed and acceleration are the leading joint's."""
         self._send_move(target, speed_rad_s, acceleration_rad_s2, joint=True)
         self._await_move(target, None)
+
+    def move_path(self, waypoints: list[Waypoint]) -> None:
+        """The waypoints as one blended path (ur_rtde's movePath: the path goes into the control
+        script, which is uploaded again, and runs as one asynchronous operation), until the last."""
+        if self._stop_requested.is_set():
+            raise MotionStopped(f"{self.name}: a stop was requested; no further move in this job")
+        self.check()
+        import rtde_control
+
+        path = rtde_control.Path()
+        for waypoint in waypoints:
+            kind = rtde_control.PathEntry.MoveJ if waypoint.joint else rtde_control.PathEntry.MoveL
+            parameters = [*pose_to_vector(waypoint.target), waypoint.speed, waypoint.acceleration, waypoint.blend_m]
+            path.addEntry(rtde_control.PathEntry(kind, rtde_control.PathEntry.PositionTcpPose, parameters))
+        try:
+            accepted = self._command(self._control.movePath, path, True)
+        except (RuntimeError, TimeoutError, ValueError) as exc:
+            accepted, why = False, f" ({exc})"
+        else:
+            why = ""
+        if not accepted:
+            self._fail_stalled_or(f"the controller refused a path of {len(waypoints)} moves to "
+                                  f"{np.round(waypoints[-1].target.position / MM, 3).tolist()} mm{why}")
+        self._await_move(waypoints[-1].target, None)
 
     def guarded_move(
         self, target: Pose, speed_m_s: float, acceleration_m_s2: float, threshold_n: float, within_m: float = 0.0

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -19,13 +20,14 @@ from core.plan import plan_for
 from core.probing import legs_of
 from core.recipe import Recipe
 from core.ur_kinematics import ArmModel, Unreachable, joint_move_rates, leading_joint_limits
-from ur.arm import ContactReading, URArm, descent_target
+from ur.arm import ContactReading, URArm, Waypoint, descent_target
 from ur.cameras import camera_for, capture_all
 from ur.config import URBackendConfig
 from ur.driver import ArmProcess
 from ur.robotiq import OBJECT_CLOSING_CONTACT, RobotiqGripper
 
 logger = logging.getLogger(__name__)
+PATH_JOINT_SPEED_MAX = 3.0  # ur_rtde checks a path's moveJ to a pose against its tool-speed range, [0, 3]
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,8 @@ class URBackend:
             rotation_from_axis_angle(np.array([1.0, 0.0, 0.0]), rx)
         self._t0 = time.monotonic()
         self._kinematics = ArmModel(tuple(float(v) * MM for v in cell.workspace.robot_base_mm), cell.motion.tool_length_mm * MM)  # type: ignore[arg-type]
+        self._pending: list[tuple[Waypoint, Pose]] = []  # blended moves not sent yet (robot frame, cell frame)
+        self._holding = True  # the gripper may hold a part until it has opened once
 
     # -- lifecycle -------------------------------------------------------------------------
     def connect(self) -> None:
@@ -96,6 +100,7 @@ class URBackend:
         self._t0 = time.monotonic()
 
     def disconnect(self) -> None:
+        self._pending.clear()
         if self._grab_pool is not None:
             self._grab_pool.shutdown(wait=False, cancel_futures=True)  # a grab that hangs must not hold up the disconnect
             self._grab_pool = None
@@ -110,6 +115,7 @@ class URBackend:
         return self._arm.fault or self._gripper_fault
 
     def stop(self) -> None:
+        self._pending.clear()  # never sent: nothing to stop
         self._arm.request_stop()
 
     def clear_stop(self) -> None:
@@ -130,6 +136,7 @@ class URBackend:
         if self._recoveries >= robot.max_recoveries:
             raise BackendError(f"{fault}; {self._recoveries} automatic recoveries already made in this run (robot.max_recoveries)")
         self._recoveries += 1
+        self._pending.clear()
         done = [self._arm.recover_from_protective_stop() if kind == "protective" else self._reconnect(fault)]
         here = self.tcp_pose()
         if here.position[2] < self._safe_plane_z:
@@ -164,14 +171,14 @@ class URBackend:
         tries = len(self._settings.robot.reconnect_backoff_s)
         raise BackendError(f"{fault}; {tries} reconnect attempts with backoff failed (last: {last})")
 
-    def _gripper_action(self, position: int) -> int:
+    def _gripper_action(self, position: int, wait: bool = True) -> int:
         """A gripper move, refused while a fault is latched; a gripper failure latches one."""
         fault = self.fault()
         if fault is not None:
             raise FaultLatched(f"gripper command refused: {fault} (latched)", fault)
         gripper = self._settings.gripper
         try:
-            return self._gripper.move(position, gripper.speed, gripper.force)
+            return self._gripper.move(position, gripper.speed, gripper.force, wait)
         except BackendError as exc:
             self._gripper_fault = self._gripper_fault or str(exc)
             raise
@@ -191,7 +198,12 @@ class URBackend:
         return Pose(pose.position, pose.rotation @ self._part_from_tool.T)
 
     def tcp_pose(self) -> Pose:
+        self._send_pending()
         return self._from_robot(self._arm.tcp_pose())
+
+    def _planned_pose(self) -> Pose:
+        """Where the arm will stand once what is buffered has run."""
+        return self._pending[-1][1] if self._pending else self.tcp_pose()
 
     def _check_travel(self, target: Pose) -> None:
         """Before anything is sent: inside the cell's workspace box and the robot's reach, and below
@@ -223,17 +235,64 @@ class URBackend:
         logger.info("calibration finished: take the board off the tool")
 
     def move_linear(self, target: Pose, fine: bool = False, blend_m: float = 0.0) -> None:
-        """Every move stops at its target here (`blend_m` is not sent yet)."""
-        self._check_travel(target)
-        self._arm.move_linear(self._to_robot(target), *self._limits(fine))
+        """A line; with `blend_m`, held back until the next move, and both sent as one blended path."""
+        with self._refusal_ends_the_path():
+            self._check_travel(target)
+            self._queue(Waypoint(self._to_robot(target), False, *self._limits(fine), blend_m), target)
+
+    @contextmanager
+    def _refusal_ends_the_path(self) -> Iterator[None]:
+        """A move refused after moves that wait to blend into it: those run, stopping at the last
+        one's target (as the moves already under way would on the sim), then the refusal is raised."""
+        try:
+            yield
+        except BackendError:
+            self._send_pending()
+            raise
+
+    def _queue(self, waypoint: Waypoint, target: Pose) -> None:
+        """Buffer a move that blends into the next; send the path once a move stops at its target.
+        A radius is cut to half of either neighbouring move (the controller refuses overlapping
+        blends), and the ball it may cut through is checked like every target."""
+        if self._pending:
+            before, corner = self._pending[-1]
+            start = self._pending[-2][1] if len(self._pending) > 1 else self._from_robot(self._arm.tcp_pose())
+            legs = (float(np.linalg.norm(target.position - corner.position)), float(np.linalg.norm(corner.position - start.position)))
+            radius = min(before.blend_m, *(leg / 2 for leg in legs))
+            for axis in np.vstack([np.eye(3), -np.eye(3)]):
+                self._check_travel(corner.with_position(corner.position + axis * radius))
+            self._pending[-1] = (replace(before, blend_m=radius), corner)
+        self._pending.append((waypoint, target))
+        if waypoint.blend_m <= 0:
+            self._send_pending()
+
+    def _send_pending(self) -> None:
+        """Run what is buffered, the last move stopping at its target: one move as itself, several as
+        one blended path. Every command but a move sends it first."""
+        if not self._pending:
+            return
+        waypoints = [waypoint for waypoint, _ in self._pending]
+        waypoints[-1] = replace(waypoints[-1], blend_m=0.0)
+        self._pending.clear()
+        if len(waypoints) > 1:
+            self._arm.move_path(waypoints)
+        elif waypoints[0].joint:
+            self._arm.move_joint(waypoints[0].target, waypoints[0].speed, waypoints[0].acceleration)
+        else:
+            self._arm.move_linear(waypoints[0].target, waypoints[0].speed, waypoints[0].acceleration)
 
     def move_joint(self, target: Pose, blend_m: float = 0.0) -> None:
-        """moveJ from where the arm stands: the joints' path through the cell's UR5e kinematics is checked
-        like every move (each point of it) before anything is sent, and the leading joint's speed and
-        acceleration are those that keep every joint inside `motion`'s limits (the sim's profile)."""
+        """moveJ from where the arm stands or will stand: the joints' path through the cell's UR5e
+        kinematics is checked like every move (each point of it) before anything is sent, and the
+        leading joint's speed and acceleration are those that keep every joint inside `motion`'s
+        limits (the sim's profile); with `blend_m`, held back and blended like a line."""
+        with self._refusal_ends_the_path():
+            self._checked_joint_move(target, blend_m)
+
+    def _checked_joint_move(self, target: Pose, blend_m: float) -> None:
         self._check_travel(target)
         motion = self._cell.motion
-        here = self.tcp_pose()
+        here = self._planned_pose()
         try:
             q_start = self._kinematics.joints_for(here)
             q_end = self._kinematics.joints_for(target, q_start)
@@ -248,14 +307,17 @@ class URBackend:
                                    f"passes {np.round(point.position / MM, 1).tolist()} mm ({exc})") from None
         rates = joint_move_rates(self._kinematics, q_start, q_end, motion.joint_speed_rad_s, motion.joint_acceleration_rad_s2,
                                  motion.tcp_speed_mm_s * MM)
-        self._arm.move_joint(self._to_robot(target), *leading_joint_limits(q_end - q_start, rates))
+        speed, acceleration = leading_joint_limits(q_end - q_start, rates)
+        self._queue(Waypoint(self._to_robot(target), True, min(speed, PATH_JOINT_SPEED_MAX), acceleration, blend_m), target)
 
     def start_move_linear(self, target: Pose, fine: bool = False) -> None:
         """Checked like every move, then commanded without waiting (continuous servoing)."""
         self._check_travel(target)
+        self._send_pending()
         self._arm.start_move(self._to_robot(target), *self._limits(fine))
 
     def wait_for_motion(self, within_m: float = 0.0) -> None:
+        self._send_pending()
         self._arm.wait_for_motion(within_m)
 
     def tcp_pose_at(self, timestamp_s: float) -> Pose:
@@ -265,6 +327,7 @@ class URBackend:
         return self._from_robot(self._arm.pose_at(timestamp_s + self._t0))
 
     def zero_force_sensor(self) -> None:
+        self._send_pending()
         self._arm.zero_force_sensor()
 
     def contact_response(self) -> ContactResponse:
@@ -301,11 +364,23 @@ class URBackend:
 
     # -- gripper ---------------------------------------------------------------------------
     def gripper_close(self) -> bool:
-        return self._gripper_action(self._settings.gripper.closed_position) == OBJECT_CLOSING_CONTACT
+        self._send_pending()
+        self._holding = self._gripper_action(self._settings.gripper.closed_position) == OBJECT_CLOSING_CONTACT
+        return self._holding
 
     def gripper_open(self, width_m: float | None = None) -> None:
-        """To `gripper.open_position` whatever the width asked (no commissioned map from width to position yet)."""
-        self._gripper_action(self._settings.gripper.open_position)
+        """Fully (`gripper.open_position`), or to `width_m` through the gripper's commissioned
+        `width_map` (fully without one). Fingers that hold nothing open while the arm moves on (the
+        opening before a grasp runs during the move to the feeder); fingers that let go of a part
+        wait for the arm to stand, and the arm for them."""
+        settings = self._settings.gripper
+        position = settings.open_position if width_m is None else settings.position_for(width_m / MM)
+        if self._holding or width_m is None:
+            self._send_pending()
+            self._gripper_action(position)
+        else:
+            self._gripper_action(position, wait=False)
+        self._holding = False
 
     # -- cameras ---------------------------------------------------------------------------
     def camera_clock_uncertainty_s(self) -> dict[str, float | None]:
@@ -313,6 +388,7 @@ class URBackend:
 
     def capture(self, windows: dict[str, PixelWindow], settle_to_mm: float | None = None) -> dict[str, Frame]:
         # no commissioned vibration mode on this backend yet: the exposure starts when asked
+        self._send_pending()
         self._arm.check()
         return capture_all(self._cameras, windows, self.now, together=self._cell.camera_capture == "together", pool=self._grab_pool)
 

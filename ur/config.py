@@ -12,6 +12,7 @@ from core.config_loading import StrictModel
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
+Register = Annotated[int, Field(ge=0, le=255)]  # a Robotiq byte register: 0 open, 255 closed
 Port = Annotated[int, Field(ge=1, le=65535)]
 
 
@@ -53,10 +54,28 @@ class GripperSettings(StrictModel):
     host: str | None = Field(None, description="default: the robot's host")
     port: Port = 63352
     timeout_s: Positive = 5.0
-    speed: Annotated[int, Field(ge=0, le=255)] = 255
-    force: Annotated[int, Field(ge=0, le=255)] = 100
-    closed_position: Annotated[int, Field(ge=0, le=255)] = 255
-    open_position: Annotated[int, Field(ge=0, le=255)] = 0
+    speed: Register = 255
+    force: Register = 100
+    closed_position: Register = 255
+    open_position: Register = 0
+    width_map: tuple[tuple[Register, NonNegative], tuple[Register, NonNegative]] | None = Field(
+        default=None, description="two [position, width_mm] pairs measured on this gripper (close it on two gauge blocks and read the "
+        "position it reports); with them the fingers open only to the width a plan asks (gripper_clearance_mm), without "
+        "them to open_position")
+
+    @field_validator("width_map")
+    @classmethod
+    def _distinct_points(cls, value: tuple[tuple[int, float], tuple[int, float]] | None) -> tuple[tuple[int, float], tuple[int, float]] | None:
+        if value is not None and (value[0][0] == value[1][0] or value[0][1] == value[1][1]):
+            raise ValueError("the two [position, width_mm] pairs must differ in both position and width")
+        return value
+
+    def position_for(self, width_mm: float) -> int:
+        """The position register that opens the fingers to `width_mm` (the map's line, within 0-255)."""
+        if self.width_map is None:
+            return self.open_position
+        (p1, w1), (p2, w2) = self.width_map
+        return int(min(max(round(p1 + (width_mm - w1) * (p2 - p1) / (w2 - w1)), 0), 255))
 
 
 class CameraSource(StrictModel):

@@ -18,7 +18,7 @@ from typing import Any
 from core.errors import BackendError
 from core.geometry import Pose
 from core.process import die_with_parent
-from ur.arm import ArmFault, ContactReading, MotionStopped, URArm
+from ur.arm import ArmFault, ContactReading, MotionStopped, URArm, Waypoint
 from ur.config import RobotSettings
 
 logger = logging.getLogger(__name__)
@@ -165,6 +165,9 @@ class ArmProcess:
 
     def move_joint(self, target: Pose, speed_rad_s: float, acceleration_rad_s2: float) -> None:
         self._call("move_joint", target, speed_rad_s, acceleration_rad_s2, timeout_s=self.settings.command_timeout_s)
+
+    def move_path(self, waypoints: list[Waypoint]) -> None:
+        self._call("move_path", waypoints, timeout_s=self.settings.command_timeout_s + self.settings.command_ack_timeout_s)
 
     def guarded_move(
         self, target: Pose, speed_m_s: float, acceleration_m_s2: float, threshold_n: float, within_m: float = 0.0

@@ -81,8 +81,9 @@ class RobotiqGripper:
         self._wait(lambda: self.get("STA") == 3, "activation")
         self.set({"GTO": 1})
 
-    def move(self, position: int, speed: int, force: int) -> int:
-        """Move the fingers; returns the final object status (OBJECT_*)."""
+    def move(self, position: int, speed: int, force: int, wait: bool = True) -> int:
+        """Move the fingers; returns the final object status (OBJECT_*), or, without `wait`, OBJECT_MOVING
+        once the gripper has acknowledged the request."""
         fault = self.get("FLT")
         if fault != 0:
             raise BackendError(f"{self.name}: gripper fault {fault:02d}; clear it on the teach pendant")
@@ -91,6 +92,8 @@ class RobotiqGripper:
         # The status registers trail the commands: until PRE echoes this request, OBJ is still the
         # previous move's (ur_rtde's own RobotiqGripper waits the same way).
         self._wait(lambda: self.get("PRE") == position, f"acknowledging a move to {position}")
+        if not wait:
+            return OBJECT_MOVING
         status: list[int] = []
 
         def settled() -> bool:

@@ -29,8 +29,6 @@ workspace:                           # where the TCP may ever be (cell frame); e
   robot_base_mm: [0.0, 0.0, 0.0]     # the cell frame is the robot's base frame
   reach_mm: 850.0                    # UR5e
   max_insertion_tilt_deg: 10.0
-motion:                              # the arm's own figures: arms/ur5e.yaml
-  blend_radius_mm: 10.0              # lift, transit and retract blend into the next move 10 mm before their end
 safe_height_mm: 30.0
 gripper_clearance_mm: 4.0            # estimate: the fingers open 4 mm beyond the part's body (2 mm a side)
 reject_position_mm: [300.0, -150.0, 80.0]

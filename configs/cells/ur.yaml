@@ -27,6 +27,7 @@ workspace:                           # where the TCP may ever be (cell frame); e
   reach_mm: 850.0                    # UR5e
   max_insertion_tilt_deg: 10.0
 safe_height_mm: 30.0
+gripper_clearance_mm: 4.0            # the fingers open 4 mm beyond the part's body, with backend.gripper.width_map
 reject_position_mm: [300.0, -150.0, 80.0]
 backend:
   type: ur
@@ -42,6 +43,8 @@ backend:
     port: 63352                # Robotiq URCap socket server on the controller
     speed: 255
     force: 100
+    # width_map: [[0, 85.0], [227, 0.0]]   # [position, width_mm] twice, measured on your gripper: without it the
+    #                                        fingers open fully (open_position) whatever gripper_clearance_mm says
   cameras:                     # a device index (0), a device (/dev/video0), a video file or URL, or images
     cam_left: {source: ur-frames/cam_left-*.png}     # replayed stills for a dry run: use your cameras
     cam_right: {source: ur-frames/cam_right-*.png}

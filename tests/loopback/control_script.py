@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import logging
+import re
 import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from tests.loopback.constants import (
+    CMD_MOVE_PATH,
     CMD_MOVEJ_IK,
     CMD_MOVEL,
     CMD_NONE,
@@ -21,9 +23,23 @@ from tests.loopback.constants import (
     SCRIPT_DONE,
     SCRIPT_READY,
 )
-from tests.loopback.motion import JointMotion, Motion, WorldConfig
+from tests.loopback.motion import JointMotion, Motion, PathMotion, PathWaypoint, WorldConfig
 
 logger = logging.getLogger(__name__)
+NUMBER = r"[-+0-9.eE]+"
+# A path's line as ur_rtde's PathEntry writes it into the control script: movel(p[x,y,z,rx,ry,rz],a=..,v=..,r=..)
+PATH_LINE = re.compile(rf"^\s*(movel|movej)\(p\[({NUMBER}(?:,{NUMBER}){{5}})\],a=({NUMBER}),v=({NUMBER}),r=({NUMBER})\)\s*$")
+
+
+def injected_path(script: str) -> list[PathWaypoint]:
+    """The moves ur_rtde injected into the control script's exec_move_path(), in order."""
+    waypoints = []
+    for line in script.splitlines():
+        match = PATH_LINE.match(line)
+        if match is not None:
+            kind, pose, accel, speed, blend = match.groups()
+            waypoints.append(PathWaypoint(kind == "movej", [float(v) for v in pose.split(",")], float(speed), float(accel), float(blend)))
+    return waypoints
 
 
 class ControlScriptMixin:
@@ -47,6 +63,7 @@ class ControlScriptMixin:
     async_wr_count: int
     async_op_id: int
     custom_program_until: float | None
+    path: list[PathWaypoint]
 
     if TYPE_CHECKING:
 
@@ -67,6 +84,7 @@ class ControlScriptMixin:
             if self.program_running:
                 self._stop_program("replaced by a new program")
             if CONTROL_SCRIPT_MARKER in script:
+                self.path = injected_path(script)
                 self._start_control_script()
             else:
                 logger.info("custom program received (%d bytes): reported as run and done", len(script))
@@ -140,6 +158,7 @@ class ControlScriptMixin:
         handlers: dict[int, Callable[[float], None]] = {
             CMD_MOVEL: self._cmd_movel,
             CMD_MOVEJ_IK: self._cmd_movej_ik,
+            CMD_MOVE_PATH: self._cmd_move_path,
             CMD_STOPL: self._cmd_stop,
             CMD_STOPJ: self._cmd_stop,
             CMD_ZERO_FT: self._cmd_zero_ft,
@@ -160,15 +179,30 @@ class ControlScriptMixin:
         self._start_move(t, "moveJ_IK", lambda target, speed, accel: JointMotion.between(
             self.commanded, target, speed, accel, t, self.world.tool_length_m))
 
+    def _cmd_move_path(self, t: float) -> None:
+        """The path the last uploaded control script carries, as one move."""
+        if not self.path:
+            logger.warning("move_path without a path in the control script: reported done")
+            self._signal_done()
+            return
+        is_async = self._in_int(1) == 1
+        self.move_count += 1
+        logger.info("move %d: movePath of %d (%s) to %s, blends %s mm async=%s", self.move_count, len(self.path),
+                    " ".join("movej" if w.joint else "movel" for w in self.path), _fmt(self.path[-1].target),
+                    [round(w.blend_m * 1000, 2) for w in self.path], is_async)
+        self._begin(PathMotion.through(self.commanded, self.path, t, self.world.tool_length_m), is_async)
+
     def _start_move(self, t: float, kind: str, plan: Callable[[list[float], float, float], Motion]) -> None:
         """A move command's registers (pose, speed, acceleration, async), the motion `plan` makes of them."""
         target = [self._in_double(i) for i in range(6)]
         speed, accel, is_async = self._in_double(6), self._in_double(7), self._in_int(1) == 1
         self.move_count += 1
         logger.info("move %d: %s to %s v=%.4g a=%.4g async=%s", self.move_count, kind, _fmt(target), speed, accel, is_async)
+        self._begin(plan(target, speed, accel), is_async)
+
+    def _begin(self, motion: Motion, is_async: bool) -> None:
         if self.motion is not None and self.motion.is_async:
             self._write_async_progress(-1)
-        motion = plan(target, speed, accel)
         motion.move_number, motion.is_async = self.move_count, is_async
         self.motion = motion
         if is_async:

@@ -32,7 +32,7 @@ from tests.loopback.constants import (
 )
 from tests.loopback.control_script import ControlScriptMixin
 from tests.loopback.gripper import Gripper, GripperMixin
-from tests.loopback.motion import Circle, Motion, WorldConfig, distance
+from tests.loopback.motion import Circle, Motion, PathWaypoint, WorldConfig, distance
 
 logger = logging.getLogger(__name__)
 
@@ -67,6 +67,7 @@ class Controller(ControlScriptMixin, GripperMixin):
         self._gripper_t = 0.0
         self._gripper_history: deque[tuple[float, dict[str, int]]] = deque()
         self.custom_program_until: float | None = None
+        self.path: list[PathWaypoint] = []  # the moves the last control script uploaded carries (movePath)
         self.snapshot: dict[str, Any] = {}
         self._refresh_snapshot(self.now())
 
@@ -110,7 +111,7 @@ class Controller(ControlScriptMixin, GripperMixin):
         motion = self.motion
         if motion is None or motion.is_stop or self.die_after_moves is None:
             return
-        if motion.move_number == self.die_after_moves and t - motion.t0 >= motion.profile.duration / 2:
+        if motion.move_number == self.die_after_moves and t - motion.t0 >= motion.duration / 2:
             logger.warning("dying halfway through move %d as configured", motion.move_number)
             logging.shutdown()
             os._exit(17)
@@ -119,7 +120,7 @@ class Controller(ControlScriptMixin, GripperMixin):
         motion = self.motion
         if motion is None or motion.is_stop or self.world.protective_stop_in_move != motion.move_number:
             return
-        if t - motion.t0 >= motion.profile.duration / 2 and self.safety_mode == SAFETY_NORMAL:
+        if t - motion.t0 >= motion.duration / 2 and self.safety_mode == SAFETY_NORMAL:
             logger.warning("protective stop halfway through move %d as configured", motion.move_number)
             self.protective_stop()
 

@@ -95,7 +95,7 @@ class GripperMixin:
         if g.sta != 3:
             logger.info("gripper not active: move ignored")
             return
-        closing = g.pre > 100
+        closing = g.pre > g.pos  # towards the closed end; a partial opening lets go like a full one
         feeder = self._feeder_under_tcp() if closing else None
         if closing and feeder is not None and not g.holding:
             g.target, g.holding = float(min(g.pre, self.world.part_contact_pos)), True

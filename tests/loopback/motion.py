@@ -161,8 +161,12 @@ class Motion:
         speed = self.profile.at(t - self.t0)[1]
         return [(b - a) / self.profile.length * speed for a, b in zip(self.start, self.target, strict=True)]
 
+    @property
+    def duration(self) -> float:
+        return self.profile.duration
+
     def finished(self, t: float) -> bool:
-        return t - self.t0 >= self.profile.duration
+        return t - self.t0 >= self.duration
 
     def braking(self, t: float, decel: float) -> Motion:
         """The motion that brings this one to rest from where it is at ``t`` with deceleration ``decel``."""
@@ -190,6 +194,17 @@ def _tcp(flange: np.ndarray, tool_length_m: float) -> list[float]:
     position = flange[:3, 3] + rotation @ np.array([0.0, 0.0, tool_length_m])
     vector, _ = cv2.Rodrigues(rotation)
     return [float(v) for v in position] + [float(v) for v in vector.ravel()]
+
+
+def _braking_along_velocity(motion: Motion, t: float, decel: float) -> Motion:
+    """A curved motion's braking: along its velocity at ``t``, to rest with deceleration ``decel``."""
+    here, velocity = motion.pose(t), motion.velocity(t)
+    speed = math.sqrt(sum(v * v for v in velocity[:3]))
+    if speed <= 0:
+        return Motion(here, here, Profile(0.0, 0.0, 1.0, 1.0), t, motion.move_number, motion.is_async, True)
+    length = speed**2 / (2 * max(decel, 1e-6))
+    end = [h + v / speed * length for h, v in zip(here[:3], velocity[:3], strict=True)] + here[3:]
+    return Motion(here, end, Profile(length, speed, speed, max(decel, 1e-6)), t, motion.move_number, motion.is_async, True)
 
 
 @dataclass
@@ -224,10 +239,73 @@ class JointMotion(Motion):
         return [(b - a) / span for a, b in zip(before[:3], after[:3], strict=True)] + [0.0, 0.0, 0.0]
 
     def braking(self, t: float, decel: float) -> Motion:
-        here, velocity = self.pose(t), self.velocity(t)
-        speed = math.sqrt(sum(v * v for v in velocity[:3]))
-        if speed <= 0:
-            return Motion(here, here, Profile(0.0, 0.0, 1.0, 1.0), t, self.move_number, self.is_async, True)
-        length = speed**2 / (2 * max(decel, 1e-6))
-        end = [h + v / speed * length for h, v in zip(here[:3], velocity[:3], strict=True)] + here[3:]
-        return Motion(here, end, Profile(length, speed, speed, max(decel, 1e-6)), t, self.move_number, self.is_async, True)
+        return _braking_along_velocity(self, t, decel)
+
+
+@dataclass(frozen=True)
+class PathWaypoint:
+    """One line of a path injected into the control script: movel or movej to a TCP pose, its speed,
+    acceleration and blend radius."""
+
+    joint: bool
+    target: list[float]
+    speed: float
+    accel: float
+    blend_m: float
+
+
+@dataclass
+class PathMotion(Motion):
+    """A movePath: each waypoint's move is planned from the one before's target, and starts as soon
+    as the arm is within that one's blend radius of it; the TCP follows the first move's start plus
+    every started move's displacement (the orientation of the latest), so it cuts each blended
+    corner and passes no further than the radius from it."""
+
+    segments: list[Motion] = field(default_factory=list)
+
+    @classmethod
+    def through(cls, start: list[float], waypoints: list[PathWaypoint], t0: float, tool_length_m: float,
+                step_s: float = 0.001) -> PathMotion:
+        segments: list[Motion] = []
+        origin, begin = list(start), t0
+        for index, waypoint in enumerate(waypoints):
+            if waypoint.joint:
+                segment: Motion = JointMotion.between(origin, waypoint.target, waypoint.speed, waypoint.accel, begin, tool_length_m)
+            else:
+                segment = Motion.linear(origin, waypoint.target, waypoint.speed, waypoint.accel, begin)
+            segments.append(segment)
+            origin, end = list(waypoint.target), begin + segment.duration
+            if index < len(waypoints) - 1 and waypoint.blend_m > 0:
+                t = begin
+                while t < end and distance(segment.pose(t)[:3], waypoint.target[:3]) > waypoint.blend_m:
+                    t += step_s
+                begin = min(t, end)
+            else:
+                begin = end
+        last = waypoints[-1]
+        total = max(segment.t0 + segment.duration for segment in segments) - t0
+        return cls(list(start), list(last.target), Profile(total, 0.0, 1.0, 1e9), t0, segments=segments)
+
+    @property
+    def duration(self) -> float:
+        return max(segment.t0 + segment.duration for segment in self.segments) - self.t0
+
+    def _started(self, t: float) -> list[Motion]:
+        return [segment for segment in self.segments if segment.t0 <= t] or self.segments[:1]
+
+    def pose(self, t: float) -> list[float]:
+        started = self._started(t)
+        position = list(self.start[:3])
+        for segment in started:
+            here = segment.pose(t)
+            position = [p + h - s for p, h, s in zip(position, here[:3], segment.start[:3], strict=True)]
+        return position + started[-1].pose(t)[3:]
+
+    def velocity(self, t: float) -> list[float]:
+        total = [0.0] * 6
+        for segment in self._started(t):
+            total = [a + b for a, b in zip(total, segment.velocity(t), strict=True)]
+        return total
+
+    def braking(self, t: float, decel: float) -> Motion:
+        return _braking_along_velocity(self, t, decel)

@@ -5,6 +5,7 @@ motion:
   fine_speed_mm_s: 50.0              # in-plane moves near the board (spiral, servo)
   fine_acceleration_mm_s2: 800.0
   fine_zone_mm: 3.0                  # descents to a feeder or a hole: at the speed above until 3 mm from the end
+  blend_radius_mm: 10.0              # lift, transit and retract blend into the next move 10 mm before their end
   transit: joint                     # feeder, board and reject bin joined by moveJ, through the UR5e's kinematics
   joint_speed_rad_s: 3.14159         # UR5e user manual, technical specifications: 180 deg/s, every joint
   # UR publishes torque, not acceleration, limits. Estimate: what each joint's brakes achieve at full extension
