@@ -282,9 +282,8 @@ class PathMotion(Motion):
                 begin = min(t, end)
             else:
                 begin = end
-        last = waypoints[-1]
-        total = max(segment.t0 + segment.duration for segment in segments) - t0
-        return cls(list(start), list(last.target), Profile(total, 0.0, 1.0, 1e9), t0, segments=segments)
+        # the segments carry the profiles; the path's own is empty
+        return cls(list(start), list(waypoints[-1].target), Profile(0.0, 0.0, 1.0, 1.0), t0, segments=segments)
 
     @property
     def duration(self) -> float:
