@@ -74,6 +74,9 @@ class MotionLimits(StrictModel):
         "the next move starts this far before a lift, a transit or a retract ends, and the arm blends the two "
         "without stopping (it keeps within this radius of the corner's path: the pin tips stay at least "
         "safe_height_mm less this above the board); 0: every move stops"))
+    linear_acceleration: Literal["fixed", "joint_limits"] = Field(default="fixed", description=(
+        "lines other than fine ones: at acceleration_mm_s2 (fixed), or each at the largest acceleration that keeps "
+        "every joint inside joint_acceleration_rad_s2 through the arm's kinematics (joint_limits)"))
     fine_zone_mm: NonNegativeMm = Field(default=0.0, description=(
         "a fine move longer than this goes at the transit speed until this far from its target, then at the fine speed"))
 

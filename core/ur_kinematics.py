@@ -15,10 +15,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from core.geometry import Pose
+from core.geometry import MM, Pose
+
+if TYPE_CHECKING:
+    from core.cell_config import MotionLimits
 
 Joints = Sequence[float] | np.ndarray
 
@@ -131,6 +135,53 @@ def joint_move_rates(arm: ArmModel, q_start: Joints, q_end: Joints, speed_rad_s:
     if widest > 0:
         speed = min(speed, tcp_speed_m_s / widest)
     return speed, acceleration
+
+
+def line_acceleration_limit(arm: ArmModel, start: Pose, end: Pose, accelerations_rad_s2: Sequence[float],
+                            samples: int = 41) -> float:
+    """The largest TCP acceleration of a rest-to-rest line from `start` to `end` (at `end`'s
+    orientation) that keeps every joint inside `accelerations_rad_s2`. Along a profile that speeds
+    up at a and brakes at a, the path parameter s has s'' = +-a and s'^2 = 2 a s (or 2 a (d - s)), so
+    each joint's q'' = a (2 s q_ss + q_s) (or a (2 (d - s) q_ss - q_s)): its peak is a times one number
+    of the path's geometry, and the limit follows by division. A cruise at a speed limit asks less."""
+    offset = end.position - start.position
+    length = float(np.linalg.norm(offset))
+    if length <= 1e-9:
+        return math.inf
+    s = np.linspace(0.0, length, samples)
+    q, last = [], None
+    for along in s:
+        last = arm.joints_for(end.with_position(start.position + offset * (along / length)), last)
+        q.append(last)
+    joints = np.asarray(q)
+    q_s = np.gradient(joints, s, axis=0)
+    q_ss = np.gradient(q_s, s, axis=0)
+    column = s[:, None]
+    speeding_up = np.abs(2.0 * column * q_ss + q_s)
+    braking = np.abs(2.0 * (length - column) * q_ss - q_s)
+    half = s <= length / 2  # the profile speeds up over the first half, brakes over the second
+    demand = np.maximum(np.where(half[:, None], speeding_up, 0.0), np.where(~half[:, None], braking, 0.0)).max(axis=0)
+    limits = np.asarray(accelerations_rad_s2, dtype=float)
+    with np.errstate(divide="ignore"):
+        return float(np.min(np.where(demand > 0, limits / demand, math.inf)))
+
+
+LINE_MARGIN = 0.98  # below the joints' limits by more than a profile's sampling could hide
+
+
+def line_rates(arm: ArmModel, motion: MotionLimits, start: Pose, target: Pose, fine: bool,
+               from_rest: bool = True) -> tuple[float, float]:
+    """(speed m/s, acceleration m/s^2) of a line as the cell plans it: fine moves at the fine figures;
+    the others at `acceleration_mm_s2`, or, with `linear_acceleration: joint_limits` and from rest, at
+    the most the joints allow along this line (a line that takes over a moving arm keeps the fixed one)."""
+    if fine:
+        return motion.fine_speed_mm_s * MM, motion.fine_acceleration_mm_s2 * MM
+    acceleration = motion.acceleration_mm_s2 * MM
+    if motion.linear_acceleration == "joint_limits" and from_rest:
+        most = line_acceleration_limit(arm, start, target, motion.joint_acceleration_rad_s2)
+        if math.isfinite(most):  # a line of no length asks nothing of the joints: the fixed figure
+            acceleration = LINE_MARGIN * most
+    return motion.speed_mm_s * MM, acceleration
 
 
 def leading_joint_limits(delta_q: np.ndarray, rates: tuple[float, float]) -> tuple[float, float]:

@@ -17,7 +17,7 @@ from core.errors import BackendError, CellError, ConfigError
 from core.geometry import MM, Pose, Vector, inplane_basis, rotation_from_axis_angle
 from core.plan import CyclePlan, board_from_component
 from core.recipe import Recipe, check_board_layout
-from core.ur_kinematics import ArmModel, Unreachable, peak_joint_acceleration
+from core.ur_kinematics import ArmModel, Unreachable, line_rates, peak_joint_acceleration
 from sim.blending import BlendedMove
 from sim.board_print import board_print
 from sim.config import Shift, SimBackendConfig, parse_shift
@@ -188,13 +188,8 @@ class SimBackend:
         self.start_move_linear(target, fine)
         self._end_or_blend(blend_m)
 
-    def _linear_limits(self, fine: bool) -> tuple[float, float]:
-        motion = self._cell.motion
-        return ((motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM,
-                (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM)
-
     def _planned_linear(self, start: Pose, target: Pose, fine: bool) -> LinearMove:
-        speed, accel = self._linear_limits(fine)
+        speed, accel = line_rates(self._arm_model, self._cell.motion, start, target, fine)
         reached = target.with_position(reached_position(target.position, self._settings.arm, self._motion_rng))
         return LinearMove(start, reached, self._time_s, speed, accel, (0.0, 0.0, 0.0), target)
 
@@ -298,7 +293,6 @@ class SimBackend:
         next calls): a capture then exposes a moving part. A move commanded during another takes
         over when the command arrives, from where the arm is then and with its velocity."""
         tm = self._settings.time_model
-        speed, accel = self._linear_limits(fine)
         self._blend_from = None  # this one takes over instead
         self._time_s += tm.command_latency_s
         here = self._pose_at(self._time_s)
@@ -306,6 +300,7 @@ class SimBackend:
         distance = float(np.linalg.norm(target.position - here.position))
         if distance <= 0 and not np.any(velocity):
             return
+        speed, accel = line_rates(self._arm_model, self._cell.motion, here, target, fine, from_rest=not np.any(velocity))
         reached = target.with_position(reached_position(target.position, self._settings.arm, self._motion_rng))
         self._move = LinearMove(here, reached, self._time_s, speed, accel, tuple(float(v) for v in velocity), target)  # type: ignore[arg-type]
         self._recent_moves = [*self._recent_moves[-7:], self._move]

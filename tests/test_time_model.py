@@ -14,6 +14,7 @@ import pytest
 from core.backend import PixelWindow
 from core.backend_worker import BackendWorker
 from core.geometry import MM
+from core.ur_kinematics import line_rates
 from sim.config import CameraTiming, SensorNoise, TimeModel
 from sim.motion import trapezoid_time
 from sim.noise import add_sensor_noise, expected_noise_variance_dn
@@ -29,8 +30,7 @@ def test_a_move_costs_its_trapezoid_plus_command_latency_and_settling() -> None:
         target = here.with_position(here.position + plan.basis[0] * distance_mm * MM)
         before = sim.now()
         sim.move_linear(target, fine=fine)
-        speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
-        accel = (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
+        speed, accel = line_rates(sim._arm_model, motion, here, target, fine)  # a line's own, inside the joints' limits
         expected = tm.command_latency_s + trapezoid_time(distance_mm * MM, speed, accel) + tm.settle_s
         assert sim.now() - before == pytest.approx(expected, abs=1e-9)
         assert float(np.linalg.norm(sim.true_tcp_pose().position - target.position)) < 6 * arm.reached_std_m

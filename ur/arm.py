@@ -439,7 +439,7 @@ class URArm:
         try:
             command = self._control.moveJ_IK if joint else self._control.moveL
             accepted = self._command(command, pose_to_vector(target), speed, acceleration, True)
-        except (RuntimeError, TimeoutError) as exc:
+        except (RuntimeError, TimeoutError, ValueError) as exc:  # ValueError: ur_rtde's range checks
             accepted, why = False, f" ({exc})"
         else:
             why = ""

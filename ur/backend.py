@@ -19,7 +19,7 @@ from core.geometry import MM, Pose, Vector, project_inplane, rotation_from_axis_
 from core.plan import plan_for
 from core.probing import legs_of
 from core.recipe import Recipe
-from core.ur_kinematics import ArmModel, Unreachable, joint_move_rates, leading_joint_limits
+from core.ur_kinematics import ArmModel, Unreachable, joint_move_rates, leading_joint_limits, line_rates
 from ur.arm import ContactReading, URArm, Waypoint, descent_target
 from ur.cameras import camera_for, capture_all
 from ur.config import URBackendConfig
@@ -222,11 +222,6 @@ class URBackend:
             "(backend.travel_limits)"
         )
 
-    def _limits(self, fine: bool) -> tuple[float, float]:
-        motion = self._cell.motion
-        speed = (motion.fine_speed_mm_s if fine else motion.speed_mm_s) * MM
-        return speed, (motion.fine_acceleration_mm_s2 if fine else motion.acceleration_mm_s2) * MM
-
     def hold_calibration_board(self, spec: CharucoBoardSpec, tcp_from_board: Pose) -> None:
         """The operator has mounted `spec`'s board on the tool as `tcp_from_board` says; nothing to send."""
         logger.info("calibration board %s x %s squares of %.2f mm held at the TCP", spec.squares[0], spec.squares[1], spec.square_mm)
@@ -238,7 +233,8 @@ class URBackend:
         """A line; with `blend_m`, held back until the next move, and both sent as one blended path."""
         with self._refusal_ends_the_path():
             self._check_travel(target)
-            self._queue(Waypoint(self._to_robot(target), False, *self._limits(fine), blend_m), target)
+            rates = line_rates(self._kinematics, self._cell.motion, self._planned_pose(), target, fine)
+            self._queue(Waypoint(self._to_robot(target), False, *rates, blend_m), target)
 
     @contextmanager
     def _refusal_ends_the_path(self) -> Iterator[None]:
@@ -314,7 +310,9 @@ class URBackend:
         """Checked like every move, then commanded without waiting (continuous servoing)."""
         self._check_travel(target)
         self._send_pending()
-        self._arm.start_move(self._to_robot(target), *self._limits(fine))
+        # it may take over a moving arm: the fixed figures, whatever the line
+        rates = line_rates(self._kinematics, self._cell.motion, target, target, fine, from_rest=False)
+        self._arm.start_move(self._to_robot(target), *rates)
 
     def wait_for_motion(self, within_m: float = 0.0) -> None:
         self._send_pending()

@@ -2,6 +2,7 @@
 motion:
   speed_mm_s: 250.0                  # linear moves: URScript movel's defaults (0.25 m/s, 1.2 m/s^2)
   acceleration_mm_s2: 1200.0
+  linear_acceleration: joint_limits  # each line instead at the most the joint accelerations below allow along it
   fine_speed_mm_s: 50.0              # in-plane moves near the board (spiral, servo)
   fine_acceleration_mm_s2: 800.0
   fine_zone_mm: 3.0                  # descents to a feeder or a hole: at the speed above until 3 mm from the end
