@@ -15,7 +15,7 @@ from py_trees.common import Status
 from core.cell_config import load_cell_config
 from core.errors import BackendError
 from core.geometry import MM, Pose, rotation_z
-from core.ur_kinematics import MAX_JOINT_SPEED_RAD_S, ArmModel, forward
+from core.ur_kinematics import MAX_JOINT_SPEED_RAD_S, ArmModel, forward, line_acceleration_limit, peak_joint_acceleration
 from sim.backend import SimBackend
 from sim.motion import LinearMove, trapezoid_time
 from tests.sim_helpers import sim_backend
@@ -197,3 +197,21 @@ def test_the_fingers_open_only_past_the_part_and_a_pre_grasp_opening_runs_while_
         assert sim.now() - before < tm.gripper_s / 3
     finally:
         sim.disconnect()
+
+
+@pytest.mark.parametrize("start_mm, end_mm", [((300.0, 0.0, 33.0), (300.0, 0.0, 63.0)), ((400.0, 18.0, 55.0), (400.0, 18.0, 28.0)),
+                                              ((250.0, -100.0, 60.0), (420.0, 60.0, 60.0))])
+def test_a_line_at_its_joint_limited_acceleration_brings_one_joint_to_its_limit_and_none_beyond(
+    start_mm: tuple[float, float, float], end_mm: tuple[float, float, float]
+) -> None:
+    arm = ArmModel(tool_length_m=0.17)
+    limits = np.array([13.0, 6.0, 19.5, 19.5, 19.5, 19.5])
+    start, end = (Pose(np.array(p) * MM, np.eye(3)) for p in (start_mm, end_mm))
+    most = line_acceleration_limit(arm, start, end, limits)
+
+    def peak_ratio(acceleration: float) -> float:
+        move = LinearMove(start, end, 0.0, 10.0, acceleration)  # no speed limit: the profile speeds up and brakes
+        return float(np.max(peak_joint_acceleration(arm, move.pose_at, 0.0, move.end_s, step_s=0.001) / limits))
+
+    assert 0.97 < peak_ratio(most) < 1.02  # at the limit (finite differences at the profile's switch apart)
+    assert peak_ratio(1.1 * most) > 1.05

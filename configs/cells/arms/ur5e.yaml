@@ -1,8 +1,8 @@
 # A UR5e's motion as the cell plans it (the sim charges the same). Units: mm, rad, seconds.
 motion:
   speed_mm_s: 250.0                  # linear moves: URScript movel's defaults (0.25 m/s, 1.2 m/s^2)
-  acceleration_mm_s2: 1200.0
-  linear_acceleration: joint_limits  # each line instead at the most the joint accelerations below allow along it
+  acceleration_mm_s2: 1200.0         # a line that takes over a moving arm (continuous servoing's fast moves)
+  linear_acceleration: joint_limits  # every other line from rest: at the most the joint accelerations below allow along it
   fine_speed_mm_s: 50.0              # in-plane moves near the board (spiral, servo)
   fine_acceleration_mm_s2: 800.0
   fine_zone_mm: 3.0                  # descents to a feeder or a hole: at the speed above until 3 mm from the end
