@@ -518,3 +518,25 @@ def test_the_fingers_open_to_a_commissioned_width_and_an_empty_gripper_opens_whi
         finally:
             watcher.disconnect()
             backend.disconnect()
+
+
+def test_a_line_from_rest_is_sent_at_the_acceleration_the_joints_allow_along_it(
+    connected: tuple[URBackend, LoopbackController]
+) -> None:
+    from core.geometry import MM
+    from core.ur_kinematics import ArmModel, line_rates
+
+    backend, ctl = connected
+    moves_logged = _moves_logged(ctl)
+    cell = load_cell_config(UR_CELL)
+    plan = plan_for(load_recipe(LED), cell)
+    backend.move_linear(plan.feeder_approach)
+    assert wait_for(lambda: len(moves_logged()) >= 1, timeout_s=5)
+    moves = len(moves_logged())
+    backend.move_linear(plan.feeder_pick)  # a descent: the shoulder sets its acceleration, well above movel's default
+    assert wait_for(lambda: len(moves_logged()) > moves, timeout_s=5)
+    sent = float(re.search(r" a=([0-9.]+)", moves_logged()[-1]).group(1))  # type: ignore[union-attr]
+    arm = ArmModel(tuple(float(v) * MM for v in cell.workspace.robot_base_mm), cell.motion.tool_length_mm * MM)  # type: ignore[arg-type]
+    _, expected = line_rates(arm, cell.motion, plan.feeder_approach, plan.feeder_pick, fine=False)
+    assert cell.motion.linear_acceleration == "joint_limits"
+    assert sent == pytest.approx(expected, rel=1e-3) and sent > 1.2 * cell.motion.acceleration_mm_s2 * 1e-3
