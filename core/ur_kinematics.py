@@ -178,7 +178,10 @@ def line_rates(arm: ArmModel, motion: MotionLimits, start: Pose, target: Pose, f
         return motion.fine_speed_mm_s * MM, motion.fine_acceleration_mm_s2 * MM
     acceleration = motion.acceleration_mm_s2 * MM
     if motion.linear_acceleration == "joint_limits" and from_rest:
-        most = line_acceleration_limit(arm, start, target, motion.joint_acceleration_rad_s2)
+        try:
+            most = line_acceleration_limit(arm, start, target, motion.joint_acceleration_rad_s2)
+        except Unreachable:  # the workspace and reach checks judge the line itself; its pace falls back
+            most = math.inf
         if math.isfinite(most):  # a line of no length asks nothing of the joints: the fixed figure
             acceleration = LINE_MARGIN * most
     return motion.speed_mm_s * MM, acceleration

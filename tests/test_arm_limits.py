@@ -15,7 +15,7 @@ from py_trees.common import Status
 from core.cell_config import load_cell_config
 from core.errors import BackendError
 from core.geometry import MM, Pose, rotation_z
-from core.ur_kinematics import MAX_JOINT_SPEED_RAD_S, ArmModel, forward, line_acceleration_limit, peak_joint_acceleration
+from core.ur_kinematics import MAX_JOINT_SPEED_RAD_S, ArmModel, forward, line_acceleration_limit, line_rates, peak_joint_acceleration
 from sim.backend import SimBackend
 from sim.motion import LinearMove, trapezoid_time
 from tests.sim_helpers import sim_backend
@@ -215,3 +215,11 @@ def test_a_line_at_its_joint_limited_acceleration_brings_one_joint_to_its_limit_
 
     assert 0.97 < peak_ratio(most) < 1.02  # at the limit (finite differences at the profile's switch apart)
     assert peak_ratio(1.1 * most) > 1.05
+
+
+def test_a_line_the_kinematics_cannot_follow_keeps_the_fixed_acceleration() -> None:
+    motion = load_cell_config(Path(__file__).parent.parent / "configs" / "cells" / "sim.yaml").motion
+    assert motion.linear_acceleration == "joint_limits"
+    arm = ArmModel(tool_length_m=motion.tool_length_mm * MM)
+    start, beyond_reach = Pose(np.array([0.3, 0.0, 0.06]), np.eye(3)), Pose(np.array([1.5, 0.0, 0.06]), np.eye(3))
+    assert line_rates(arm, motion, start, beyond_reach, fine=False)[1] == pytest.approx(motion.acceleration_mm_s2 * MM)
