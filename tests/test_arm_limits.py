@@ -15,7 +15,14 @@ from py_trees.common import Status
 from core.cell_config import load_cell_config
 from core.errors import BackendError
 from core.geometry import MM, Pose, rotation_z
-from core.ur_kinematics import MAX_JOINT_SPEED_RAD_S, ArmModel, forward, line_acceleration_limit, line_rates, peak_joint_acceleration
+from core.ur_kinematics import (
+    MAX_JOINT_SPEED_RAD_S,
+    ArmModel,
+    forward,
+    line_acceleration_limit,
+    line_rates,
+    peak_joint_acceleration,
+)
 from sim.backend import SimBackend
 from sim.motion import LinearMove, trapezoid_time
 from tests.sim_helpers import sim_backend
