@@ -169,15 +169,20 @@ def line_acceleration_limit(arm: ArmModel, start: Pose, end: Pose, accelerations
 LINE_MARGIN = 0.98  # below the joints' limits by more than a profile's sampling could hide
 
 
-def line_rates(arm: ArmModel, motion: MotionLimits, start: Pose, target: Pose, fine: bool,
-               from_rest: bool = True) -> tuple[float, float]:
+def line_rate_needs_start(motion: MotionLimits, fine: bool) -> bool:
+    """Whether a line's rates depend on where it starts (else `line_rates` takes None for the start)."""
+    return not fine and motion.linear_acceleration == "joint_limits"
+
+
+def line_rates(arm: ArmModel, motion: MotionLimits, start: Pose | None, target: Pose, fine: bool) -> tuple[float, float]:
     """(speed m/s, acceleration m/s^2) of a line as the cell plans it: fine moves at the fine figures;
-    the others at `acceleration_mm_s2`, or, with `linear_acceleration: joint_limits` and from rest, at
-    the most the joints allow along this line (a line that takes over a moving arm keeps the fixed one)."""
+    the others at `acceleration_mm_s2`, or, with `linear_acceleration: joint_limits`, from rest at
+    `start`, at the most the joints allow along this line (None for `start`: a line that takes over
+    a moving arm, which keeps the fixed figure)."""
     if fine:
         return motion.fine_speed_mm_s * MM, motion.fine_acceleration_mm_s2 * MM
     acceleration = motion.acceleration_mm_s2 * MM
-    if motion.linear_acceleration == "joint_limits" and from_rest:
+    if line_rate_needs_start(motion, fine) and start is not None:
         try:
             most = line_acceleration_limit(arm, start, target, motion.joint_acceleration_rad_s2)
         except Unreachable:  # the workspace and reach checks judge the line itself; its pace falls back

@@ -300,7 +300,7 @@ class SimBackend:
         distance = float(np.linalg.norm(target.position - here.position))
         if distance <= 0 and not np.any(velocity):
             return
-        speed, accel = line_rates(self._arm_model, self._cell.motion, here, target, fine, from_rest=not np.any(velocity))
+        speed, accel = line_rates(self._arm_model, self._cell.motion, None if np.any(velocity) else here, target, fine)
         reached = target.with_position(reached_position(target.position, self._settings.arm, self._motion_rng))
         self._move = LinearMove(here, reached, self._time_s, speed, accel, tuple(float(v) for v in velocity), target)  # type: ignore[arg-type]
         self._recent_moves = [*self._recent_moves[-7:], self._move]

@@ -19,7 +19,14 @@ from core.geometry import MM, Pose, Vector, project_inplane, rotation_from_axis_
 from core.plan import plan_for
 from core.probing import legs_of
 from core.recipe import Recipe
-from core.ur_kinematics import ArmModel, Unreachable, joint_move_rates, leading_joint_limits, line_rates
+from core.ur_kinematics import (
+    ArmModel,
+    Unreachable,
+    joint_move_rates,
+    leading_joint_limits,
+    line_rate_needs_start,
+    line_rates,
+)
 from ur.arm import ContactReading, URArm, Waypoint, descent_target
 from ur.cameras import camera_for, capture_all
 from ur.config import URBackendConfig
@@ -233,7 +240,9 @@ class URBackend:
         """A line; with `blend_m`, held back until the next move, and both sent as one blended path."""
         with self._refusal_ends_the_path():
             self._check_travel(target)
-            rates = line_rates(self._kinematics, self._cell.motion, self._planned_pose(), target, fine)
+            # where the line starts is read from the arm only where its rates depend on it (not on a probe's fine moves)
+            start = self._planned_pose() if line_rate_needs_start(self._cell.motion, fine) else None
+            rates = line_rates(self._kinematics, self._cell.motion, start, target, fine)
             self._queue(Waypoint(self._to_robot(target), False, *rates, blend_m), target)
 
     @contextmanager
@@ -310,8 +319,7 @@ class URBackend:
         """Checked like every move, then commanded without waiting (continuous servoing)."""
         self._check_travel(target)
         self._send_pending()
-        # it may take over a moving arm: the fixed figures, whatever the line
-        rates = line_rates(self._kinematics, self._cell.motion, target, target, fine, from_rest=False)
+        rates = line_rates(self._kinematics, self._cell.motion, None, target, fine)  # it may take over a moving arm: the fixed figures
         self._arm.start_move(self._to_robot(target), *rates)
 
     def wait_for_motion(self, within_m: float = 0.0) -> None:
