@@ -214,7 +214,7 @@ class CellConfig(StrictModel):
     workspace: CellVolume
     safe_height_mm: Positive = Field(30.0, description="transit height of the pin tips above the board")
     gripper_clearance_mm: NonNegativeMm | None = Field(default=None, description=(
-        "the fingers open only this far beyond the part's body (its narrower side) to release it and before "
+        "the fingers open only this far beyond the part's body (across the faces they hold) to release it and before "
         "grasping it, the second while the arm moves to the feeder; none: fully open every time"))
     reject_position_mm: Vec3
     camera_capture: Literal["together", "one_after_another"] = Field(

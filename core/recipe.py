@@ -29,6 +29,9 @@ class Body(StrictModel):
         description="box: x, y, height; cylinder: diameter, diameter, height"
     )
     color: Color = (0.1, 0.1, 0.1)
+    grip_axis: Literal["x", "y"] | None = Field(None, description=(
+        "the body axis the fingers close along (x: they hold the faces at +-x); a lead may not leave the body through "
+        "a face the fingers hold (none: across the narrower side, y where the two are equal)"))
 
     @model_validator(mode="after")
     def _cylinder_is_round(self) -> Body:
@@ -37,9 +40,25 @@ class Body(StrictModel):
         return self
 
     @property
+    def gripped_axis(self) -> Literal["x", "y"]:
+        """The axis the fingers close along."""
+        if self.grip_axis is not None:
+            return self.grip_axis
+        return "x" if self.size_mm[0] < self.size_mm[1] else "y"
+
+    @property
     def grip_width_mm(self) -> float:
-        """Across the fingers: the body's narrower side."""
-        return min(self.size_mm[0], self.size_mm[1])
+        """Across the fingers."""
+        return self.size_mm[0] if self.gripped_axis == "x" else self.size_mm[1]
+
+    def exit_face(self, xy: Vec2) -> tuple[Literal["x", "y"], int] | None:
+        """The side of a box body through which a lead standing at `xy`, outside the footprint, leaves it
+        (axis and sign); None where `xy` lies under the body or off one of its corners."""
+        half_x, half_y = self.size_mm[0] / 2, self.size_mm[1] / 2
+        out_x, out_y = abs(xy[0]) > half_x, abs(xy[1]) > half_y
+        if out_x == out_y:
+            return None
+        return ("x", 1 if xy[0] > 0 else -1) if out_x else ("y", 1 if xy[1] > 0 else -1)
 
     def contains_xy(self, xy: Vec2) -> bool:
         x, y = xy
@@ -57,6 +76,9 @@ class Pin(StrictModel):
     length_mm: PositiveMm = Field(description="how far the pin reaches below the body")
     hole_diameter_mm: PositiveMm
     pad_diameter_mm: PositiveMm
+    exit_height_mm: PositiveMm | None = Field(None, description=(
+        "a lead that leaves the body at its side (a DIP's): how far above the body's bottom it leaves; it runs "
+        "straight out to position_mm, its shoulder, and bends down there (none: it comes out of the body's bottom)"))
 
     @property
     def envelope_radius_mm(self) -> float:
@@ -214,8 +236,7 @@ class Recipe(StrictModel):
     @model_validator(mode="after")
     def _geometry_is_possible(self) -> Recipe:
         for index, pin in enumerate(self.pins):
-            if not self.body.contains_xy(pin.position_mm):
-                raise ValueError(f"pins[{index}] at {pin.position_mm} mm lies outside the body footprint")
+            self._check_lead_exit(index, pin)
         for i, a in enumerate(self.pins):
             for j in range(i + 1, len(self.pins)):
                 b = self.pins[j]
@@ -239,6 +260,31 @@ class Recipe(StrictModel):
             )
         return self
 
+    def _check_lead_exit(self, index: int, pin: Pin) -> None:
+        body, where = self.body, f"pins[{index}] at ({pin.position_mm[0]:g}, {pin.position_mm[1]:g}) mm"
+        if body.contains_xy(pin.position_mm):
+            if pin.exit_height_mm is not None:
+                raise ValueError(f"{where} lies under the body, so its lead leaves through the bottom: "
+                                 f"pins[{index}].exit_height_mm is for a lead that leaves at a side; remove it")
+            return
+        if pin.exit_height_mm is None:
+            raise ValueError(f"{where} lies outside the body footprint; a lead that leaves the body at a side (a DIP's) "
+                             f"needs pins[{index}].exit_height_mm, how far above the body's bottom it leaves")
+        if body.shape == "cylinder":
+            raise ValueError(f"{where}: leads that leave a cylinder body at its side are not supported; describe the body as a box")
+        if pin.exit_height_mm >= body.size_mm[2]:
+            raise ValueError(f"pins[{index}].exit_height_mm {pin.exit_height_mm:g} must be below the body's height "
+                             f"({body.size_mm[2]:g} mm)")
+        face = body.exit_face(pin.position_mm)
+        if face is None:
+            raise ValueError(f"{where} lies off a corner of the body: a lead leaves through one side, so it must stand "
+                             "within the body's extent along the other axis")
+        axis, sign = face
+        if axis == body.gripped_axis:
+            other = "y" if axis == "x" else "x"
+            raise ValueError(f"{where} leaves the body through its {'+' if sign > 0 else '-'}{axis} side, where the fingers "
+                             f"hold it (they close along {axis}); set body.grip_axis: {other}")
+
     @property
     def insertion_tolerance_mm(self) -> float:
         """Diameter of the disc of in-plane offsets at which every pin fits its hole."""
@@ -253,11 +299,13 @@ class Recipe(StrictModel):
         import hashlib
         import json
 
+        # a field added later enters only where it is set, so that the datasets of recipes without it stay theirs
         relevant: dict[str, object] = {
-            "body": self.body.model_dump(), "pins": [pin.model_dump() for pin in self.pins],
+            "body": self.body.model_dump(exclude=None if self.body.grip_axis is not None else {"grip_axis"}),
+            "pins": [pin.model_dump(exclude=None if pin.exit_height_mm is not None else {"exit_height_mm"}) for pin in self.pins],
             "target": self.target.model_dump(), "crop": [self.servo.crop_size_px, self.servo.crop_span_mm],
         }
-        if self.servo.crop_pin is not None:  # only then, so that the datasets of recipes without it stay theirs
+        if self.servo.crop_pin is not None:
             relevant["crop_pin"] = self.servo.crop_pin
         return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
 

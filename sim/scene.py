@@ -14,7 +14,7 @@ from core.backend import PixelWindow
 from core.cell_config import Intrinsics
 from core.errors import BackendError
 from core.geometry import MM, Pose, Vector, matrix_to_quaternion_wxyz
-from core.recipe import Recipe
+from core.recipe import Pin, Recipe
 from sim.config import SimBackendConfig
 
 COPPER = (0.80, 0.55, 0.28)
@@ -216,46 +216,63 @@ class FixtureScene:
         else:
             self._add_box(builder, centre, (width, depth, height), body.color, roughness=0.5)
         for index, pin in enumerate(recipe.pins):
-            if tip_offsets is None and length_deltas is None:  # a straight lead
-                length = pin.length_mm * MM
-                axis = np.array([pin.position_mm[0] * MM, pin.position_mm[1] * MM, -length / 2])
-                if pin.shape == "round":
-                    self._add_cylinder(builder, axis, pin.size_mm * MM / 2, length, TIN, roughness=0.3, metallic=0.9)
-                else:
-                    side = pin.size_mm * MM
-                    self._add_box(builder, axis, (side, side, length), TIN, roughness=0.3, metallic=0.9)
-                continue
             root = np.array([pin.position_mm[0] * MM, pin.position_mm[1] * MM, 0.0])
+            if pin.exit_height_mm is not None:  # out of the body's side, along to its shoulder, down to the bottom's plane
+                shoulder = root + np.array([0.0, 0.0, pin.exit_height_mm * MM])
+                face = body.exit_face(pin.position_mm)
+                if face is not None:
+                    axis = 0 if face[0] == "x" else 1
+                    leaves = shoulder.copy()
+                    leaves[axis] = face[1] * body.size_mm[axis] * MM / 2
+                    self._add_lead(builder, pin, leaves, shoulder)
+                self._add_lead(builder, pin, shoulder, root)
             tip = root + np.array([0.0, 0.0, -pin.length_mm * MM - (0.0 if length_deltas is None else float(length_deltas[index]))])
             if tip_offsets is not None:
                 tip[:2] += tip_offsets[index]
-            lead = tip - root
-            rotation = _x_along(lead)
-            length, centre = float(np.linalg.norm(lead)), (root + tip) / 2
-            material = self._material(TIN, roughness=0.3, metallic=0.9)
-            if pin.shape == "round":
-                builder.add_cylinder_visual(_sapien_pose(Pose(centre, rotation)), radius=pin.size_mm * MM / 2,
-                                            half_length=length / 2, material=material)
-            else:
-                side = pin.size_mm * MM
-                builder.add_box_visual(_sapien_pose(Pose(centre, rotation)), half_size=[length / 2, side / 2, side / 2],
-                                       material=material)
+            self._add_lead(builder, pin, root, tip)
         actor = builder.build_kinematic(name=f"part-{recipe.name}")
         actor.set_pose(_sapien_pose(PARKED))
         return actor
 
+    def _add_lead(self, builder: Any, pin: Pin, start: Vector, end: Vector) -> None:
+        """A straight stretch of a lead, its cross-section the pin's."""
+        run = end - start
+        length = float(np.linalg.norm(run))
+        if length <= 0:
+            return
+        if np.allclose(run[:2], 0.0):  # upright, as every lead that is not bent
+            centre = (start + end) / 2
+            if pin.shape == "round":
+                self._add_cylinder(builder, centre, pin.size_mm * MM / 2, length, TIN, roughness=0.3, metallic=0.9)
+            else:
+                self._add_box(builder, centre, (pin.size_mm * MM, pin.size_mm * MM, length), TIN, roughness=0.3, metallic=0.9)
+            return
+        pose = _sapien_pose(Pose((start + end) / 2, _x_along(run)))
+        material = self._material(TIN, roughness=0.3, metallic=0.9)
+        if pin.shape == "round":
+            builder.add_cylinder_visual(pose, radius=pin.size_mm * MM / 2, half_length=length / 2, material=material)
+        else:
+            side = pin.size_mm * MM
+            builder.add_box_visual(pose, half_size=[length / 2, side / 2, side / 2], material=material)
+
     def _build_gripper(self, recipe: Recipe) -> Any:
-        """Parallel fingers fitted to this component's body (component-specific fingers)."""
+        """Parallel fingers fitted to this component's body (component-specific fingers), closing along
+        the axis the recipe grips it by."""
         builder = self.scene.create_actor_builder()
         width, depth, height = (v * MM for v in recipe.body.size_mm)
+        across_x = recipe.body.gripped_axis == "x"
+        gripped, along = (width, depth) if across_x else (depth, width)
         finger = 3.0 * MM
         grip_low = height * 0.45
         finger_height = height - grip_low + 12 * MM
         for side in (-1.0, 1.0):
-            centre = np.array([0.0, side * (depth / 2 + finger / 2), grip_low + finger_height / 2])
-            self._add_box(builder, centre, (min(width, 12 * MM), finger, finger_height), GRIPPER, metallic=0.6)
+            offset = side * (gripped / 2 + finger / 2)
+            centre = np.array([offset, 0.0, grip_low + finger_height / 2]) if across_x else np.array([0.0, offset, grip_low + finger_height / 2])
+            size = (finger, min(along, 12 * MM), finger_height) if across_x else (min(along, 12 * MM), finger, finger_height)
+            self._add_box(builder, centre, size, GRIPPER, metallic=0.6)
         palm_z = grip_low + finger_height + 4 * MM
-        self._add_box(builder, np.array([0.0, 0.0, palm_z]), (20 * MM, depth + 2 * finger + 6 * MM, 8 * MM), GRIPPER, metallic=0.6)
+        palm = (gripped + 2 * finger + 6 * MM, 20 * MM, 8 * MM) if across_x else (20 * MM, gripped + 2 * finger + 6 * MM, 8 * MM)
+        self._add_box(builder, np.array([0.0, 0.0, palm_z]), palm, GRIPPER, metallic=0.6)
         actor = builder.build_kinematic(name=f"gripper-{recipe.name}")
         actor.set_pose(_sapien_pose(PARKED))
         return actor
