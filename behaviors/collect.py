@@ -134,6 +134,10 @@ class CollectData(BackendAction):
         self._context = context_from(self.name, kwargs)
 
     def _sample_positions(self, origin: Vector) -> list[Vector]:
+        return nearest_neighbour_order(origin, self._drawn_positions(origin))
+
+    def _drawn_positions(self, origin: Vector) -> list[Vector]:
+        """`samples_per_insertion` TCP positions drawn around the label origin, in the order drawn."""
         assert self._context is not None
         collection = self._context.recipe.collection
         rng = self._context.sample_rng
@@ -146,7 +150,7 @@ class CollectData(BackendAction):
             lift = rng.uniform(0.05, max(collection.max_axial_offset_mm, 0.1)) * MM
             inplane = (math.cos(angle) * a + math.sin(angle) * b) * magnitude
             positions.append(contact_origin + inplane - self._plan.direction * lift)
-        return nearest_neighbour_order(origin, positions)
+        return positions
 
     def _metadata(self, origin: Vector) -> dict[str, Any]:
         assert self._context is not None

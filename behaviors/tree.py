@@ -10,6 +10,7 @@ from py_trees.behaviour import Behaviour
 from py_trees.composites import Parallel, Selector, Sequence
 
 from behaviors.collect import CollectData, NeedsData, RefineCenter
+from behaviors.collect_in_motion import CollectInMotion
 from behaviors.continuous_servo import ContinuousServo
 from behaviors.frames import RecordFrames
 from behaviors.gates import NoteLearningFailure, ReportRejected, ServoEnabled
@@ -58,7 +59,7 @@ def collect_branch(recipe: Recipe, plan: CyclePlan) -> Behaviour:
         memory=True,
         children=[
             RefineCenter("RefineCenter", plan, recipe.insertion_tolerance_mm, collection.refine_steps, collection.refine_center),
-            CollectData("CaptureAndLabel", plan),
+            (CollectInMotion if collection.mode == "in_motion" else CollectData)("CaptureAndLabel", plan),
         ],
     )
     return Selector("Collect", memory=True, children=[enough, collect])

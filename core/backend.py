@@ -144,8 +144,9 @@ class MovesWhileCapturing(Protocol):
     without waiting (a new one takes over from the arm's current motion), and the arm's reported
     pose is known at any recent instant on the cell's clock, the clock its frames are stamped on."""
 
-    def start_move_linear(self, target: Pose, fine: bool = False) -> None:
-        """Command a linear move and return at once; one commanded during another replaces it."""
+    def start_move_linear(self, target: Pose, fine: bool = False, speed_m_s: float | None = None) -> None:
+        """Command a linear move and return at once; one commanded during another replaces it.
+        `speed_m_s`: slower than the cell's speed for the move (a sweep that exposes frames on the way)."""
         ...
 
     def tcp_pose_at(self, timestamp_s: float) -> Pose:

@@ -79,6 +79,10 @@ class MotionLimits(StrictModel):
         "every joint inside joint_acceleration_rad_s2 through the arm's kinematics (joint_limits)"))
     fine_zone_mm: NonNegativeMm = Field(default=0.0, description=(
         "a fine move longer than this goes at the transit speed until this far from its target, then at the fine speed"))
+    pose_clock_uncertainty_s: Annotated[float, Field(ge=0, description=(
+        "how well the host knows the instant a reported pose belongs to (the controller's clock on the host's): a "
+        "frame exposed while the arm moves at v is labelled up to v times this off, so collection in motion sweeps "
+        "no faster than its collection.max_pose_error_mm over it"))] = 0.0
 
 
 class BoardPlacement(StrictModel):

@@ -35,6 +35,7 @@ class CyclePlan:
     gripper_open_m: float | None = None  # how wide the fingers open before a grasp and to release (None: fully)
     fine_zone_m: float = 0.0  # descents go at the transit speed until this far from their end (the cell's motion.fine_zone_mm)
     blend_m: float = 0.0  # lifts, transits and retracts blend into the next move this far from their end
+    pose_time_uncertainty_s: float = 0.0  # how well a reported pose's instant is known (the cell's motion.pose_clock_uncertainty_s)
     contact_knowledge: ContactKnowledge = field(default_factory=lambda: ContactKnowledge(ProbePolicy()), compare=False)
 
     def attempt_at(self, backend: CellBackend, start: Pose) -> InsertionAttempt:
@@ -93,6 +94,7 @@ def plan_for(recipe: Recipe, cell: CellConfig) -> CyclePlan:
         transit_in_joint_space=cell.motion.transit == "joint",
         fine_zone_m=cell.motion.fine_zone_mm * MM,
         blend_m=cell.motion.blend_radius_mm * MM,
+        pose_time_uncertainty_s=cell.motion.pose_clock_uncertainty_s,
         gripper_open_m=None if cell.gripper_clearance_mm is None else (recipe.body.grip_width_mm + cell.gripper_clearance_mm) * MM,
     )
 

@@ -164,6 +164,17 @@ class Collection(StrictModel):
     max_axial_offset_mm: PositiveMm = 1.0
     more_insertions: Annotated[int, Field(ge=1)] = 5
     refine_center: bool = True  # probe the success region's extent and label from its centre
+    mode: Literal["stop_and_go", "in_motion"] = Field(default="stop_and_go", description=(
+        "stop_and_go: the arm comes to rest at each sample and the cameras expose after its ring-down; in_motion: the "
+        "arm sweeps through the samples without stopping, the cameras exposing one frame after another, each labelled "
+        "from the arm's reported pose at the middle of its exposure (a backend that cannot capture while it moves, or "
+        "cameras that report no exposure time, collect stop and go)"))
+    max_blur_mm: PositiveMm = Field(default=0.02, description=(
+        "in_motion: the most the tool may move during one exposure; the sweep goes at this over the longest exposure "
+        "(at most the fine speed), and a frame that moved further is dropped"))
+    max_pose_error_mm: PositiveMm = Field(default=0.005, description=(
+        "in_motion: the most a label may be off for not knowing exactly when the arm was where it reported (the sweep "
+        "goes no faster than this over the cell's motion.pose_clock_uncertainty_s)"))
     refine_steps: Annotated[int, Field(ge=1, le=12)] = 5
 
 

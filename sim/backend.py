@@ -44,6 +44,7 @@ from sim.yielding import YieldingWorker
 logger = logging.getLogger(__name__)
 
 FEEDER_CAPTURE_RADIUS_M = 2.0 * MM
+EXPOSURES_REMEMBERED = 4096  # frames whose true pose at exposure the truth recorder can still look up (a collection's two cameras)
 FULLY_OPEN_M = 85.0 * MM  # Robotiq 2F-85's stroke
 BLEND_MARGIN = 1.001  # a blend's summed joint accelerations, sampled every 2 ms, against the limits (rounding apart)
 SUCCESS_REGION_REACH_M = 0.5 * MM  # around the leads' centroid on the holes': where the truth looks for the success region
@@ -98,6 +99,7 @@ class SimBackend:
         self._last_centered_tcp: Vector | None = None
         self._last_grasp_insertable: bool | None = None
         self._grasp_centered_tcp: Vector | None = None  # as grasped, before any slip in the fingers
+        self._exposed_at: dict[tuple[str, float], Vector] = {}  # (camera, stamp): the tool's true position mid-exposure
         self.rejected_parts = 0
         self.dropped_parts = 0
         self._grasps = 0
@@ -288,7 +290,7 @@ class SimBackend:
         self._commit(move)
         self._end_or_blend(blend_m)
 
-    def start_move_linear(self, target: Pose, fine: bool = False) -> None:
+    def start_move_linear(self, target: Pose, fine: bool = False, speed_m_s: float | None = None) -> None:
         """Command a move and return while the arm is still on its way (the clock runs on with the
         next calls): a capture then exposes a moving part. A move commanded during another takes
         over when the command arrives, from where the arm is then and with its velocity."""
@@ -301,6 +303,8 @@ class SimBackend:
         if distance <= 0 and not np.any(velocity):
             return
         speed, accel = line_rates(self._arm_model, self._cell.motion, None if np.any(velocity) else here, target, fine)
+        if speed_m_s is not None:
+            speed = min(speed, speed_m_s)
         reached = target.with_position(reached_position(target.position, self._settings.arm, self._motion_rng))
         self._move = LinearMove(here, reached, self._time_s, speed, accel, tuple(float(v) for v in velocity), target)  # type: ignore[arg-type]
         self._recent_moves = [*self._recent_moves[-7:], self._move]
@@ -532,8 +536,19 @@ class SimBackend:
             image = self._world_worker.run(self._sensed_exposure, name, calibration[name].intrinsics, window, exposed, exposed + exposure_s)
             stamp_error = self._stamp_error_s()
             frames[name] = Frame(name, image, window, exposed + stamp_error, started + received_after, exposure_s)
+            self._remember_exposure(name, exposed + stamp_error, self._seen_pose_at(exposed + exposure_s / 2).position)
         self._time_s = started + max((received for _, received in times.values()), default=0.0)
         return frames
+
+    def _remember_exposure(self, camera: str, stamped_s: float, seen: Vector) -> None:
+        self._exposed_at[(camera, round(stamped_s, 9))] = seen
+        while len(self._exposed_at) > EXPOSURES_REMEMBERED:
+            del self._exposed_at[next(iter(self._exposed_at))]
+
+    def true_tcp_at_exposure(self, camera: str, stamped_s: float) -> Vector | None:
+        """Where the tool really was in the middle of a recent frame's exposure, the frame named by its
+        camera and its stamp (truth, never for the controller)."""
+        return self._exposed_at.get((camera, round(stamped_s, 9)))
 
     def _stamp_error_s(self) -> float:
         """How far a frame's stamped exposure start is from the truth (the camera's clock, its
@@ -625,7 +640,7 @@ class SimBackend:
 
     def truth_recorder(self, plan: CyclePlan) -> SimTruthRecorder:
         return SimTruthRecorder(self.true_centered_tcp, plan.direction, lambda: self._last_grasp_insertable,
-                                lambda: self._grasp_centered_tcp)
+                                lambda: self._grasp_centered_tcp, self.true_tcp_at_exposure)
 
     def restart_world(self, rng: np.random.Generator) -> None:
         if self._scene is None:

@@ -315,12 +315,12 @@ class URBackend:
         speed, acceleration = leading_joint_limits(q_end - q_start, rates)
         self._queue(Waypoint(self._to_robot(target), True, min(speed, PATH_JOINT_SPEED_MAX), acceleration, blend_m), target)
 
-    def start_move_linear(self, target: Pose, fine: bool = False) -> None:
-        """Checked like every move, then commanded without waiting (continuous servoing)."""
+    def start_move_linear(self, target: Pose, fine: bool = False, speed_m_s: float | None = None) -> None:
+        """Checked like every move, then commanded without waiting (continuous servoing, collection in motion)."""
         self._check_travel(target)
         self._send_pending()
-        rates = line_rates(self._kinematics, self._cell.motion, None, target, fine)  # it may take over a moving arm: the fixed figures
-        self._arm.start_move(self._to_robot(target), *rates)
+        speed, acceleration = line_rates(self._kinematics, self._cell.motion, None, target, fine)  # it may take over a moving arm: the fixed figures
+        self._arm.start_move(self._to_robot(target), speed if speed_m_s is None else min(speed, speed_m_s), acceleration)
 
     def wait_for_motion(self, within_m: float = 0.0) -> None:
         self._send_pending()

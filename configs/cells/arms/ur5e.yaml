@@ -16,3 +16,4 @@ motion:
   joint_acceleration_rad_s2: [13.0, 6.0, 19.5, 19.5, 19.5, 19.5]
   tcp_speed_mm_s: 1000.0             # UR5e technical specifications: typical TCP speed 1 m/s
   tool_length_mm: 170.0              # estimate: a Robotiq 2F-85 and its coupling, flange to the fingertips' centre
+  pose_clock_uncertainty_s: 0.00058  # RTDE at 500 Hz: a pose's instant known to within one 2 ms cycle (uniform, sigma 0.58 ms)
