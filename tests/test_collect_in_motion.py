@@ -81,6 +81,7 @@ def _collect(recipe: Any, plan: Any, worker: BackendWorker, tmp_path: Path, samp
     return leaf, context
 
 
+@pytest.mark.slow
 def test_a_sweep_labels_each_frame_from_the_pose_at_its_exposure_within_the_limits(
     inserted_modern: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client, tmp_path: Path
 ) -> None:
