@@ -11,7 +11,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,8 @@ class ConfigurationResult:
     insertions_collected: int
     follow_up_first_point: int | None  # of the follow-up's servoed cycles, inserted at the first point
     follow_up_servoed: int | None
+    collect_s: float | None = None  # cell clock a collected insertion took to collect (its collect phase), mean over them
+    label_noise_mm: float | None = None  # each collected label against the simulator's truth (where the tool really was), RMS
 
 
 def _cell_run(recipe: Path, cell: Path, workspace: Path, cycles: int, seed: int, approach_mm: float) -> float:
@@ -79,6 +81,30 @@ def _model_figures(component_dir: Path, model_dir: Path, recipe: Recipe) -> tupl
     return round(float(metrics["val_rmse_mm"]), 4), None if truth is None else round(float(truth), 4), _gap(metrics)
 
 
+def collection_figures(workspace: Path, component: str) -> tuple[float | None, float | None]:
+    """The 40-cycle run's collection: mean cell seconds of a collected insertion's collect phase, and
+    the RMS of its labels against the simulator's truth (None where there is none)."""
+    from core.dataset import Dataset
+    from sim.recording import TRUTH_FILE
+
+    runs = sorted(Workspace(workspace).component(component).runs.iterdir())
+    if not runs:
+        return None, None
+    records = json.loads(RunDir(runs[0]).summary.read_text(encoding="utf-8"))["records"]
+    spans = [float(r["phase_s"].get("collect", 0.0)) for r in records if r.get("collected_insertion") is not None]
+    dataset = Dataset(Workspace(workspace).component(component).dataset)
+    errors = []
+    for insertion in dataset.insertion_ids():
+        truth_file = dataset.insertions_dir / f"{insertion:06d}" / TRUTH_FILE
+        if not truth_file.is_file():
+            continue
+        truth = json.loads(truth_file.read_text(encoding="utf-8"))["samples"]
+        labels = dataset.labels(insertion)["samples"]
+        errors += [label["q_mm"] - true["q_true_mm"] for label, true in zip(labels, truth, strict=True)]
+    noise = round(statistics.fmean(e * e for e in errors) ** 0.5, 4) if errors else None
+    return (round(statistics.fmean(spans), 2) if spans else None), noise
+
+
 def configure_one(recipe_path: Path, cell: Path, root: Path, seed: int) -> ConfigurationResult:
     recipe = load_recipe(recipe_path)
     workspace = root / f"{recipe.name}-seed{seed}"
@@ -112,6 +138,7 @@ def configure_one(recipe_path: Path, cell: Path, root: Path, seed: int) -> Confi
         None if final_event is None else round(final_event["wall_time"] - started, 1),
         early[0], early[1], final[0], final[1], final[2], last[0], last[1], len(trained),
         sum(1 for e in events if e["event"] == "insertion_collected"), follow_first, follow_servoed,
+        *collection_figures(workspace, recipe.name),
     )
 
 
@@ -127,6 +154,11 @@ def run_benchmark(recipes: Sequence[Path], seeds: Sequence[int], cell: Path, roo
             path = results_dir / f"{name}-seed{seed}.json"
             if path.is_file():
                 result = ConfigurationResult(**json.loads(path.read_text(encoding="utf-8")))
+                workspace = root / "workspaces" / f"{name}-seed{seed}"
+                if result.collect_s is None and workspace.is_dir():  # measured before these were: from what it kept
+                    collect_s, label_noise_mm = collection_figures(workspace, name)
+                    result = replace(result, collect_s=collect_s, label_noise_mm=label_noise_mm)
+                    write_json_atomic(path, asdict(result))
             else:
                 result = configure_one(recipe_path, cell, root / "workspaces", seed)
                 write_json_atomic(path, asdict(result))
@@ -151,8 +183,8 @@ def _median_worst(values: list[float | None], worse: Callable[[list[float]], flo
 def table(results: Sequence[ConfigurationResult]) -> str:
     """Per component: the median and the worst seed of each figure (`never`: no seed reached it)."""
     lines = ["| component | seeds | provisional (s) | final (s) | final model vs truth (mm) | held-out vs labels (mm) | "
-             "train/held-out gap | first point after (of servoed) | trainings |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "train/held-out gap | first point after (of servoed) | trainings | collection (s an insertion) | label noise (mm) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for component in sorted({r.component for r in results}):
         rows = [r for r in results if r.component == component]
         first_points = [r.follow_up_first_point / r.follow_up_servoed if r.follow_up_first_point is not None and r.follow_up_servoed
@@ -166,5 +198,7 @@ def table(results: Sequence[ConfigurationResult]) -> str:
             _median_worst([r.final_gap for r in rows], max, 1),
             _median_worst(first_points, min, 2),
             _median_worst([float(r.trainings) for r in rows], max, 0),
+            _median_worst([r.collect_s for r in rows], max, 1),
+            _median_worst([r.label_noise_mm for r in rows], max, 4),
         ]) + " |")
     return "\n".join(lines)

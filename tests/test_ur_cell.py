@@ -540,3 +540,25 @@ def test_a_line_from_rest_is_sent_at_the_acceleration_the_joints_allow_along_it(
     _, expected = line_rates(arm, cell.motion, plan.feeder_approach, plan.feeder_pick, fine=False)
     assert cell.motion.linear_acceleration == "joint_limits"
     assert sent == pytest.approx(expected, rel=1e-3) and sent > 1.2 * cell.motion.acceleration_mm_s2 * 1e-3
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_a_sweep_is_sent_at_the_speed_it_asks_and_takes_over_the_moving_arm(
+    connected: tuple[URBackend, LoopbackController]
+) -> None:
+    """Collection in motion commands each leg slower than the fine speed, while the arm still moves."""
+    backend, ctl = connected
+    moves_logged = _moves_logged(ctl)
+    cell = load_cell_config(UR_CELL)
+    plan = plan_for(load_recipe(LED), cell)
+    backend.move_linear(plan.hover)
+    assert wait_for(lambda: len(moves_logged()) >= 1, timeout_s=5)
+    moves = len(moves_logged())
+    for step in (1, 2):
+        backend.start_move_linear(plan.hover.with_position(plan.hover.position + np.array([0.0004 * step, 0.0, 0.0])), fine=True,
+                                  speed_m_s=0.0086)
+    assert wait_for(lambda: len(moves_logged()) >= moves + 2, timeout_s=5)
+    sent = [float(re.search(r" v=([0-9.e-]+)", line).group(1)) for line in moves_logged()[moves:]]  # type: ignore[union-attr]
+    assert sent == pytest.approx([0.0086, 0.0086], rel=1e-3) and all(v < cell.motion.fine_speed_mm_s * 1e-3 for v in sent)
+    backend.wait_for_motion()
+    assert float(np.linalg.norm(backend.tcp_pose().position - plan.hover.position - np.array([0.0008, 0.0, 0.0]))) < 1e-4
