@@ -11,8 +11,9 @@ from py_trees.common import Access, Status
 from behaviors import keys
 from behaviors.base import BackendAction, Steps
 from core.backend import CellBackend, InsertionAttempt, MovesInJointSpace
-from core.geometry import Pose
+from core.geometry import MM, Pose, Vector
 from core.plan import CyclePlan
+from core.spiral import spiral_offsets
 
 PoseFn = Callable[[CellBackend], Pose]
 
@@ -157,25 +158,39 @@ class CloseGripper(BackendAction):
 
 
 class ReinsertPart(BackendAction):
-    """After a learning step failed with the part out of its hole: put it back where the spiral
-    inserted it (one guarded attempt there); FAILURE when it does not go in."""
+    """After a learning step failed with the part out of its hole: put it back. First where the
+    collection labelled from (the success region's centre, where it has one), then where the spiral
+    inserted it, then a grid of half the spiral's tolerance out to one tolerance around that point: a
+    thin success region (leads bent in different directions) that the arm's repeatability or a slip
+    in the fingers moves a few um still contains one of its points. FAILURE when it does not go in."""
 
     default_phase = "collect"
 
-    def __init__(self, name: str, plan: CyclePlan) -> None:
+    def __init__(self, name: str, plan: CyclePlan, tolerance_mm: float) -> None:
         super().__init__(name)
         self._plan = plan
+        self._tolerance_m = tolerance_mm * MM
         self.running_message = "re-inserting the part"
         self.blackboard.register_key(keys.INSERTED_AT, access=Access.READ)
+        self.blackboard.register_key(keys.LABEL_ORIGIN, access=Access.READ)
 
-    def job(self) -> Callable[[CellBackend], Any]:
-        point = Pose(np.asarray(self.blackboard.get(keys.INSERTED_AT), dtype=float), self._plan.hover.rotation)
+    def _points(self) -> list[Vector]:
+        inserted = np.asarray(self.blackboard.get(keys.INSERTED_AT), dtype=float)
+        label_origin = self.blackboard.get(keys.LABEL_ORIGIN)
+        a, b = self._plan.basis
+        around = [inserted + x * a + y * b for x, y in spiral_offsets(self._tolerance_m / 2, self._tolerance_m)]
+        return ([] if label_origin is None else [np.asarray(label_origin, dtype=float)]) + around
+
+    def steps(self) -> Steps:
         plan = self._plan
-        return lambda backend: plan.attempt_at(backend, point)
-
-    def finish(self, result: InsertionAttempt) -> Status:
-        if not result.inserted:
-            self.fail(f"{self.name}: the part did not go back into its hole after the learning step failed")
-            return Status.FAILURE
-        self.feedback_message = "part back in its hole"
-        return Status.SUCCESS
+        points = self._points()
+        for tried, point in enumerate(points, start=1):
+            self.feedback_message = f"re-inserting the part: attempt {tried} of at most {len(points)}"
+            start = Pose(point, plan.hover.rotation)
+            attempt: InsertionAttempt = yield lambda backend, start=start: plan.attempt_at(backend, start)  # type: ignore[misc]
+            if attempt.inserted:
+                self.feedback_message = f"part back in its hole (attempt {tried})"
+                return Status.SUCCESS
+        self.fail(f"{self.name}: the part did not go back into its hole after the learning step failed "
+                  f"({len(points)} attempts around where it had gone in)")
+        return Status.FAILURE

@@ -74,7 +74,7 @@ def learn_branch(recipe: Recipe, plan: CyclePlan, safe_height_m: float) -> Behav
         memory=True,
         children=[
             NoteLearningFailure("NoteLearningFailure"),
-            Selector("PartBackInHole", memory=True, children=[ReinsertPart("ReinsertPart", plan), reject_part(plan, safe_height_m, "RejectAfterLearning")]),
+            Selector("PartBackInHole", memory=True, children=[ReinsertPart("ReinsertPart", plan, recipe.spiral.tolerance_mm), reject_part(plan, safe_height_m, "RejectAfterLearning")]),
         ],
     )
     return Selector("Learn", memory=True, children=[learning, keep])

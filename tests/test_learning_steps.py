@@ -293,11 +293,34 @@ def test_the_part_goes_back_into_its_hole_after_a_failed_learning_step(
     sim, recipe, plan, worker = inserted
     point = Pose(np.asarray(cycle.get(keys.INSERTED_AT)), plan.hover.rotation)
     worker.call(lambda b: b.move_linear(point.with_position(point.position + plan.basis[1] * 0.4 * MM), fine=True))
-    leaf = ReinsertPart("ReinsertPart", plan)
+    leaf = ReinsertPart("ReinsertPart", plan, recipe.spiral.tolerance_mm)
     leaf.setup(worker=worker)
-    assert tick(leaf, worker) == Status.SUCCESS and leaf.feedback_message == "part back in its hole"
+    assert tick(leaf, worker) == Status.SUCCESS and leaf.feedback_message == "part back in its hole (attempt 1)"
     worker.call(lambda b: b.gripper_open())
     assert sim.rejected_parts == 0 and sim.dropped_parts == 0, "released into its hole, not dropped"
+
+
+def test_a_part_whose_success_point_no_longer_fits_goes_back_by_a_fine_search_around_it(
+    inserted: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client, tmp_path: Path
+) -> None:
+    """Where the spiral inserted it lies just outside the region now (a thin region, the arm's
+    repeatability, a slip): one attempt there would lose a good part; the grid around it finds it."""
+    from behaviors.motion import ReinsertPart
+
+    sim, recipe, plan, worker = inserted
+    centre = sim.true_centered_tcp()  # the scenario is built from the truth; the leaf sees only the blackboard
+    assert centre is not None
+    contact = sim._settings.contact
+    beyond = recipe.insertion_tolerance_mm / 2 + contact.chamfer_mm + 0.04
+    outside = centre + plan.basis[0] * beyond * MM
+    cycle.set(keys.INSERTED_AT, outside)
+    lifted = Pose(outside, plan.hover.rotation)
+    worker.call(lambda b: b.move_linear(lifted, fine=True))
+    assert not worker.call(lambda b: plan.attempt_at(b, lifted)).inserted, "one attempt at the old point does not go in"
+    leaf = ReinsertPart("ReinsertPart", plan, recipe.spiral.tolerance_mm)
+    leaf.setup(worker=worker)
+    assert tick(leaf, worker) == Status.SUCCESS, leaf.feedback_message
+    assert leaf.feedback_message.startswith("part back in its hole (attempt ") and not leaf.feedback_message.endswith("(attempt 1)")
 
 
 def test_samples_are_visited_nearest_first_the_same_positions_on_a_shorter_path() -> None:
