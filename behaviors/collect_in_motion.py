@@ -97,37 +97,39 @@ class CollectInMotion(CollectData):
             position = backend.tcp_pose_at(frame["mid_exposure_s"]).position
             labelled.append((name, crop, position, {**frame, "blur_mm": round(blur_m / MM, 5), "labelled_from": "pose_at_exposure"}))
         for name, crop, position, capture in labelled:
-            geometry = context.crops[name]
-            q = float((origin - position) @ geometry.error_direction)
-            pending.add(index, name, crop, float(normalize(q, geometry.focal_px, geometry.size_px, geometry.depth_m)), q / MM,
-                        (position - origin) / MM, capture)
+            self._add(pending, index, name, crop, position, origin, capture)
         return True
+
+    def _add(self, pending: PendingInsertion, index: int, camera: str, crop: np.ndarray, position: Vector, origin: Vector,
+             capture: dict[str, Any]) -> None:
+        assert self._context is not None
+        geometry = self._context.crops[camera]
+        q = float((origin - position) @ geometry.error_direction)
+        pending.add(index, camera, crop, float(normalize(q, geometry.focal_px, geometry.size_px, geometry.depth_m)), q / MM,
+                    (position - origin) / MM, capture)
 
     def _first_frame_job(self, pending: PendingInsertion, origin: Vector) -> Job:
         """At rest at the origin, a sample's height above contact: its frame, and the sweep's speed from the
-        exposure it reports (None: the cameras report none, or the backend cannot capture while it moves)."""
+        exposure it reports (None: the cameras report none, or the backend cannot capture while it moves),
+        and whether the frame was kept."""
         assert self._context is not None
         context, rotation, plan = self._context, self._plan.hover.rotation, self._plan
         position = origin + plan.direction * plan.hover_clearance_m - plan.direction * 0.5 * context.recipe.collection.max_axial_offset_mm * MM
 
-        def first(backend: CellBackend) -> float | None:
+        def first(backend: CellBackend) -> tuple[float | None, bool]:
             backend.move_linear(Pose(position, rotation), fine=True)
             crops, meta, _ = context.capture_crops(backend)
             exposure_s = max(float(frame["exposure_s"]) for frame in meta.values())
             if not isinstance(backend, MovesWhileCapturing) or exposure_s <= 0:
-                offset = position - origin
-                for name, crop in crops.items():  # labelled as stop and go labels
-                    geometry = context.crops[name]
-                    q = float((origin - position) @ geometry.error_direction)
-                    pending.add(0, name, crop, float(normalize(q, geometry.focal_px, geometry.size_px, geometry.depth_m)), q / MM,
-                                offset / MM, meta[name])
-                return None
-            self._label_frames(backend, pending, 0, origin, crops, meta)
+                for name, crop in crops.items():  # labelled as stop and go labels: where the arm was sent
+                    self._add(pending, 0, name, crop, position, origin, meta[name])
+                return None, True
+            kept = self._label_frames(backend, pending, 0, origin, crops, meta)
             collection = context.recipe.collection
             speed = BLUR_SHARE * collection.max_blur_mm * MM / exposure_s
             if self._plan.pose_time_uncertainty_s > 0:
                 speed = min(speed, collection.max_pose_error_mm * MM / self._plan.pose_time_uncertainty_s)
-            return speed
+            return speed, kept
 
         return first
 
@@ -170,7 +172,7 @@ class CollectInMotion(CollectData):
         dropped = 0
         speed_m_s: float | None = None
         try:
-            speed_m_s = yield self._first_frame_job(pending, origin)
+            speed_m_s, first_kept = yield self._first_frame_job(pending, origin)
             if speed_m_s is None:
                 context.event("collection_stop_and_go", reason="the cameras report no exposure time or the backend cannot capture while it moves")
                 for index, position in enumerate(self._sample_positions(origin)[1:wanted], start=1):
@@ -178,7 +180,7 @@ class CollectInMotion(CollectData):
                     yield self._sample_job(pending, index, position, origin)
             else:
                 path = self._sweep_path(origin, speed_m_s)
-                taken, started_s, period_s = 1, None, 0.0
+                taken, started_s, period_s = int(first_kept), None, 0.0
                 while taken < wanted:
                     self.feedback_message = f"sweeping at up to {speed_m_s / MM:.2f} mm/s: frame {taken + 1}/{wanted}"
                     started_s, kept, period_s = yield self._sweep_job(pending, taken, path, started_s, origin, period_s)
