@@ -7,6 +7,7 @@ from collections.abc import Generator
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from py_trees.common import Access, Status
 
 from behaviors import keys
@@ -187,14 +188,30 @@ class CollectData(BackendAction):
         def sample(backend: CellBackend) -> None:
             backend.move_linear(Pose(position, rotation), fine=True)
             crops, meta, _ = context.capture_crops(backend)
-            offset = position - origin
             for name, crop in crops.items():
-                geometry = context.crops[name]
-                q = float((origin - position) @ geometry.error_direction)
-                y = normalize(q, geometry.focal_px, geometry.size_px, geometry.depth_m)
-                pending.add(index, name, crop, float(y), q / MM, offset / MM, meta[name])
+                self._add(pending, index, name, crop, position, origin, meta[name])
 
         return sample
+
+    def _add(self, pending: PendingInsertion, index: int, camera: str, crop: NDArray[np.uint8], position: Vector, origin: Vector,
+             capture: dict[str, Any]) -> None:
+        """One camera's crop of a sample, labelled for the TCP at `position` against the label origin."""
+        assert self._context is not None
+        geometry = self._context.crops[camera]
+        q = float((origin - position) @ geometry.error_direction)
+        y = normalize(q, geometry.focal_px, geometry.size_px, geometry.depth_m)
+        pending.add(index, camera, crop, float(y), q / MM, (position - origin) / MM, capture)
+
+    def _committed(self, pending: PendingInsertion, inserted: bool, **event: Any) -> Status:
+        """The insertion is in the dataset: noted, and the cycle told whether the part went back in."""
+        assert self._context is not None
+        self.blackboard.set(keys.COLLECTED, pending.insertion)
+        self._context.event("insertion_collected", insertion=pending.insertion, crops=pending.count, **event)
+        if not inserted:
+            self.fail(f"{self.name}: re-insertion at the label origin failed after collecting insertion {pending.insertion}")
+            return Status.FAILURE
+        self.feedback_message = f"committed insertion {pending.insertion} ({pending.count} crops), part re-inserted"
+        return Status.SUCCESS
 
     def _finish_job(self, pending: PendingInsertion, origin: Vector) -> Job:
         plan = self._plan
@@ -209,8 +226,6 @@ class CollectData(BackendAction):
         return finish
 
     def steps(self) -> Steps:
-        assert self._context is not None
-        context = self._context
         origin = np.asarray(self.blackboard.get(keys.LABEL_ORIGIN), dtype=float)
         positions = self._sample_positions(origin)
         self.feedback_message = "lifting the part"
@@ -224,10 +239,4 @@ class CollectData(BackendAction):
         except BaseException:  # failed or preempted (GeneratorExit): nothing half-collected stays
             pending.discard()
             raise
-        self.blackboard.set(keys.COLLECTED, pending.insertion)
-        context.event("insertion_collected", insertion=pending.insertion, crops=pending.count)
-        if not inserted:
-            self.fail(f"{self.name}: re-insertion at the label origin failed after collecting insertion {pending.insertion}")
-            return Status.FAILURE
-        self.feedback_message = f"committed insertion {pending.insertion} ({pending.count} crops), part re-inserted"
-        return Status.SUCCESS
+        return self._committed(pending, inserted)

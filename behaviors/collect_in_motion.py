@@ -25,7 +25,6 @@ from behaviors.collect import CollectData
 from core.backend import CellBackend, MovesWhileCapturing
 from core.dataset import PendingInsertion
 from core.geometry import MM, Pose, Vector
-from core.servo_geometry import normalize
 
 # the sweep blurs a frame by this share of the limit: the blur a frame is judged by comes from two reported poses,
 # whose own noise (a UR's encoders: a few um) would otherwise drop good frames
@@ -99,14 +98,6 @@ class CollectInMotion(CollectData):
         for name, crop, position, capture in labelled:
             self._add(pending, index, name, crop, position, origin, capture)
         return True
-
-    def _add(self, pending: PendingInsertion, index: int, camera: str, crop: np.ndarray, position: Vector, origin: Vector,
-             capture: dict[str, Any]) -> None:
-        assert self._context is not None
-        geometry = self._context.crops[camera]
-        q = float((origin - position) @ geometry.error_direction)
-        pending.add(index, camera, crop, float(normalize(q, geometry.focal_px, geometry.size_px, geometry.depth_m)), q / MM,
-                    (position - origin) / MM, capture)
 
     def _first_frame_job(self, pending: PendingInsertion, origin: Vector) -> Job:
         """At rest at the origin, a sample's height above contact: its frame, and the sweep's speed from the
@@ -195,11 +186,5 @@ class CollectInMotion(CollectData):
         except BaseException:  # failed or preempted (GeneratorExit): nothing half-collected stays
             pending.discard()
             raise
-        self.blackboard.set(keys.COLLECTED, pending.insertion)
-        context.event("insertion_collected", insertion=pending.insertion, crops=pending.count, in_motion=speed_m_s is not None,
-                      sweep_speed_mm_s=None if speed_m_s is None else round(speed_m_s / MM, 4), frames_dropped=dropped)
-        if not inserted:
-            self.fail(f"{self.name}: re-insertion at the label origin failed after collecting insertion {pending.insertion}")
-            return Status.FAILURE
-        self.feedback_message = f"committed insertion {pending.insertion} ({pending.count} crops), part re-inserted"
-        return Status.SUCCESS
+        return self._committed(pending, inserted, in_motion=speed_m_s is not None,
+                               sweep_speed_mm_s=None if speed_m_s is None else round(speed_m_s / MM, 4), frames_dropped=dropped)

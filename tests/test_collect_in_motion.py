@@ -18,15 +18,13 @@ from py_trees.common import Access, Status
 from behaviors import keys
 from behaviors.collect import RefineCenter
 from behaviors.collect_in_motion import CollectInMotion, SweepPath
-from behaviors.spiral_search import SpiralSearch
 from core.backend_worker import BackendWorker
 from core.geometry import MM
 from sim.backend import SimBackend
 from sim.recording import TRUTH_FILE
 from tests.conftest import SIM_CELL, sim_cell_copy
 from tests.learning_helpers import make_context
-from tests.sim_helpers import sim_backend
-from tests.test_learning_steps import tick
+from tests.test_learning_steps import led_inserted, tick
 
 MODERN_CELL = SIM_CELL.with_name("sim-modern.yaml")
 
@@ -48,22 +46,11 @@ def cycle() -> py_trees.blackboard.Client:
 
 
 def _inserted(cell: Path, cycle: py_trees.blackboard.Client) -> Iterator[tuple[SimBackend, Any, Any, BackendWorker]]:
-    sim, recipe, plan = sim_backend("led", cell)
-    worker = BackendWorker(sim)
-    worker.start()
-    try:
-        worker.call(lambda b: b.connect())
-        worker.call(lambda b: (b.move_linear(plan.feeder_pick), b.gripper_close(), b.move_linear(plan.hover)))
-        cycle.set(keys.SEARCH_START, plan.hover)
-        spiral = SpiralSearch("SpiralSearch", plan, recipe.spiral)
-        spiral.setup(worker=worker)
-        assert tick(spiral, worker) == Status.SUCCESS
+    for sim, recipe, plan, worker in led_inserted(cell, cycle):
         refine = RefineCenter("RefineCenter", plan, recipe.insertion_tolerance_mm, recipe.collection.refine_steps)
         refine.setup(worker=worker)
         assert tick(refine, worker) == Status.SUCCESS  # the label origin, as the cycle finds it
         yield sim, recipe, plan, worker
-    finally:
-        worker.shutdown()
 
 
 @pytest.fixture

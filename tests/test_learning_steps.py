@@ -48,7 +48,12 @@ def cycle() -> py_trees.blackboard.Client:
 @pytest.fixture
 def inserted(write_cell: Callable[..., Path], cycle: py_trees.blackboard.Client) -> Iterator[tuple[SimBackend, Any, Any, BackendWorker]]:
     """A LED inserted by spiral search from the nominal hole (INSERTED_AT on the blackboard)."""
-    sim, recipe, plan = sim_backend("led", write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}}))
+    yield from led_inserted(write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}}), cycle)
+
+
+def led_inserted(cell: Path, cycle: py_trees.blackboard.Client) -> Iterator[tuple[SimBackend, Any, Any, BackendWorker]]:
+    """A LED inserted by spiral search from the nominal hole in `cell`, its backend worker running until closed."""
+    sim, recipe, plan = sim_backend("led", cell)
     worker = BackendWorker(sim)
     worker.start()
     try:
