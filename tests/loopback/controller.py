@@ -111,7 +111,9 @@ class Controller(ControlScriptMixin, GripperMixin):
         motion = self.motion
         if motion is None or motion.is_stop or self.die_after_moves is None:
             return
-        if motion.move_number == self.die_after_moves and t - motion.t0 >= motion.duration / 2:
+        # The first move from the configured one on that gets halfway: a move stopped early by contact does not
+        # get there, and the next one must still kill the controller.
+        if motion.move_number >= self.die_after_moves and t - motion.t0 >= motion.duration / 2:
             logger.warning("dying halfway through move %d as configured", motion.move_number)
             logging.shutdown()
             os._exit(17)
