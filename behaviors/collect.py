@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Generator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -13,7 +14,7 @@ from py_trees.common import Access, Status
 from behaviors import keys
 from behaviors.base import BackendAction, Job, Steps
 from behaviors.context import LearningLeaf, ServoContext, context_from
-from core.backend import CellBackend, InsertionAttempt
+from core.backend import CellBackend
 from core.dataset import PendingInsertion
 from core.geometry import MM, Pose, Vector
 from core.plan import CyclePlan
@@ -29,6 +30,14 @@ class NeedsData(LearningLeaf):
         return Status.SUCCESS if context.needs_data else Status.FAILURE
 
 
+@dataclass(frozen=True)
+class Probe:
+    """One refinement probe: whether the part went in, and where the arm said it was when it tried."""
+
+    inserted: bool
+    reported: Vector
+
+
 class RefineCenter(BackendAction):
     """Find the success region's centre by chords: the chord along a through the success point, then
     the chord along b through that chord's midpoint, then along a again through the new midpoint
@@ -37,20 +46,29 @@ class RefineCenter(BackendAction):
     A spiral success lies anywhere in the region, mostly at its edge nearest the start. For a region
     symmetric about its centre (a disc, or the lens two bent leads leave), each chord's midpoint lies
     on that direction's line of midpoints through the centre, so alternating chords close in on it,
-    and the last midpoint lies inside the region with room on both sides of its chord. Each side is
+    and the last midpoint lies inside the region with room on both sides of its chord. The first chord
+    only has to bring the second near the centre, and the third measures its direction again, so its
+    edges are placed coarsely (`first_steps` bisections, the others' `steps`). Each side is
     searched out to the insertion tolerance, and further (doubling, twice) where the region reaches
-    beyond it (a lead's edge break guides it in from further out)."""
+    beyond it (a lead's edge break guides it in from further out).
+
+    The bisection chooses where to send the arm; each edge is then placed between the farthest probe
+    that went in and the nearest that did not, by where the arm reported itself at each: a move ends
+    off where it was sent by the arm's repeatability, which its encoders see."""
 
     CHORDS = 3
     GROWTHS = 2
 
     default_phase = "collect"
 
-    def __init__(self, name: str, plan: CyclePlan, tolerance_mm: float, steps: int, enabled: bool = True) -> None:
+    def __init__(
+        self, name: str, plan: CyclePlan, tolerance_mm: float, steps: int, enabled: bool = True, first_steps: int = 1
+    ) -> None:
         super().__init__(name)
         self._plan = plan
         self._reach = tolerance_mm * MM
-        self._bisections = steps
+        self._bisections = (first_steps,) + (steps,) * (self.CHORDS - 1)
+        self._probes = 0
         self._enabled = enabled
         self.blackboard.register_key(keys.INSERTED_AT, access=Access.READ)
         self.blackboard.register_key(keys.LABEL_ORIGIN, access=Access.WRITE)
@@ -59,23 +77,46 @@ class RefineCenter(BackendAction):
         point = Pose(origin + direction * distance, self._plan.hover.rotation)
         plan = self._plan
         self.feedback_message = f"chord {chord + 1}/{self.CHORDS}: probing at {distance / MM:.4f} mm"
-        return lambda backend: plan.attempt_at(backend, point)
+
+        def job(backend: CellBackend) -> Probe:
+            attempt = plan.attempt_at(backend, point)
+            return Probe(attempt.inserted, np.asarray(backend.tcp_pose().position, dtype=float))
+
+        return job
 
     def _extent(self, origin: Vector, chord: int, direction: Vector) -> Generator[Job, Any, float]:
-        """How far the region reaches from `origin` along `direction` (to within reach / 2^steps)."""
+        """How far the region reaches from `origin` along `direction` (to within reach / 2^steps): bisection
+        between the origin and the insertion tolerance, and only where every probe went in, a probe at the
+        tolerance and beyond (doubling, twice)."""
+        inside: list[float] = []
+        outside: list[float] = []
+
+        def probe_at(distance: float) -> Generator[Job, Any, bool]:
+            probe: Probe = yield self._probe(origin, chord, direction, distance)
+            self._probes += 1
+            (inside if probe.inserted else outside).append(float((probe.reported - origin) @ direction))
+            return probe.inserted
+
+        bisections = self._bisections[chord]
+
+        def bisect(lo: float, hi: float) -> Generator[Job, Any, float]:
+            for _ in range(bisections):
+                middle = (lo + hi) / 2
+                lo, hi = (middle, hi) if (yield from probe_at(middle)) else (lo, middle)
+            return lo
+
         lo, hi = 0.0, self._reach
+        lo = yield from bisect(lo, hi)
         for _ in range(self.GROWTHS + 1):
-            attempt: InsertionAttempt = yield self._probe(origin, chord, direction, hi)
-            if not attempt.inserted:
+            if outside:
+                break
+            if not (yield from probe_at(hi)):
                 break
             lo, hi = hi, 2 * hi
-        else:
-            return lo
-        for _ in range(self._bisections):
-            middle = (lo + hi) / 2
-            attempt = yield self._probe(origin, chord, direction, middle)
-            lo, hi = (middle, hi) if attempt.inserted else (lo, middle)
-        return (lo + hi) / 2
+            lo = yield from bisect(lo, hi)
+        if not outside:
+            return max(inside)
+        return (max(inside, default=0.0) + min(outside)) / 2
 
     def steps(self) -> Steps:
         inserted_at = self.blackboard.get(keys.INSERTED_AT)
@@ -89,6 +130,7 @@ class RefineCenter(BackendAction):
             return Status.SUCCESS
         a, b = self._plan.basis
         centre, widths = origin, []
+        self._probes = 0
         for chord in range(self.CHORDS):
             axis = a if chord % 2 == 0 else b
             forward = yield from self._extent(centre, chord, axis)
@@ -98,7 +140,8 @@ class RefineCenter(BackendAction):
         self.blackboard.set(keys.LABEL_ORIGIN, centre)
         shift_mm = float(np.linalg.norm(centre - origin)) / MM
         self.feedback_message = (
-            f"centre {shift_mm:.4f} mm from the success point (chords " + ", ".join(f"{w / MM:.3f}" for w in widths) + " mm)"
+            f"centre {shift_mm:.4f} mm from the success point after {self._probes} probes (chords "
+            + ", ".join(f"{w / MM:.3f}" for w in widths) + " mm)"
         )
         return Status.SUCCESS
 
@@ -117,8 +160,8 @@ def nearest_neighbour_order(start: Vector, positions: list[Vector]) -> list[Vect
 
 
 class CollectData(BackendAction):
-    """Visit sampled TCP positions around the label origin, capture and label every camera, re-insert,
-    then commit the insertion to the dataset in one atomic step. One sample per job; a failed or
+    """Visit sampled TCP positions around the label origin, capture and label every camera (for where the
+    arm reports itself at rest, which its repeatability puts off where it was sent), re-insert, then commit the insertion to the dataset in one atomic step. One sample per job; a failed or
     preempted collection leaves nothing of itself in the dataset."""
 
     default_phase = "collect"
@@ -188,8 +231,9 @@ class CollectData(BackendAction):
         def sample(backend: CellBackend) -> None:
             backend.move_linear(Pose(position, rotation), fine=True)
             crops, meta, _ = context.capture_crops(backend)
+            at_rest = np.asarray(backend.tcp_pose().position, dtype=float)  # where the move ended, as the encoders see it
             for name, crop in crops.items():
-                self._add(pending, index, name, crop, position, origin, meta[name])
+                self._add(pending, index, name, crop, at_rest, origin, {**meta[name], "labelled_from": "pose_at_rest"})
 
         return sample
 

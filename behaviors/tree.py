@@ -58,7 +58,10 @@ def collect_branch(recipe: Recipe, plan: CyclePlan) -> Behaviour:
         "CollectData",
         memory=True,
         children=[
-            RefineCenter("RefineCenter", plan, recipe.insertion_tolerance_mm, collection.refine_steps, collection.refine_center),
+            RefineCenter(
+                "RefineCenter", plan, recipe.insertion_tolerance_mm, collection.refine_steps, collection.refine_center,
+                collection.refine_first_steps,
+            ),
             (CollectInMotion if collection.mode == "in_motion" else CollectData)("CaptureAndLabel", plan),
         ],
     )

@@ -175,7 +175,12 @@ class Collection(StrictModel):
     max_pose_error_mm: PositiveMm = Field(default=0.005, description=(
         "in_motion: the most a label may be off for not knowing exactly when the arm was where it reported (the sweep "
         "goes no faster than this over the cell's motion.pose_clock_uncertainty_s)"))
-    refine_steps: Annotated[int, Field(ge=1, le=12)] = 5
+    refine_steps: Annotated[int, Field(ge=1, le=12, description=(
+        "bisections placing each edge of the centre refinement's second and third chords (each edge to within the "
+        "insertion tolerance / 2^steps)"))] = 4
+    refine_first_steps: Annotated[int, Field(ge=0, le=12, description=(
+        "bisections placing each edge of the first chord, through the spiral's success point: its midpoint only "
+        "brings the second chord near the centre, and the third chord measures that direction again"))] = 1
 
 
 class Training(StrictModel):

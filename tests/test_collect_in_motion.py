@@ -132,4 +132,4 @@ def test_cameras_without_an_exposure_time_collect_stop_and_go(
     assert tick(leaf, worker) == Status.SUCCESS, leaf.feedback_message
     samples = context.dataset.labels(0)["samples"]
     assert len(samples) == 4 * len(context.crops)
-    assert not any("labelled_from" in sample["capture"] for sample in samples)
+    assert all(sample["capture"]["labelled_from"] == "pose_at_rest" for sample in samples)

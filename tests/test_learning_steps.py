@@ -24,6 +24,7 @@ from core.backend_worker import BackendWorker
 from core.geometry import MM, Pose
 from core.servo_state import FINAL, PROVISIONAL, provisional_limit_mm
 from sim.backend import SimBackend
+from sim.recording import TRUTH_FILE
 from tests.conftest import SIM_CELL
 from tests.learning_helpers import FixedModel, add_insertions, make_context
 from tests.sim_helpers import sim_backend
@@ -83,14 +84,22 @@ def test_refine_center_labels_from_the_centre_of_the_success_region(
     sim, recipe, plan, worker = inserted
     truth = sim.truth_recorder(plan)
     success_point = np.asarray(cycle.get(keys.INSERTED_AT))
-    leaf = RefineCenter("RefineCenter", plan, recipe.insertion_tolerance_mm, steps=5)
+    collection = recipe.collection
+    leaf = RefineCenter(
+        "RefineCenter", plan, recipe.insertion_tolerance_mm, collection.refine_steps, first_steps=collection.refine_first_steps
+    )
     leaf.setup(worker=worker)
     assert tick(leaf, worker) == Status.SUCCESS and leaf.feedback_message.startswith("centre ")
     centre = np.asarray(cycle.get(keys.LABEL_ORIGIN))
     refined_error, spiral_error = truth.error_mm(centre), truth.error_mm(success_point)
     assert refined_error is not None and spiral_error is not None
-    # 5 halvings of the 0.2 mm reach resolve each edge to 6 um; the spiral's point may be anywhere in the clearance
+    # 4 halvings of the 0.2 mm reach place each edge of the last two chords to 12 um, between probes located by the
+    # arm's reported pose; the spiral's point may be anywhere in the clearance
     assert refined_error < 0.015, f"refined centre {refined_error:.4f} mm from the truth (spiral point {spiral_error:.4f} mm)"
+    # the first chord coarse (1 halving), a probe at the tolerance only on a side where every halving went in:
+    # 2 x (1 + 4 + 4) = 18 and one such probe per side at most, where five halvings on every chord took 36
+    probes = int(leaf.feedback_message.split(" after ")[1].split()[0])
+    assert 18 <= probes <= 24, leaf.feedback_message
 
 
 def test_refine_center_off_keeps_the_spiral_point_and_without_an_insertion_fails(
@@ -117,17 +126,27 @@ def collector(recipe: Any, plan: Any, worker: BackendWorker, tmp_path: Path, sam
 
 
 @pytest.mark.slow
-def test_collection_commits_one_insertion_and_puts_the_part_back(
+def test_collection_commits_one_insertion_labelled_where_the_arm_came_to_rest_and_puts_the_part_back(
     inserted: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client, tmp_path: Path
 ) -> None:
-    _, recipe, plan, worker = inserted
+    sim, recipe, plan, worker = inserted
     cycle.set(keys.LABEL_ORIGIN, cycle.get(keys.INSERTED_AT))
-    leaf, context = collector(recipe, plan, worker, tmp_path, samples=4)
+    leaf, context = collector(recipe, plan, worker, tmp_path, samples=12)
     assert tick(leaf, worker) == Status.SUCCESS, leaf.feedback_message
     assert context.dataset.insertion_ids() == [0] and cycle.get(keys.COLLECTED) == 0
     labels = context.dataset.labels(0)
-    assert len(labels["samples"]) == 4 * len(context.crops)
+    assert len(labels["samples"]) == 12 * len(context.crops)
     assert "part re-inserted" in leaf.feedback_message
+    assert all(sample["capture"]["labelled_from"] == "pose_at_rest" for sample in labels["samples"])
+    # against where the tool really was mid-exposure: one camera's errors share the label origin's error, and
+    # what scatters about it is the encoders' 2 um and the ring-down left after the settle, not the arm's
+    # repeatability (8.3 um per axis), which labels naming where the arm was sent carried
+    sim.truth_recorder(plan).write_label_truth(tmp_path, labels, context.crops)
+    truth = json.loads((tmp_path / TRUTH_FILE).read_text())
+    for camera in context.crops:
+        errors = [sample["q_mm"] - true["q_true_mm"] for sample, true in zip(labels["samples"], truth["samples"], strict=True)
+                  if sample["camera"] == camera]
+        assert len(errors) == 12 and float(np.std(errors)) < 0.005, (camera, np.round(errors, 4))
 
 
 @pytest.mark.slow
