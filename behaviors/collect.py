@@ -231,11 +231,16 @@ class CollectData(BackendAction):
         def sample(backend: CellBackend) -> None:
             backend.move_linear(Pose(position, rotation), fine=True)
             crops, meta, _ = context.capture_crops(backend)
-            at_rest = np.asarray(backend.tcp_pose().position, dtype=float)  # where the move ended, as the encoders see it
-            for name, crop in crops.items():
-                self._add(pending, index, name, crop, at_rest, origin, {**meta[name], "labelled_from": "pose_at_rest"})
+            self._add_at_rest(backend, pending, index, crops, meta, origin)
 
         return sample
+
+    def _add_at_rest(self, backend: CellBackend, pending: PendingInsertion, index: int, crops: dict[str, NDArray[np.uint8]],
+                     meta: dict[str, Any], origin: Vector) -> None:
+        """A sample's crops, captured at rest, labelled for where the move ended as the encoders see it."""
+        at_rest = np.asarray(backend.tcp_pose().position, dtype=float)
+        for name, crop in crops.items():
+            self._add(pending, index, name, crop, at_rest, origin, {**meta[name], "labelled_from": "pose_at_rest"})
 
     def _add(self, pending: PendingInsertion, index: int, camera: str, crop: NDArray[np.uint8], position: Vector, origin: Vector,
              capture: dict[str, Any]) -> None:

@@ -112,8 +112,7 @@ class CollectInMotion(CollectData):
             crops, meta, _ = context.capture_crops(backend)
             exposure_s = max(float(frame["exposure_s"]) for frame in meta.values())
             if not isinstance(backend, MovesWhileCapturing) or exposure_s <= 0:
-                for name, crop in crops.items():  # labelled as stop and go labels: where the arm was sent
-                    self._add(pending, 0, name, crop, position, origin, meta[name])
+                self._add_at_rest(backend, pending, 0, crops, meta, origin)
                 return None, True
             kept = self._label_frames(backend, pending, 0, origin, crops, meta)
             collection = context.recipe.collection
