@@ -49,8 +49,12 @@ class DescentProfile:
         for i in range(len(v2) - 2, -1, -1):
             v2[i] = min(v2[i], v2[i + 1] + step)
         self.v = np.sqrt(np.asarray(v2))
-        mean = 0.5 * (self.v[1:] + self.v[:-1])
-        self.t = np.concatenate([[0.0], np.cumsum(np.diff(self.x) / np.maximum(mean, 1e-9))])
+        # each step at constant acceleration: 2 dx / (v0 + v1), and one from rest to rest (a leg that ends a step
+        # from the start or from the end, before a faster one) half speeding up and half braking
+        dx, both = np.diff(self.x), self.v[1:] + self.v[:-1]
+        rest_to_rest = 2.0 * np.sqrt(dx / accel)
+        steps = np.where(both > 0, 2.0 * dx / np.maximum(both, 1e-300), rest_to_rest)
+        self.t = np.concatenate([[0.0], np.cumsum(np.minimum(steps, rest_to_rest))])
 
     def speed_at(self, x: float) -> float:
         return float(np.interp(x, self.x, self.v))

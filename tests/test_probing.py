@@ -5,6 +5,7 @@ simulator's contact against fixtures of 20 to 1000 N/mm."""
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from core.geometry import MM
 from core.probing import ContactKnowledge, overshoot_m, safe_speed_m_s
 from core.recipe import load_recipe
 from core.workspace import CONTACT_FILE
-from sim.descent import DescentProfile, segments
+from sim.descent import DescentProfile, Segment, segments
 from sim.motion import trapezoid_time
 from tests.conftest import COMPONENTS
 
@@ -171,3 +172,13 @@ def test_a_search_that_hops_finds_the_same_point_in_less_time_within_the_margin(
         assert hover["success"] and hop["success"] and hover["attempts"] == hop["attempts"] > 5, (hover["attempts"], hop["attempts"])
         assert hop["time_s"] < hover["time_s"] - 0.02 * hover["attempts"], (hop["time_s"], hover["time_s"])
         assert max(hop["probe_forces_n"]) <= threshold + margin + 1e-6
+
+
+def test_a_leg_that_ends_a_step_from_the_start_costs_a_stop_not_an_age() -> None:
+    # a first leg a step long, then a faster one: the arm stops there, one step from where it started
+    moves = [Segment(0.0, 2e-6, 0.002), Segment(2e-6, 1.5 * MM, 0.03)]
+    profile = DescentProfile(moves, 1.5)
+    assert profile.speed_at(0.0) == 0.0 and profile.speed_at(2e-6) == 0.0
+    step = 2 * math.sqrt(2e-6 / 1.5)  # half speeding up, half braking over the step
+    whole = profile.time_to(1.5 * MM)
+    assert whole == pytest.approx(step + trapezoid_time(1.5 * MM - 2e-6, 0.03, 1.5), rel=1e-3), whole
