@@ -46,6 +46,9 @@ class ConfigurationResult:
     follow_up_servoed: int | None
     collect_s: float | None = None  # cell clock a collected insertion took to collect (its collect phase), mean over them
     label_noise_mm: float | None = None  # each collected label against the simulator's truth (where the tool really was), RMS
+    # the run's own configuration cost, where it got a final model: its collecting cycles on the cell clock and its
+    # trainings until the final one on the wall clock (the summary's `configuration`)
+    configuration_s: float | None = None
 
 
 def _cell_run(recipe: Path, cell: Path, workspace: Path, cycles: int, seed: int, approach_mm: float) -> float:
@@ -105,6 +108,18 @@ def collection_figures(workspace: Path, component: str) -> tuple[float | None, f
     return (round(statistics.fmean(spans), 2) if spans else None), noise
 
 
+def configuration_s(workspace: Path, component: str) -> float | None:
+    """The 40-cycle run's collecting cycles (cell clock) plus its trainings until the final model (wall clock);
+    None without a final model."""
+    runs = sorted(Workspace(workspace).component(component).runs.iterdir())
+    if not runs:
+        return None
+    cost = json.loads(RunDir(runs[0]).summary.read_text(encoding="utf-8")).get("configuration", {}).get(component)
+    if not cost or not cost.get("final"):
+        return None
+    return round(float(cost["collection_cell_s"]) + float(cost["training_wall_s"]), 1)
+
+
 def configure_one(recipe_path: Path, cell: Path, root: Path, seed: int) -> ConfigurationResult:
     recipe = load_recipe(recipe_path)
     workspace = root / f"{recipe.name}-seed{seed}"
@@ -138,7 +153,7 @@ def configure_one(recipe_path: Path, cell: Path, root: Path, seed: int) -> Confi
         None if final_event is None else round(final_event["wall_time"] - started, 1),
         early[0], early[1], final[0], final[1], final[2], last[0], last[1], len(trained),
         sum(1 for e in events if e["event"] == "insertion_collected"), follow_first, follow_servoed,
-        *collection_figures(workspace, recipe.name),
+        *collection_figures(workspace, recipe.name), configuration_s(workspace, recipe.name),
     )
 
 
@@ -155,9 +170,10 @@ def run_benchmark(recipes: Sequence[Path], seeds: Sequence[int], cell: Path, roo
             if path.is_file():
                 result = ConfigurationResult(**json.loads(path.read_text(encoding="utf-8")))
                 workspace = root / "workspaces" / f"{name}-seed{seed}"
-                if result.collect_s is None and workspace.is_dir():  # measured before these were: from what it kept
-                    collect_s, label_noise_mm = collection_figures(workspace, name)
-                    result = replace(result, collect_s=collect_s, label_noise_mm=label_noise_mm)
+                if (result.collect_s is None or result.configuration_s is None) and workspace.is_dir():
+                    collect_s, label_noise_mm = collection_figures(workspace, name)  # measured before these were: from what it kept
+                    result = replace(result, collect_s=collect_s, label_noise_mm=label_noise_mm,
+                                     configuration_s=configuration_s(workspace, name))
                     write_json_atomic(path, asdict(result))
             else:
                 result = configure_one(recipe_path, cell, root / "workspaces", seed)
@@ -183,8 +199,9 @@ def _median_worst(values: list[float | None], worse: Callable[[list[float]], flo
 def table(results: Sequence[ConfigurationResult]) -> str:
     """Per component: the median and the worst seed of each figure (`never`: no seed reached it)."""
     lines = ["| component | seeds | provisional (s) | final (s) | final model vs truth (mm) | held-out vs labels (mm) | "
-             "train/held-out gap | first point after (of servoed) | trainings | collection (s an insertion) | label noise (mm) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "train/held-out gap | first point after (of servoed) | trainings | collection (s an insertion) | label noise (mm) | "
+             "configuration (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for component in sorted({r.component for r in results}):
         rows = [r for r in results if r.component == component]
         first_points = [r.follow_up_first_point / r.follow_up_servoed if r.follow_up_first_point is not None and r.follow_up_servoed
@@ -200,5 +217,6 @@ def table(results: Sequence[ConfigurationResult]) -> str:
             _median_worst([float(r.trainings) for r in rows], max, 0),
             _median_worst([r.collect_s for r in rows], max, 1),
             _median_worst([r.label_noise_mm for r in rows], max, 4),
+            _median_worst([r.configuration_s for r in rows], max, 0),
         ]) + " |")
     return "\n".join(lines)
