@@ -91,8 +91,10 @@ def test_move_leaf_returns_running_without_blocking_and_stops_on_preemption() ->
         worker.shutdown()
 
 
-def test_a_timed_leaf_alone_notes_its_span_where_no_cycle_set_the_keys() -> None:
-    sim, _, plan = sim_backend("led")
+def test_a_timed_leaf_alone_notes_its_span_where_no_cycle_set_the_keys(write_cell: Callable[..., Path]) -> None:
+    # the clock charged with motion alone: the controller's own time between jobs (what building and ticking the
+    # tree took here, more under load) would move the span's start off the reading before it
+    sim, _, plan = sim_backend("led", write_cell({"backend": {"time_model": {"charge_compute_time": False}}}))
     worker = BackendWorker(sim)
     worker.start()
     try:
