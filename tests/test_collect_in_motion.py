@@ -55,8 +55,10 @@ def _inserted(cell: Path, cycle: py_trees.blackboard.Client) -> Iterator[tuple[S
 
 @pytest.fixture
 def inserted_modern(tmp_path: Path, cycle: py_trees.blackboard.Client) -> Iterator[tuple[SimBackend, Any, Any, BackendWorker]]:
-    """A LED inserted by spiral search on the modern profile (0.5 ms exposures)."""
-    cell = sim_cell_copy(tmp_path / "cell.yaml", {"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}}, base=MODERN_CELL)
+    """A LED inserted by spiral search on the modern profile (0.5 ms exposures), its clock charged with the cell's
+    motion and capture alone (the controller's own time, longer under load, is not what these tests time)."""
+    changes = {"backend": {"uncertainty": {"grasp_failure_probability": 0.0}, "time_model": {"charge_compute_time": False}}}
+    cell = sim_cell_copy(tmp_path / "cell.yaml", changes, base=MODERN_CELL)
     yield from _inserted(cell, cycle)
 
 
