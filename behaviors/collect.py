@@ -99,21 +99,18 @@ class RefineCenter(BackendAction):
 
         bisections = self._bisections[chord]
 
-        def bisect(lo: float, hi: float) -> Generator[Job, Any, float]:
+        def bisect(lo: float, hi: float) -> Generator[Job, Any, None]:
             for _ in range(bisections):
                 middle = (lo + hi) / 2
                 lo, hi = (middle, hi) if (yield from probe_at(middle)) else (lo, middle)
-            return lo
 
-        lo, hi = 0.0, self._reach
-        lo = yield from bisect(lo, hi)
+        hi = self._reach
+        yield from bisect(0.0, hi)
         for _ in range(self.GROWTHS + 1):
-            if outside:
+            if outside or not (yield from probe_at(hi)):
                 break
-            if not (yield from probe_at(hi)):
-                break
-            lo, hi = hi, 2 * hi
-            lo = yield from bisect(lo, hi)
+            yield from bisect(hi, 2 * hi)
+            hi *= 2
         if not outside:
             return max(inside)
         return (max(inside, default=0.0) + min(outside)) / 2
@@ -161,8 +158,9 @@ def nearest_neighbour_order(start: Vector, positions: list[Vector]) -> list[Vect
 
 class CollectData(BackendAction):
     """Visit sampled TCP positions around the label origin, capture and label every camera (for where the
-    arm reports itself at rest, which its repeatability puts off where it was sent), re-insert, then commit the insertion to the dataset in one atomic step. One sample per job; a failed or
-    preempted collection leaves nothing of itself in the dataset."""
+    arm reports itself at rest, which its repeatability puts off where it was sent), re-insert, then
+    commit the insertion to the dataset in one atomic step. One sample per job; a failed or preempted
+    collection leaves nothing of itself in the dataset."""
 
     default_phase = "collect"
 
