@@ -27,6 +27,7 @@ from core.servo_state import (
     ServoState,
     disable_for_drift,
     make_final,
+    servoing_with_prior,
     wants_extension,
     withdraw_provisional,
 )
@@ -57,6 +58,7 @@ class ServoContext:
     crop_log: CropLog | None = None  # keeps what each servo iteration saw, for the run's viewer
     tracker: Tracker | None = None  # MLflow, where the cell config names a tracking URI
     notes: list[str] = field(default_factory=list)
+    use_prior: bool = False  # may servo with the workspace's prior while it has no model of its own (the cell's learning.prior)
 
     @property
     def crop_parameters(self) -> CropParameters:
@@ -100,6 +102,7 @@ class ServoContext:
             "training": self.trainer.running,
             "queued_for_training": self.training_queue.position(self.recipe.name),
             "relearning_from": self.state.validation_from,
+            "prior": self.state.prior["version"] if self.state.prior is not None and servoing_with_prior(self.state) else None,
         }
 
     def apply(self, decision: GateDecision) -> None:

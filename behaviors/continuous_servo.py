@@ -97,7 +97,7 @@ class ContinuousServo(VisualServo):
             if stop_mm is not None and magnitude / MM <= stop_mm:  # where the arm was exposed is inside the clearance
                 record["stopped_below_mm"] = round(stop_mm, 5)
                 if commanded is None:  # at rest, already inside the clearance: no move at all
-                    self._hand_over_to_search(start, reference)
+                    self._hand_over_to_search(start, reference, records)
                     self.feedback_message = f"stopped at iteration 1: correction {magnitude / MM:.4f} mm <= {stop_mm:.4f} mm"
                     return Status.SUCCESS
                 break
@@ -122,6 +122,6 @@ class ContinuousServo(VisualServo):
         records[-1]["arrive_s"] = round(float(arrive_s), 5)
         self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
         assert start is not None
-        self._hand_over_to_search(start, commanded)
+        self._hand_over_to_search(start, commanded, records)
         self.feedback_message = f"{len(records)} captures, the last {records[-1]['target_change_mm']:.4f} mm from the target"
         return Status.SUCCESS

@@ -7,10 +7,10 @@ from py_trees.common import Access, Status
 
 from behaviors import keys
 from behaviors.context import LearningLeaf
-from core.drift import Observation, judge, judge_provisional
+from core.drift import Observation, judge, judge_prior, judge_provisional
 from core.geometry import MM, inplane_distance
 from core.plan import CyclePlan
-from core.servo_state import confirm_from_servoing, count_servoed, provisional_limit_mm
+from core.servo_state import confirm_from_servoing, count_servoed, provisional_limit_mm, servoing_with_prior
 
 
 class MonitorServo(LearningLeaf):
@@ -48,7 +48,9 @@ class MonitorServo(LearningLeaf):
         count_servoed(state, observation.first_point)
         provisional = not context.final
         observations = [Observation(**o) for o in state.monitor]
-        if provisional:
+        if provisional and servoing_with_prior(state):
+            verdict = judge_prior(observations, recipe.monitor, provisional_limit_mm(recipe), recipe.spiral.tolerance_mm / 2)
+        elif provisional:
             verdict = judge_provisional(observations, recipe.monitor, provisional_limit_mm(recipe))
         else:
             verdict = judge(observations, recipe.monitor, state.val_rmse_mm or 0.0, recipe.insertion_tolerance_mm)

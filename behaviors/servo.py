@@ -24,6 +24,17 @@ from core.servo_geometry import (
     solve_inplane_error,
     stop_below_mm,
 )
+from core.servo_state import servoing_with_prior
+
+TRACKING_RATIO = 0.5  # a correction after a move that keeps more than this of the one before: the model's gain is off by 2x or more, or its sign
+
+
+def corrections_shrink(records: list[dict[str, Any]], noise_mm: float) -> bool:
+    """Whether each correction, after the arm moved by the one before, is at most TRACKING_RATIO of it
+    (pairs whose first is below `noise_mm` are noise). A model that sees the error it predicted
+    (gain g: each correction (1 - g) times the last) leaves after a move what it missed of it."""
+    norms = [float(r["correction_norm_mm"]) for r in records if "correction_norm_mm" in r]
+    return all(after <= TRACKING_RATIO * before for before, after in zip(norms, norms[1:], strict=False) if before > noise_mm)
 
 
 class VisualServo(BackendAction):
@@ -63,7 +74,7 @@ class VisualServo(BackendAction):
         assert self._context is not None
         return prediction_job(self._context, while_moving, settle_to_mm)
 
-    def _hand_over_to_search(self, start: Pose, aimed: Pose) -> None:
+    def _hand_over_to_search(self, start: Pose, aimed: Pose, records: list[dict[str, Any]]) -> None:
         """Servoing succeeded: the spiral starts where it aimed, and need look only as far as the model's
         error reaches, first at half its tolerance near the aim. Where servoing went farther from the
         approach than the collection's labels reach, the model extrapolated and its held-out error does
@@ -71,12 +82,22 @@ class VisualServo(BackendAction):
         the aim from inside the labels' reach, and runs the whole spiral from the approach unless that look
         puts the hole within the budget of the aim."""
         assert self._context is not None
+        if servoing_with_prior(self._context.state) and not corrections_shrink(records, self._tracking_noise_mm()):
+            # A model that sees the error it corrected still there is not seeing this part: the search
+            # starts where its guarantee holds, as after a refused correction.
+            records[-1]["not_tracking"] = True
+            self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
+            self.blackboard.set(keys.SEARCH_START, start)
+            return
         self.blackboard.set(keys.SEARCH_START, aimed)
         val_rmse_mm, search = self._context.state.val_rmse_mm, self._search
         if search is None or val_rmse_mm is None:
             return
         moved_mm = float(np.linalg.norm(aimed.position - start.position)) / MM
-        if search.servoed_budget_sigmas is None:  # the whole spiral from the aim, then from the approach
+        # The prior's error on this component is an estimate from others: no budget that would reject the
+        # part, no finer first pass out to a multiple of it (its hundreds of attempts are what a wrong prior
+        # costs); the spiral as from an approach.
+        if search.servoed_budget_sigmas is None or servoing_with_prior(self._context.state):
             if moved_mm > search.tolerance_mm / 2:
                 self.blackboard.set(keys.SEARCH_FALLBACK_START, start)
             return
@@ -86,6 +107,10 @@ class VisualServo(BackendAction):
             self.blackboard.set(keys.SEARCH_FINE_RADIUS, model_reach_mm(val_rmse_mm, search.servoed_fine_sigmas) * MM)
         if moved_mm > self._context.recipe.collection.max_inplane_offset_mm:
             self.blackboard.set(keys.SEARCH_FALLBACK_START, start)
+
+    def _tracking_noise_mm(self) -> float:
+        """Corrections below this (half the spiral's tolerance) are noise to `corrections_shrink`."""
+        return (self._search.tolerance_mm if self._search is not None else 0.1) / 2
 
     def _stop_below_mm(self) -> float | None:
         assert self._context is not None
@@ -111,7 +136,7 @@ class VisualServo(BackendAction):
                 record["stopped_below_mm"] = round(stop_mm, 5)
                 records.append(record)
                 self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
-                self._hand_over_to_search(start, tcp)
+                self._hand_over_to_search(start, tcp, records)
                 self.feedback_message = (f"stopped at iteration {iteration}: correction {magnitude / MM:.4f} mm "
                                          f"<= {stop_mm:.4f} mm, inside the clearance")
                 return Status.SUCCESS
@@ -139,7 +164,7 @@ class VisualServo(BackendAction):
             self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
         assert target is not None
         assert start is not None
-        self._hand_over_to_search(start, target)
+        self._hand_over_to_search(start, target, records)
         self.feedback_message = f"{self._n_iters} iterations, last correction {records[-1]['correction_norm_mm']:.4f} mm"
         return Status.SUCCESS
 

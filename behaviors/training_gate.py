@@ -21,6 +21,7 @@ from core.servo_state import (
     judge_training,
     look_confidence,
     next_training_at,
+    servoing_with_prior,
     training_config,
     training_reason,
     wants_extension,
@@ -129,6 +130,8 @@ class TrainingGate(LearningLeaf):
                     pending = (f", not with {look_confidence(context.recipe) or 0:.0%} confidence; "
                                f"{hits} of {servoed} servoed at the first point")
                 servoing = f"servoing provisionally (validation RMSE {state.val_rmse_mm:.4f} mm{pending}), "
+            if servoing_with_prior(state) and state.prior is not None:
+                servoing = f"servoing provisionally with the prior v{state.prior['version']} (estimated {state.val_rmse_mm:.4f} mm), "
             early = f" (a first model at {train_at})" if train_at < state.required_insertions else ""
             self.feedback_message = f"{servoing}collecting: {count}/{state.required_insertions} insertions{early}"
             return
@@ -146,6 +149,8 @@ class TrainingGate(LearningLeaf):
             raise
         context.event("training_started", insertions=count, model_dir=str(model_dir), init_from=config.init_from)
         continuing = "" if config.init_from is None else f", continuing the model trained on {state.model_insertions}"
+        if state.prior is not None and config.init_from == str(context.component_dir / str(state.prior["model"])):
+            continuing = f", starting from the prior v{state.prior['version']}"
         self.feedback_message = f"training on {count} insertions{continuing}"
 
     def _start_later_check(self, count: int) -> bool:

@@ -203,6 +203,15 @@ class ProbePolicy(StrictModel):
         "(35 um + up to 40 um of HASL) (none: every attempt from the hover height)"))] = 0.1
 
 
+class LearningPolicy(StrictModel):
+    """What a component the cell has no model for starts from."""
+
+    prior: bool = Field(default=True, description=(
+        "a component with no model of its own servoes provisionally with the workspace's prior (`cell prior`: one network "
+        "on every component configured there) when the prior's estimate for a component it never saw is inside the "
+        "recipe's provisional limit, and its own models start from the prior's weights; false: every component starts blind"))
+
+
 class CellConfig(StrictModel):
     """A cell as the controller knows it. The file may build on others (`extends`: a path or a list,
     merged in order under its own keys), as the simulated cells build on a hardware profile."""
@@ -232,6 +241,7 @@ class CellConfig(StrictModel):
     tracking: Tracking | None = Field(default=None, description="MLflow tracking and registry; none: nothing is tracked")
     records: RecordsPolicy = RecordsPolicy()
     probe: ProbePolicy = ProbePolicy()
+    learning: LearningPolicy = LearningPolicy()
     backend: dict[str, Any] = Field(description="type: the backend's registered name, plus its own settings")
 
     @model_validator(mode="before")

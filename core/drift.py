@@ -72,6 +72,21 @@ def judge(
     return Verdict(False, len(recent), rate, expected, min_rate, mean_offset, max_offset, f"fits: {figures}")
 
 
+def judge_prior(observations: list[Observation], settings: Monitor, limit_mm: float, margin_mm: float) -> Verdict:
+    """The workspace's prior, on trial from its first servoed insertion: withdrawn at once when servoing
+    left the part farther from where it went in than the provisional limit and than the arm's approach
+    alone by more than `margin_mm` (it did harm, and its error on this component was only estimated
+    from others; a search handed back to the approach starts within the arm's repeatability of it, which
+    the margin keeps from counting); otherwise judged as any provisional model."""
+    latest = observations[-1] if observations else None
+    if (latest is not None and latest.approach_offset_mm is not None
+            and latest.offset_mm > max(limit_mm, latest.approach_offset_mm + margin_mm)):
+        return Verdict(True, len(observations[-settings.window :]), None, 0.0, 0.0, latest.offset_mm, limit_mm,
+                       f"the prior left the part {latest.offset_mm:.3f} mm off, farther than the limit {limit_mm:.3f} mm and "
+                       f"than the approach alone ({latest.approach_offset_mm:.3f} mm)")
+    return judge_provisional(observations, settings, limit_mm)
+
+
 def judge_provisional(observations: list[Observation], settings: Monitor, limit_mm: float) -> Verdict:
     """Withdraw a provisional model once it is seen not to pay: over at least `min_observations`
     of the last `window` servoed insertions, its mean offset is above `limit_mm`, or no smaller than

@@ -42,6 +42,7 @@ class ServoState:
     model_networks: int | None = None  # the networks the model in use averages (None: written before this was kept)
     extension_tried: str | None = None  # the final model last extended towards the recipe's ensemble (done or not)
     servoed: dict[str, int] = field(default_factory=dict)  # the model in use's servoed insertions and first-point hits, all of them
+    prior: dict[str, Any] | None = None  # the workspace's prior this component started from (core.prior.as_state), if any
     history: list[dict[str, Any]] = field(default_factory=list)
 
     @classmethod
@@ -90,7 +91,7 @@ def next_training_at(state: ServoState, recipe: Recipe) -> int:
     """The dataset size at which the gate trains next: the early point for a component never trained
     (and not relearning after drift), else the insertions the state requires."""
     early = early_training_insertions(recipe)
-    untrained = state.trained_on_insertions == 0 and not state.enabled and state.validation_from is None
+    untrained = state.trained_on_insertions == 0 and (not state.enabled or servoing_with_prior(state)) and state.validation_from is None
     return early if early is not None and untrained and early < state.required_insertions else state.required_insertions
 
 
@@ -106,9 +107,18 @@ def training_config(state: ServoState, recipe: Recipe, component_dir: Path, inse
     if early or not whole_ensemble:
         config = config.adjusted(ensemble_members=1)
     epochs, model, model_insertions = recipe.training.continue_epochs, state.model, state.model_insertions
-    if early or epochs is None or not state.enabled or model is None or model_insertions is None or not is_early(recipe, model_insertions):
-        return config
-    return config.adjusted(init_from=str(component_dir / model), max_epochs=min(epochs, recipe.training.max_epochs))
+    prior = None if state.prior is None else component_dir / str(state.prior["model"])
+    if (not early and epochs is not None and state.enabled and model is not None and model_insertions is not None
+            and is_early(recipe, model_insertions) and not servoing_with_prior(state)):
+        return config.adjusted(init_from=str(component_dir / model), max_epochs=min(epochs, recipe.training.max_epochs))
+    if prior is not None and prior.is_file() and config.training.ensemble_members == 1:
+        return config.adjusted(init_from=str(prior))  # fine-tuned from the prior: the component's own data, the prior's start
+    return config
+
+
+def servoing_with_prior(state: ServoState) -> bool:
+    """The model in use is the workspace's prior (`core.prior`), not one trained on the component's data."""
+    return state.enabled and state.prior is not None and state.model == state.prior.get("model")
 
 
 def wants_extension(state: ServoState, recipe: Recipe) -> bool:
@@ -130,6 +140,9 @@ def training_reason(state: ServoState) -> str:
         drift: dict[str, Any] = next((entry for entry in reversed(state.history) if entry.get("event") == "drift_detected"), {})
         why = "; ".join(f"{key} {value}" for key, value in drift.items() if key in ("reason", "first_point_rate", "mean_offset_mm"))
         return f"retrained after drift (insertions from {state.validation_from} on{': ' + why if why else ''})"
+    if servoing_with_prior(state):
+        assert state.prior is not None
+        return f"first model of the component (it servoed with the prior v{state.prior['version']} until now)"
     if state.enabled:
         return f"retrained on more data (replacing the {state.stage} model trained on {state.model_insertions} insertions)"
     return "first model of the component" if state.model is None else "retrained (servoing was off)"

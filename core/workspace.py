@@ -55,6 +55,8 @@ def write_atomic(path: Path, write: Callable[[Path], object]) -> None:
 
 # The workspace's layout: every directory and file name the cell writes, in one place.
 JOBS_DIR = "_jobs"  # not a component name: those start with a letter or digit
+PRIOR_DIR = "_prior"  # the workspace's prior (core/prior.py); not a component name either
+PRIOR_FILE = "prior.json"
 RUNS_DIR = "runs"
 DATASET_DIR = "dataset"
 MODELS_DIR = "models"

@@ -32,12 +32,17 @@ class ServoModel:
     @classmethod
     def load(cls, path: Path, crop: CropParameters, recipe_hash: str, threads: int = 2) -> ServoModel:
         metadata, state = _read(path)
-        if metadata.get("crop") != crop.as_dict():
+        prior = metadata.get("prior")
+        if prior is not None:  # trained on other components' crops: y is a fraction of any crop at its size (core/prior.py)
+            if prior.get("crop_size_px") != crop.size_px:
+                raise ModelError(f"{path}: a prior for {prior.get('crop_size_px')} px crops, the recipe cuts {crop.size_px} px; "
+                                 "servoing with the prior stays off")
+        elif metadata.get("crop") != crop.as_dict():
             raise ModelError(
                 f"{path}: trained on crops {metadata.get('crop')}, the recipe asks for {crop.as_dict()}; "
                 "retrain with `cell train` (servoing stays off)"
             )
-        if metadata.get("recipe_hash") != recipe_hash:
+        elif metadata.get("recipe_hash") != recipe_hash:
             logger.warning("%s: trained for another version of the recipe; using it, retrain if the part changed", path)
         torch.set_num_threads(threads)
         return cls(_network(path, metadata, state), metadata, path)

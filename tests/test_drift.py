@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from core.drift import Observation, expected_first_point_rate, judge, judge_provisional
+from core.drift import Observation, expected_first_point_rate, judge, judge_prior, judge_provisional
 from core.recipe import Monitor
 
 SETTINGS = Monitor(window=10, min_observations=5, min_first_point_ratio=0.6, recollect_insertions=5)
@@ -69,3 +69,29 @@ def test_a_provisional_model_pays_only_when_it_starts_the_spiral_nearer_than_the
     assert verdict.drift and verdict.reason.startswith("no nearer than without servoing")
     assert judge_provisional(servoed(0.5, 1.0), SETTINGS, 0.4).reason.startswith("too far")
     assert not judge_provisional(servoed(0.2, None), SETTINGS, 0.4).drift, "no approach recorded: only the limit counts"
+
+
+def test_the_prior_is_withdrawn_by_one_insertion_it_left_farther_off_than_the_limit_and_the_approach() -> None:
+    margin = 0.05
+    assert judge_prior([Observation(0, 0.5, False, 0.44)], SETTINGS, 0.4, margin).drift
+    assert judge_prior([Observation(0, 0.1, True, 0.6), Observation(1, 0.5, False, 0.44)], SETTINGS, 0.4, margin).reason.startswith(
+        "the prior left the part 0.500 mm off")
+    assert not judge_prior([Observation(0, 0.5, False, 0.7)], SETTINGS, 0.4, margin).drift, "nearer than the approach alone"
+    assert not judge_prior([Observation(0, 0.9312, False, 0.9306)], SETTINGS, 0.4, margin).drift, (
+        "a search handed back to the approach starts within the arm's repeatability of it: not harm")
+    assert not judge_prior([Observation(0, 0.35, False, 0.1)], SETTINGS, 0.4, margin).drift, "inside the limit"
+    assert not judge_prior([Observation(0, 0.9, False, None)], SETTINGS, 0.4, margin).drift, "no approach recorded: the provisional rule"
+    assert judge_prior([Observation(i, 0.9, False, None) for i in range(5)], SETTINGS, 0.4, margin).reason.startswith("too far")
+
+
+def test_a_model_tracks_the_part_when_each_correction_after_a_move_is_at_most_half_the_one_before() -> None:
+    from behaviors.servo import corrections_shrink
+
+    def records(*norms: float) -> list[dict[str, float]]:
+        return [{"correction_norm_mm": n} for n in norms]
+
+    assert corrections_shrink(records(0.62, 0.036, 0.012), 0.05)
+    assert corrections_shrink(records(0.3), 0.05) and corrections_shrink([], 0.05)
+    assert not corrections_shrink(records(0.25, 0.15, 0.12), 0.05), "a gain of 0.4: it sees most of what it corrected"
+    assert not corrections_shrink(records(0.56, 0.11, 0.17), 0.05), "growing again"
+    assert corrections_shrink(records(0.08, 0.022, 0.018), 0.05), "below the noise, a ratio says nothing"

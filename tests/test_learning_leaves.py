@@ -89,7 +89,7 @@ def test_gate_keeps_the_cell_on_spiral_search_after_a_training_crash(tmp_path: P
 
 def run_servo(
     tmp_path: Path, y: float, val_rmse_mm: float | None = None, leaf_class: type[VisualServo] = VisualServo,
-    cell: Path | None = None,
+    cell: Path | None = None, with_search: bool = False, prior: bool = False,
 ) -> tuple[Status, VisualServo, Any, Any]:
     """With `val_rmse_mm`, the model's held-out error and the recipe's stop rule; else always n_iters."""
     sim, recipe, plan = sim_backend("led") if cell is None else sim_backend("led", cell)
@@ -100,7 +100,12 @@ def run_servo(
         worker.call(lambda b: (b.move_linear(plan.feeder_pick), b.gripper_close(), b.move_linear(plan.hover)))
         context = make_context(tmp_path, recipe, plan, model=FixedModel(y))
         context.state.val_rmse_mm = val_rmse_mm
-        stop = {} if val_rmse_mm is None else {"clearance_radius_mm": recipe.insertion_tolerance_mm / 2, "stop_sigmas": recipe.servo.stop_sigmas}
+        if prior:
+            context.state.model = "models/prior-v1/model.pt"
+            context.state.prior = {"version": 1, "model": context.state.model, "estimate_mm": val_rmse_mm}
+        stop: dict[str, Any] = {} if val_rmse_mm is None else {"clearance_radius_mm": recipe.insertion_tolerance_mm / 2, "stop_sigmas": recipe.servo.stop_sigmas}
+        if with_search:
+            stop["search"] = recipe.spiral
         leaf = leaf_class("VisualServo", plan, n_iters=3, max_correction_mm=recipe.servo.max_correction_mm, **stop)
         leaf.setup(worker=worker, servo=context)
         for _ in range(100):
@@ -136,6 +141,26 @@ def test_a_correction_refused_after_the_arm_moved_hands_the_search_back_to_the_a
     scatter = 6 * sim._settings.arm.reached_std_m
     assert np.allclose(py_trees.blackboard.Blackboard.get(keys.SEARCH_START).position, plan.hover.position, atol=scatter)
     assert "spiral search from the approach" in leaf.feedback_message
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("prior", [False, True])
+def test_after_the_prior_the_spiral_searches_as_from_an_approach_with_no_budget_and_no_fine_pass(tmp_path: Path, prior: bool) -> None:
+    """A model of the component's own bounds where its aim can be wrong; the prior's estimate comes from
+    other components: its search may not reject the part, nor spend hundreds of attempts at half the pitch."""
+    status, _, plan, sim = run_servo(tmp_path, y=0.02, val_rmse_mm=0.3, with_search=True, prior=prior)
+    assert status == Status.SUCCESS
+    storage = py_trees.blackboard.Blackboard.storage
+    if prior:
+        assert storage.get(keys.SEARCH_BUDGET) is None and storage.get(keys.SEARCH_FINE_RADIUS) is None
+    else:
+        assert storage[keys.SEARCH_BUDGET] > 1.0 * MM and storage[keys.SEARCH_FINE_RADIUS] > 0.5 * MM
+    # the stand-in model sees the same 0.1 mm per camera wherever the arm goes: a prior that does not
+    # track the part hands the search back to the approach; a model of the component's own is trusted
+    iterations = storage[keys.SERVO_ITERATIONS]
+    scatter = 6 * sim._settings.arm.reached_std_m
+    at_approach = np.allclose(storage[keys.SEARCH_START].position, plan.hover.position, atol=scatter)
+    assert at_approach is prior and bool(iterations[-1].get("not_tracking")) is prior
 
 
 @pytest.mark.slow

@@ -409,3 +409,32 @@ def test_servoed_hits_never_make_an_early_model_or_one_outside_the_threshold_fin
         leaf.tick_once()
     assert context.servoing and context.state.stage == PROVISIONAL, why
     assert all(entry["event"] != "servo_confirmed" for entry in context.state.history)
+
+
+def test_the_prior_is_withdrawn_at_its_first_servoed_insertion_that_did_harm(tmp_path: Path, cycle: py_trees.blackboard.Client) -> None:
+    """The prior's error on a new component is only estimated from other components: one insertion that
+    servoing left farther from the hole than the limit and than the arm's approach alone withdraws it."""
+    leaf, context, plan = monitored(tmp_path, cycle, stage=PROVISIONAL)
+    prior_model = "models/prior-v1/model.pt"
+    context.state.model, context.state.prior = prior_model, {"version": 1, "model": prior_model, "estimate_mm": 0.3}
+    limit = provisional_limit_mm(context.recipe)
+    for offset, approach in ((limit * 2, limit * 3), (limit / 2, limit / 4)):  # far but nearer than the approach; near
+        servoed_insertion(cycle, plan, offset, attempts=30, approach_offset_mm=approach)
+        cycle.set(keys.SERVO_ITERATIONS, [{"iteration": 1, "model": prior_model}])
+        leaf.tick_once()
+        assert context.servoing, leaf.feedback_message
+    servoed_insertion(cycle, plan, limit * 1.5, attempts=90, approach_offset_mm=limit)
+    cycle.set(keys.SERVO_ITERATIONS, [{"iteration": 1, "model": prior_model}])
+    leaf.tick_once()
+    assert not context.servoing and "the prior left the part" in leaf.feedback_message
+    saved = json.loads((tmp_path / "servo.json").read_text())
+    assert saved["history"][-1]["event"] == "provisional_withdrawn" and saved["model"] == prior_model
+
+
+def test_a_model_of_its_own_gets_the_provisional_models_patience_where_the_prior_would_be_withdrawn(
+        tmp_path: Path, cycle: py_trees.blackboard.Client) -> None:
+    leaf, context, plan = monitored(tmp_path, cycle, stage=PROVISIONAL)
+    limit = provisional_limit_mm(context.recipe)
+    servoed_insertion(cycle, plan, limit * 1.5, attempts=90, approach_offset_mm=limit)
+    leaf.tick_once()
+    assert context.servoing and leaf.feedback_message.startswith("watching")

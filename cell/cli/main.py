@@ -544,7 +544,7 @@ def status(
         fail(f"{workspace}: no such workspace")
     rows = [
         component_status(path) for path in sorted(workspace.iterdir())
-        if ComponentDir(path).has_data()
+        if path.name[:1].isalnum() and ComponentDir(path).has_data()
     ]
     if not rows:
         fail(f"{workspace}: no components here yet (run `cell run RECIPE --workspace {workspace}`)")
@@ -553,6 +553,7 @@ def status(
     for row in rows:
         table.add_row(*row.cells())
     print_table(table)
+    _print_prior(workspace)
     jobs_dir = workspace / JOBS_DIR
     jobs = [job_status(path) for path in sorted(jobs_dir.iterdir()) if path.is_dir()] if jobs_dir.is_dir() else []
     if jobs:
@@ -561,6 +562,23 @@ def status(
         for job in jobs:
             job_table.add_row(*job.cells())
         print_table(job_table)
+
+
+def _print_prior(workspace: Path) -> None:
+    from core.dataset import DatasetError
+    from core.prior import load_prior
+
+    try:
+        current = load_prior(workspace).current
+    except DatasetError as exc:
+        out.print(f"prior: {exc}", highlight=False)
+        return
+    if current is None:
+        return
+    loco = ", ".join(f"{s.component} {s.loco_rmse_mm:.3f} mm" for s in current.sources if s.loco_rmse_mm is not None)
+    out.print(f"prior v{current.version} ({current.trained_at}): trained on "
+              f"{', '.join(f'{s.component} ({s.insertions})' for s in current.sources)}"
+              f"{'; each left out: ' + loco if loco else ''}", highlight=False)
 
 
 @app.command(name="model-report")
@@ -636,7 +654,7 @@ def fit_time_model_command(
 
 
 # their commands join the app after these, in the order `cell --help` lists them
-from cell.cli import evaluate_command  # noqa: E402, F401
+from cell.cli import evaluate_command, prior_command  # noqa: E402, F401
 
 
 def main() -> None:  # pragma: no cover

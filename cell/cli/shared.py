@@ -6,7 +6,7 @@ import logging
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, NoReturn
 
 import typer
 from rich.console import Console
@@ -54,7 +54,7 @@ def configure_logging(verbose: bool) -> None:
     logging.getLogger("matplotlib").setLevel(logging.WARNING)
 
 
-def fail(message: str) -> None:
+def fail(message: str) -> NoReturn:
     """One line per problem, each `error: ...`, then exit 2."""
     for line in message.splitlines() or [""]:
         console.print(Text.assemble(("error:", "bold red"), " ", line), highlight=False)

@@ -23,6 +23,7 @@ from behaviors.snapshots import SnapshotRecorder
 from cell.running.backends import create_backend
 from cell.running.component_slot import ComponentSlot
 from cell.running.learning import open_servo_context
+from cell.running.prior_training import PriorTraining
 from cell.running.tracking import open_tracker
 from core.backend import FaultReporting, RecoversFaults
 from core.backend_worker import BackendWorker
@@ -108,9 +109,10 @@ class RunSession:
                     component_key = (len(slot.name),) if plan.board_job else ()
                     slot.context = open_servo_context(slot.recipe, slot.views, plan.workspace, self.events,
                                                       np.random.default_rng([seed, 2, *plan.rng_key, *component_key]),
-                                                      self.crop_log, cell.trainer, self.tracker)
+                                                      self.crop_log, cell.trainer, self.tracker, cell.learning.prior)
                     if plan.training_queue is not None:
                         slot.context.training_queue = plan.training_queue
+            self.prior_training = PriorTraining(plan.workspace.root, self.contexts, self.events, self.tracker) if plan.learning and cell.learning.prior else None
         except BaseException:
             self.events.close()
             raise
@@ -181,7 +183,8 @@ class RunSession:
         """Between ticks: wait for the backend's next activity, and keep the sim behind the wall
         clock while a training runs."""
         self.worker.wait_for_activity(IDLE_TICK_S)
-        training = any(context.trainer.running for context in self.contexts.values())
+        training = any(context.trainer.running for context in self.contexts.values()) or (
+            self.prior_training is not None and self.prior_training.running)
         self.pacer.pace(training, self.worker.backend.now(), self.worker.pause)
 
     # -- records ----------------------------------------------------------------------------
@@ -214,6 +217,8 @@ class RunSession:
             contact = self.plan.workspace.component(name).contact
             if self.plan.keep_contact and contact.parent.is_dir():
                 write_json_atomic(contact, slot.plan.contact_knowledge.to_json(self.plan.cell.name))
+        if self.prior_training is not None:
+            self.prior_training.between_cycles()
         self._cycles_since_rotation += 1
         every = self.plan.cell.records.rotate_every_cycles
         if every is not None and self._cycles_since_rotation >= every:
@@ -313,6 +318,8 @@ class RunSession:
                 logger.warning("%s: the %s ended during training; training restarts on the next run", name, self.plan.kind)
                 context.event("training_stopped", reason=f"{self.plan.kind} ended")
                 context.trainer.stop()
+        if self.prior_training is not None:
+            self.prior_training.stop()
         finish_tracking(self.tracker, self.contexts.values())
         disconnect_and_close(self.worker, self.events, self.snapshot_stream, self.crop_log)
 

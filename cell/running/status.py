@@ -68,7 +68,10 @@ def component_status(component_dir: Path) -> ComponentStatus:
             state = {"history": [{"event": f"unreadable servo.json ({exc})"}]}
     insertions_dir = component_dir / DATASET_DIR / "insertions"
     count = sum(1 for path in insertions_dir.iterdir() if path.is_dir() and path.name.isdigit()) if insertions_dir.is_dir() else 0
-    if state.get("enabled"):
+    prior = state.get("prior") or {}
+    if state.get("enabled") and prior and state.get("model") == prior.get("model"):
+        servoing = f"on (with the prior v{prior.get('version')}: collecting, training its own)"
+    elif state.get("enabled"):
         servoing = "on (provisional: collecting, retraining)" if state.get("stage") == "provisional" else "on"
     elif state.get("validation_from") is not None:
         servoing = "off: re-learning after drift"

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import IO
 
 from core.cell_config import TrainingExecution
+from core.process import stop_child
 from core.training import DRIVER_ERROR, METRICS, TRAINING_FAILED, TrainConfig, TrainingOutcome
 from core.workspace import DATASET_DIR, MODELS_DIR
 
@@ -119,12 +120,7 @@ class TrainingSupervisor:
 
     def stop(self) -> None:
         if self._process is not None:
-            self._process.terminate()
-            try:
-                self._process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self._process.kill()
-                self._process.wait()
+            stop_child(self._process)
             if self._log is not None:
                 self._log.close()
             self._process = None
