@@ -125,6 +125,16 @@ def configure_one(recipe_path: Path, cell: Path, root: Path, seed: int) -> Confi
     workspace = root / f"{recipe.name}-seed{seed}"
     if workspace.exists() and any(workspace.iterdir()):
         raise RuntimeError(f"{workspace}: not empty; remove it to measure this configuration again")
+    return measure_configuration(recipe_path, cell, workspace, seed)
+
+
+def measure_configuration(recipe_path: Path, cell: Path, workspace: Path, seed: int) -> ConfigurationResult:
+    """The 40-cycle run and its follow-up in `workspace`, whose component directory must be empty
+    (the workspace may hold other components, and their prior)."""
+    recipe = load_recipe(recipe_path)
+    own = Workspace(workspace).component_dir(recipe.name)
+    if own.exists() and any(own.iterdir()):
+        raise RuntimeError(f"{own}: not empty; remove it to measure this configuration again")
     started = _cell_run(recipe_path, cell, workspace, RUN_CYCLES, seed, APPROACH_ERROR_MM)
     wall_s = time.time() - started
     component_dir = Workspace(workspace).component_dir(recipe.name)

@@ -113,26 +113,19 @@ def benchmark_training(
 
 
 def _merged(workspace_root: Path, others: list[Recipe], target: Recipe, view: Path) -> Path:
-    """The other components' insertions as one dataset in the target's crop terms (the crops are
-    canonical and y is a fraction of the crop's width, so only the stated span differs)."""
-    import json
+    """The other components' insertions as one dataset in the target's crop terms, every sample
+    (`models.prior.merged_view`, rebuilt on every call)."""
+    import shutil
+
+    import numpy as np
 
     from core.dataset import CropParameters
+    from models.prior import merged_view
 
-    crop = CropParameters.of(target).as_dict()
-    next_id = 0
-    for recipe in others:
-        source = workspace_root / recipe.name / DATASET_DIR / "insertions"
-        for directory in sorted(p for p in source.iterdir() if p.is_dir() and p.name.isdigit()):
-            out = view / "insertions" / f"{next_id:06d}"
-            out.mkdir(parents=True, exist_ok=True)
-            labels = json.loads((directory / "labels.json").read_text(encoding="utf-8"))
-            labels.update({"insertion": next_id, "crop": crop})
-            (out / "labels.json").write_text(json.dumps(labels), encoding="utf-8")
-            for item in directory.iterdir():
-                if item.suffix == ".png" and not (out / item.name).exists():
-                    (out / item.name).symlink_to(item.resolve())
-            next_id += 1
+    if view.exists():
+        shutil.rmtree(view)
+    merged_view({recipe.name: workspace_root / recipe.name / DATASET_DIR for recipe in others}, view,
+                CropParameters.of(target), None, np.random.default_rng(0))
     return view
 
 
