@@ -80,4 +80,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e ".[test]"
+# pip byte-compiles what it installs, not an editable project; where PYTHONDONTWRITEBYTECODE is set
+# every process of the cell (and of the tests) would compile the whole project again on start
+.venv/bin/python -m compileall -q -j 0 core behaviors models sim ur cell benchmarks tests >/dev/null
 echo "servocell: installed into .venv"

@@ -96,7 +96,9 @@ def _joint_demand(moves: list[Any], arm: ArmModel, step_s: float = 0.002) -> tup
     return peak_speed, peak_acceleration, tcp_speed
 
 
-@pytest.mark.parametrize("component", ["ph", "led", "c1", "dsub", "c2"])
+# the LED in the fast tier; the other four (2-3.5 s each) in the whole suite
+@pytest.mark.parametrize("component", [pytest.param(name, marks=() if name == "led" else pytest.mark.slow)
+                                       for name in ("ph", "led", "c1", "dsub", "c2")])
 def test_every_move_of_two_cycles_stays_inside_the_ur5e_limits(component: str, write_cell: Callable[..., Path]) -> None:
     cell_path = write_cell({"backend": {"uncertainty": {"grasp_failure_probability": 0.0}}})
     cell = load_cell_config(cell_path)

@@ -118,6 +118,7 @@ def test_the_rosette_stays_inside_the_samples_distribution_and_moves_smoothly() 
     assert np.ptp(points[:, 0]) > 1.5 * MM and np.ptp(points[:, 1]) > 1.5 * MM  # it reaches across the disc
 
 
+@pytest.mark.slow  # 6 s: a whole collected cycle
 def test_cameras_without_an_exposure_time_collect_stop_and_go(
     inserted_modern: tuple[SimBackend, Any, Any, BackendWorker], cycle: py_trees.blackboard.Client, tmp_path: Path
 ) -> None:

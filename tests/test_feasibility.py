@@ -127,6 +127,7 @@ def test_generated_recipes_never_make_a_traceback_and_name_the_file(tmp_path: Pa
         assert errors and all(line.startswith(f"error: {path}: ") or line.startswith(f"error: {SIM_CELL}") for line in errors), output
 
 
+@pytest.mark.slow  # 5 s: a simulated cycle for each of 12 generated recipes
 @settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(recipe_changes)
 def test_every_accepted_generated_recipe_runs_a_cycle_in_the_sim(tmp_path_factory: pytest.TempPathFactory, generated: tuple[str, dict]) -> None:

@@ -202,7 +202,8 @@ def test_training_and_serving_use_the_gpu_only_where_there_is_one() -> None:
     assert compute_device() == torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-@pytest.mark.parametrize(("architecture", "input_px"), [("smallcnn", 48), ("smallcnn", 64), ("keypoints", 48)])
+@pytest.mark.parametrize(("architecture", "input_px"), [pytest.param("smallcnn", 48, marks=pytest.mark.slow),  # 4-6 s
+                                                      ("smallcnn", 64), ("keypoints", 48)])
 def test_a_model_exported_to_onnx_predicts_what_torch_predicts(tmp_path: Path, architecture: str, input_px: int) -> None:
     pytest.importorskip("onnxruntime", reason="the onnx extra (installed with the test extra)")
     import torch

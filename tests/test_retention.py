@@ -229,6 +229,7 @@ def test_a_long_run_of_the_cell_archives_its_snapshots_as_it_goes(write_cell: Ca
     assert shown.exit_code == 0 and "cycle 4" in shown.output, shown.output
 
 
+@pytest.mark.slow  # 8 s: three runs of the cell
 def test_a_run_over_its_budget_drops_the_older_runs_records_then_stops_its_own_and_goes_on(
     write_cell: Callable[..., Path], tmp_path: Path
 ) -> None:

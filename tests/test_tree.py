@@ -276,6 +276,7 @@ class SeesOneError:
         return self.y.copy()
 
 
+@pytest.mark.slow  # 5 s: two whole spirals
 def test_a_fruitless_search_beyond_the_labels_reach_looks_at_its_aim_before_the_whole_spiral(
         write_cell: Callable[..., Path], tmp_path: Path) -> None:
     """The aim 1.2 mm off the approach, the hole at the approach. A look from half the labels' reach

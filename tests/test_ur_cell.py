@@ -204,6 +204,7 @@ def test_a_stop_request_halts_the_arm_short_of_its_target(
     assert observer.position()[2] < target.position[2] - 0.005 and backend.fault() is None
 
 
+@pytest.mark.slow  # 5 s with its controller
 @pytest.mark.timeout(60, method="thread")
 def test_the_force_limit_stops_and_fails(ur_cell: Callable[..., Path]) -> None:
     cell_path = ur_cell("127.78.0.6", {"max_force_n": 3.0})
@@ -401,6 +402,7 @@ def test_a_joint_move_on_the_ur_backend_arcs_through_the_ur5es_kinematics_to_its
     assert max(heights) > max(start[2], end[2]) + 0.005, "a moveJ's TCP arcs; a line between the poses would not rise"
 
 
+@pytest.mark.slow  # 6 s with its controller
 def test_a_joint_move_whose_arc_leaves_the_workspace_is_refused_before_anything_is_sent(
     ur_cell: Callable[..., Path], tmp_path: Path
 ) -> None:
@@ -488,6 +490,7 @@ def _moves_logged(ctl: LoopbackController) -> Callable[[], list[str]]:
     return moves
 
 
+@pytest.mark.slow  # 6 s with its controller
 @pytest.mark.timeout(60, method="thread")
 def test_the_fingers_open_to_a_commissioned_width_and_an_empty_gripper_opens_while_the_arm_moves_on(
     ur_cell: Callable[..., Path], tmp_path: Path

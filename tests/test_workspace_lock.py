@@ -40,6 +40,7 @@ def start_long_run(workspace: Path) -> subprocess.Popen[str]:
     )
 
 
+@pytest.mark.slow  # 4-5 s: two processes of the cell, and its one-second bound is tight on a loaded machine
 def test_a_second_writer_refuses_within_a_second_naming_the_first_and_readers_still_work(tmp_path: Path) -> None:
     workspace = tmp_path / "ws"
     first = start_long_run(workspace)
