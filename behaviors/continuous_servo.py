@@ -108,7 +108,7 @@ class ContinuousServo(VisualServo):
                 self.blackboard.set(keys.SERVO_REFUSED, True)
                 arrive_s, _ = yield _arrive
                 record["arrive_s"] = round(float(arrive_s), 5)
-                self.blackboard.set(keys.SEARCH_START, start)  # the search's guarantee holds from the approach
+                self.blackboard.set(keys.SEARCH_START, self._approach(start))  # the search's guarantee holds from the approach
                 self.fail(f"refused a correction to {total / MM:.3f} mm from the approach (bound "
                           f"{self._max_correction_m / MM:.3f} mm): spiral search from the approach")
                 return Status.FAILURE

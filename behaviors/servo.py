@@ -65,6 +65,7 @@ class VisualServo(BackendAction):
         self.blackboard.register_key(keys.SEARCH_BUDGET, access=Access.WRITE)
         self.blackboard.register_key(keys.SEARCH_FINE_RADIUS, access=Access.WRITE)
         self.blackboard.register_key(keys.SEARCH_FALLBACK_START, access=Access.WRITE)
+        self.blackboard.register_key(keys.APPROACH_START, access=Access.READ)
 
     def setup(self, **kwargs: Any) -> None:
         super().setup(**kwargs)
@@ -87,7 +88,7 @@ class VisualServo(BackendAction):
             # starts where its guarantee holds, as after a refused correction.
             records[-1]["not_tracking"] = True
             self.blackboard.set(keys.SERVO_ITERATIONS, list(records))
-            self.blackboard.set(keys.SEARCH_START, start)
+            self.blackboard.set(keys.SEARCH_START, self._approach(start))
             return
         self.blackboard.set(keys.SEARCH_START, aimed)
         val_rmse_mm, search = self._context.state.val_rmse_mm, self._search
@@ -99,14 +100,21 @@ class VisualServo(BackendAction):
         # costs); the spiral as from an approach.
         if search.servoed_budget_sigmas is None or servoing_with_prior(self._context.state):
             if moved_mm > search.tolerance_mm / 2:
-                self.blackboard.set(keys.SEARCH_FALLBACK_START, start)
+                self.blackboard.set(keys.SEARCH_FALLBACK_START, self._approach(start))
             return
         budget_mm = servoed_search_budget_mm(val_rmse_mm, search.servoed_budget_sigmas, search.tolerance_mm)
         self.blackboard.set(keys.SEARCH_BUDGET, budget_mm * MM)
         if search.servoed_fine_sigmas is not None:
             self.blackboard.set(keys.SEARCH_FINE_RADIUS, model_reach_mm(val_rmse_mm, search.servoed_fine_sigmas) * MM)
         if moved_mm > self._context.recipe.collection.max_inplane_offset_mm:
-            self.blackboard.set(keys.SEARCH_FALLBACK_START, start)
+            self.blackboard.set(keys.SEARCH_FALLBACK_START, self._approach(start))
+
+    def _approach(self, measured: Pose) -> Pose:
+        """Where a search "from the approach" starts: the approach as commanded, so that it is the very
+        spiral a cycle without servoing runs (the pose measured at the first capture is off it by the
+        arm's repeatability, which shifts the whole grid); `measured` where the tree gave none."""
+        approach = self.blackboard.get(keys.APPROACH_START) if self.blackboard.exists(keys.APPROACH_START) else None
+        return measured if approach is None else approach
 
     def _tracking_noise_mm(self) -> float:
         """Corrections below this (half the spiral's tolerance) are noise to `corrections_shrink`."""
@@ -148,7 +156,7 @@ class VisualServo(BackendAction):
                 self.blackboard.set(keys.SERVO_REFUSED, True)
                 # Earlier corrections may have carried the arm off the approach; the search's guarantee
                 # (a hole within its radius of the approach) holds only from the approach.
-                self.blackboard.set(keys.SEARCH_START, start)
+                self.blackboard.set(keys.SEARCH_START, self._approach(start))
                 self.fail(
                     f"refused a {magnitude / MM:.3f} mm correction ({total / MM:.3f} mm from the approach; bound "
                     f"{self._max_correction_m / MM:.3f} mm): spiral search from the approach"

@@ -98,6 +98,7 @@ def run_servo(
     try:
         worker.call(lambda b: b.connect())
         worker.call(lambda b: (b.move_linear(plan.feeder_pick), b.gripper_close(), b.move_linear(plan.hover)))
+        py_trees.blackboard.Blackboard.set(keys.APPROACH_START, plan.hover)  # as the tree's approach leaves it
         context = make_context(tmp_path, recipe, plan, model=FixedModel(y))
         context.state.val_rmse_mm = val_rmse_mm
         if prior:
@@ -125,7 +126,7 @@ def test_servo_refuses_a_correction_beyond_the_bound_and_hands_over_at_the_appro
     bb = py_trees.blackboard.Blackboard
     assert bb.get(keys.SERVO_REFUSED) is True
     scatter = 6 * sim._settings.arm.reached_std_m  # the arm ends its moves within its repeatability
-    assert np.allclose(bb.get(keys.SEARCH_START).position, plan.hover.position, atol=scatter)
+    assert bb.get(keys.SEARCH_START) is plan.hover, "the search from the approach is the spiral a cycle without servoing runs"
     assert np.allclose(sim.true_tcp_pose().position, plan.hover.position, atol=scatter), "a refused correction is not executed"
 
 
@@ -138,8 +139,7 @@ def test_a_correction_refused_after_the_arm_moved_hands_the_search_back_to_the_a
     assert status == Status.FAILURE and len(iterations) == 2 and iterations[-1]["refused"], iterations
     moved = float(np.linalg.norm(sim.tcp_pose().position - plan.hover.position))
     assert moved > 0.5 * MM, "the first correction was executed"
-    scatter = 6 * sim._settings.arm.reached_std_m
-    assert np.allclose(py_trees.blackboard.Blackboard.get(keys.SEARCH_START).position, plan.hover.position, atol=scatter)
+    assert py_trees.blackboard.Blackboard.get(keys.SEARCH_START) is plan.hover
     assert "spiral search from the approach" in leaf.feedback_message
 
 
@@ -158,9 +158,7 @@ def test_after_the_prior_the_spiral_searches_as_from_an_approach_with_no_budget_
     # the stand-in model sees the same 0.1 mm per camera wherever the arm goes: a prior that does not
     # track the part hands the search back to the approach; a model of the component's own is trusted
     iterations = storage[keys.SERVO_ITERATIONS]
-    scatter = 6 * sim._settings.arm.reached_std_m
-    at_approach = np.allclose(storage[keys.SEARCH_START].position, plan.hover.position, atol=scatter)
-    assert at_approach is prior and bool(iterations[-1].get("not_tracking")) is prior
+    assert (storage[keys.SEARCH_START] is plan.hover) is prior and bool(iterations[-1].get("not_tracking")) is prior
 
 
 @pytest.mark.slow
