@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from benchmarks.cell_process import CellProcess
+from core.workspace import METRICS_FILE
 from tests.conftest import COMPONENTS, SIM_CELL
 
 CHROMIUM = os.environ.get("SERVOCELL_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
@@ -139,7 +140,9 @@ def test_a_live_runs_page_follows_the_run_while_it_goes_on(page: Any, tmp_path: 
 def test_the_workspace_page_lists_the_components_servo_state_models_and_runs(page: Any, viewer_run: Path) -> None:
     workspace = viewer_run.parents[2]
     state = json.loads((workspace / "led" / "servo.json").read_text())
-    models = sorted(p.name for p in (workspace / "led" / "models").iterdir())
+    # the trained models: a training the run stopped at its end leaves a directory with no metrics
+    models = sorted(p.parent.name for p in (workspace / "led" / "models").glob(f"*/{METRICS_FILE}"))
+    assert models, "the fixture trained the LED"
     with CellProcess("view", str(workspace), "--port", "0") as server:
         page.goto(server.wait_for_url())
         page.wait_for_selector("tr[data-component='led']")
