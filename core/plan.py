@@ -64,6 +64,12 @@ def board_from_component(recipe: Recipe) -> Pose:
     )
 
 
+def probe_policy(recipe: Recipe, cell: CellConfig) -> ProbePolicy:
+    """The cell's probing, with the recipe's own peak margin where it sets one."""
+    margin = recipe.spiral.peak_margin_n
+    return cell.probe if margin is None else cell.probe.model_copy(update={"peak_margin_n": margin})
+
+
 def plan_for(recipe: Recipe, cell: CellConfig) -> CyclePlan:
     cell_from_board = cell.board.cell_from_board()
     target = recipe.target
@@ -90,7 +96,7 @@ def plan_for(recipe: Recipe, cell: CellConfig) -> CyclePlan:
         probe_depth_m=recipe.spiral.probe_depth_mm * MM,
         force_threshold_n=recipe.spiral.force_threshold_n,
         pin_offsets=_pin_offsets(recipe, component, inplane_basis(direction)),
-        contact_knowledge=ContactKnowledge(cell.probe),
+        contact_knowledge=ContactKnowledge(probe_policy(recipe, cell)),
         transit_in_joint_space=cell.motion.transit == "joint",
         fine_zone_m=cell.motion.fine_zone_mm * MM,
         blend_m=cell.motion.blend_radius_mm * MM,

@@ -137,6 +137,9 @@ class SpiralSearch(StrictModel):
         "after servoing, first search at half the spiral tolerance out to this many of the model's in-plane "
         "held-out errors: the thin success region that bent leads leave lies near where servoing aimed, and a "
         "pattern of the full tolerance can step over it (none: no finer first pass)"))] = 2.0
+    peak_margin_n: Annotated[float | None, Field(gt=0, description=(
+        "a stub's peak force stays within this of force_threshold_n for this component, where the cell's "
+        "probe.peak_margin_n would load one lead past its buckling load (long thin leads; none: the cell's)"))] = None
 
 
 class Grasp(StrictModel):

@@ -18,12 +18,16 @@ from cell.cli.main import app
 from core.backend import ContactResponse, Descent, InsertionAttempt
 from core.cell_config import ProbePolicy, load_cell_config
 from core.geometry import MM
+from core.plan import plan_for
 from core.probing import ContactKnowledge, overshoot_m, safe_speed_m_s
 from core.recipe import load_recipe
+from core.spiral import spiral_offsets
 from core.workspace import CONTACT_FILE
+from sim.contact import euler_load_n
 from sim.descent import DescentProfile, Segment, segments
 from sim.motion import trapezoid_time
-from tests.conftest import COMPONENTS
+from tests.conftest import COMPONENTS, SIM_CELL
+from tests.sim_helpers import sim_backend
 
 LED = COMPONENTS / "led.yaml"
 RESPONSE = ContactResponse(approach_m_s=0.03, detect_s=0.02, brake_m_s2=1.5)
@@ -182,3 +186,36 @@ def test_a_leg_that_ends_a_step_from_the_start_costs_a_stop_not_an_age() -> None
     step = 2 * math.sqrt(2e-6 / 1.5)  # half speeding up, half braking over the step
     whole = profile.time_to(1.5 * MM)
     assert whole == pytest.approx(step + trapezoid_time(1.5 * MM - 2e-6, 0.03, 1.5), rel=1e-3), whole
+
+
+def test_a_recipes_peak_margin_takes_the_place_of_the_cells_and_only_for_that_component() -> None:
+    cell = load_cell_config(SIM_CELL)
+    to92, led = load_recipe(COMPONENTS / "more" / "to92.yaml"), load_recipe(COMPONENTS / "led.yaml")
+    assert to92.spiral.peak_margin_n is not None and to92.spiral.peak_margin_n != cell.probe.peak_margin_n
+    assert plan_for(to92, cell).contact_knowledge.policy.peak_margin_n == to92.spiral.peak_margin_n
+    assert plan_for(led, cell).contact_knowledge.policy == cell.probe
+
+
+def test_the_to92s_thin_leads_stub_without_buckling_and_it_goes_in() -> None:
+    """Its 12.7 mm leads buckle under the cell's default 15 N peak at the first stub; under its own
+    margin no stub loads one lead past its Euler load, and the spiral finds the hole."""
+    sim, recipe, plan = sim_backend("more/to92", seed=1)
+    sim.connect()
+    try:
+        sim.move_linear(plan.feeder_pick)
+        assert sim.gripper_close() and sim.held_part_insertable()
+        sim.move_linear(plan.hover)
+        modulus = sim._settings.contact.modulus_n_per_mm2(recipe.name)
+        weakest = min(euler_load_n(pin, modulus, pin.length_mm * MM) for pin in recipe.pins)
+        limit = recipe.spiral.force_threshold_n + (recipe.spiral.peak_margin_n or 0.0)
+        assert limit < weakest, "the recipe's peak stays under one lead's Euler load"
+        peaks = []
+        for offset in spiral_offsets(recipe.spiral.tolerance_mm * MM, recipe.spiral.search_radius_mm * MM):
+            attempt = plan.attempt_at(sim, plan.hover.with_position(plan.hover.position + offset[0] * plan.basis[0] + offset[1] * plan.basis[1]))
+            peaks.append(attempt.contact_force_n)
+            if attempt.inserted:
+                break
+        assert attempt.inserted, f"not inserted in {len(peaks)} attempts"
+        assert sim.damaged_parts == 0 and max(peaks) <= limit + 1e-6, peaks
+    finally:
+        sim.disconnect()

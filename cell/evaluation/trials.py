@@ -26,6 +26,7 @@ from cell.evaluation.summary import configuration_report, summarize
 from cell.running.runner import CycleRunner, RunOptions
 from core.cell_config import CellConfig
 from core.errors import CellError, ModelError
+from core.plan import probe_policy
 from core.probing import ContactKnowledge
 from core.recipe import Recipe
 from core.servo_state import FINAL, ServoState, wants_extension
@@ -302,7 +303,7 @@ def contact_known(workspace: Workspace, recipe: Recipe, cell: CellConfig) -> boo
     """Whether this cell has probed the component's contact (its `contact.json` there and this cell's)."""
     path = ComponentDir(workspace.component_dir(recipe.name)).contact
     try:
-        return path.is_file() and ContactKnowledge(cell.probe).load(json.loads(path.read_text(encoding="utf-8")), cell.name)
+        return path.is_file() and ContactKnowledge(probe_policy(recipe, cell)).load(json.loads(path.read_text(encoding="utf-8")), cell.name)
     except (OSError, ValueError):
         return False
 
