@@ -28,6 +28,12 @@ class TruthRecorder(Protocol):
         """Whether the last grasped part, as it was grasped, could go in at all (None: not known)."""
         ...
 
+    def success_region(self, tcp_position: Vector) -> dict[str, float] | None:
+        """The last grasped part's success region as grasped, against a TCP position: its width across
+        its thinnest direction and its length, and where the position lies from it (mm; None: the part
+        cannot go in, or not known)."""
+        ...
+
 
 @runtime_checkable
 class ProvidesTruth(Protocol):

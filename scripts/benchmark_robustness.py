@@ -117,9 +117,12 @@ def losses(by_component: dict[str, list[dict[str, Any]]]) -> list[str]:
             if record["success"] or record.get("part_insertable") is False or record["outcome"] == "grasp_failed":
                 continue
             residual, approach = record.get("residual_after_servo_mm"), record.get("true_initial_error_mm")
+            region = record.get("truth_success_region")
             lost.append(f"{component.upper()} trial {record['index'] + 1} ({loss_kind(record.get('failure_reason'))}"
                         + (f", {approach:.2f} mm off at the approach" if approach is not None else "")
-                        + (f", {residual:.2f} mm off after servoing" if residual is not None else "") + ")")
+                        + (f", {residual:.2f} mm off after servoing" if residual is not None else "")
+                        + (f", a success region {region['width_mm']:.3f} x {region['length_mm']:.3f} mm whose nearest point "
+                           f"the search started {region['to_region_mm']:.3f} mm from" if region else "") + ")")
     return lost
 
 
@@ -217,7 +220,7 @@ def plot(results: dict[str, Any], out: Path) -> None:
 
 KEPT = ("index", "outcome", "success", "part_insertable", "center_hit", "time_s", "attempts",
         "residual_after_servo_mm", "rejected_after_s", "servo_used", "failure_reason", "search_aim_check",
-        "true_initial_error_mm")
+        "true_initial_error_mm", "truth_success_region")
 
 
 def main() -> None:

@@ -99,6 +99,7 @@ class SimBackend:
         self._last_centered_tcp: Vector | None = None
         self._last_grasp_insertable: bool | None = None
         self._grasp_centered_tcp: Vector | None = None  # as grasped, before any slip in the fingers
+        self._grasp_region: Vector | None = None  # the TCP positions at which the part as grasped inserts
         self._exposed_at: dict[tuple[str, float], Vector] = {}  # (camera, stamp): the tool's true position mid-exposure
         self.rejected_parts = 0
         self.dropped_parts = 0
@@ -640,7 +641,7 @@ class SimBackend:
 
     def truth_recorder(self, plan: CyclePlan) -> SimTruthRecorder:
         return SimTruthRecorder(self.true_centered_tcp, plan.direction, lambda: self._last_grasp_insertable,
-                                lambda: self._grasp_centered_tcp, self.true_tcp_at_exposure)
+                                lambda: self._grasp_centered_tcp, self.true_tcp_at_exposure, lambda: self._grasp_region)
 
     def restart_world(self, rng: np.random.Generator) -> None:
         if self._scene is None:
@@ -670,6 +671,7 @@ class SimBackend:
         # the success region's centre: with bent leads or holes off the drawing, not the centroids' match
         self._last_centered_tcp = centred + (region.mean(axis=0) if len(region) else 0.0)
         self._grasp_centered_tcp = self._last_centered_tcp
+        self._grasp_region = centred + region
 
     def load_board(self, already_on_board: Sequence[str] = ()) -> None:
         """The next board in the fixture, with the listed components already in their holes (a board

@@ -20,6 +20,14 @@ def test_a_spiral_run_in_the_published_world_names_its_set_and_the_parts_that_co
     records = summary["records"]
     assert all(r["part_insertable"] is True for r in records if r["outcome"] != "grasp_failed")
     assert all(r["success"] for r in records if r["part_insertable"])
+    for record in records:  # the truth's success region, seen from the approach where these unservoed searches start
+        region = record["truth_success_region"]
+        if record["part_insertable"]:
+            assert 0 < region["width_mm"] <= region["length_mm"]
+            assert region["from_centre_mm"] == pytest.approx(record["true_initial_error_mm"], abs=2e-4)
+            assert region["across_mm"] <= region["from_centre_mm"] + 1e-9
+        else:
+            assert region is None
 
 
 @pytest.mark.slow

@@ -22,6 +22,7 @@ from core.spiral import servoed_offsets, spiral_offsets
 from sim.config import SimBackendConfig
 from sim.contact import LeadGeometry, euler_load_n, lateral_stiffness_n_per_m, probe
 from sim.motion import LinearMove
+from sim.recording import region_figures
 from sim.tolerances import FACTORS, Contact, Uncertainty, Vibration, scaled_tolerances
 from sim.vibration import ResidualVibration
 from tests.conftest import COMPONENTS, PUBLISHED_CELL, sim_cell_copy
@@ -287,6 +288,31 @@ def test_after_servoing_the_pattern_finds_a_half_tolerance_disc_near_the_aim_and
     assert (np.linalg.norm(points - centre, axis=1) <= diameter / 2 + 1e-12).any()
     assert np.hypot(points[:, 0], points[:, 1]).max() <= radius + tolerance / 2 + 1e-9
     assert len(np.unique(np.round(points, 12), axis=0)) == len(points), "no point is tried twice"
+
+
+@settings(max_examples=60, deadline=None)
+@given(spread=st.floats(0.2, 1.6), angle=st.floats(0.0, math.pi), across=st.floats(0.0, 0.3), along=st.floats(-0.05, 0.05))
+def test_a_lens_reads_as_thin_across_the_line_between_its_two_discs_and_long_along_it(
+    spread: float, angle: float, across: float, along: float
+) -> None:
+    """The truth's figures of a success region (as the records carry them): two discs of radius c whose
+    centres stand d apart leave a lens 2c - d wide along the line between them and 2 sqrt(c^2 - d^2/4)
+    long across it; a position off its centre is read for how much of that lies across the thin direction."""
+    c, step = 0.1 * MM, 0.005 * MM
+    d = spread * c
+    line = np.array([math.cos(angle), math.sin(angle), 0.0])
+    square = np.array([-math.sin(angle), math.cos(angle), 0.0])
+    n = 30
+    grid = np.array([[i * step, j * step, 0.0] for i in range(-n, n + 1) for j in range(-n, n + 1)])
+    lens = grid[(np.linalg.norm(grid - line * d / 2, axis=1) <= c) & (np.linalg.norm(grid + line * d / 2, axis=1) <= c)]
+    figures = region_figures(lens, line * across * MM + square * along * MM, np.array([0.0, 0.0, -1.0]), step)
+    assert figures["width_mm"] == pytest.approx((2 * c - d) / MM, abs=0.011)
+    assert figures["length_mm"] == pytest.approx(2 * math.sqrt(c**2 - d**2 / 4) / MM, abs=0.011)
+    assert figures["width_mm"] <= figures["length_mm"] + 1e-9
+    assert figures["across_mm"] == pytest.approx(across, abs=0.003 + 0.1 * abs(along))
+    assert figures["from_centre_mm"] == pytest.approx(math.hypot(across, along), abs=0.003)
+    inside = across <= (c - d / 2) / MM - 0.005 and abs(along) < 0.01
+    assert (figures["to_region_mm"] <= 0.004) if inside else figures["to_region_mm"] >= 0.0
 
 
 def test_the_finer_first_pass_costs_a_few_attempts_not_a_whole_finer_spiral() -> None:

@@ -82,10 +82,12 @@ class ComponentSlot:
         if truth is None or approach is None:
             return TruthFigures()
         servoed = bool(self.get(keys.SERVO_ITERATIONS)) and search_start is not None
+        started = (search_start if servoed else approach).position
         return TruthFigures(
             self._truth_error(worker, approach.position),
             self._truth_error(worker, search_start.position) if servoed else None,
             worker.call(lambda _: truth.part_insertable()),
+            worker.call(lambda _: truth.success_region(started)),
         )
 
     def record(self, index: int, status: Status, worker: BackendWorker, offset_m: np.ndarray, cycle_time_s: float) -> dict[str, Any]:

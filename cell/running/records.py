@@ -21,6 +21,7 @@ class TruthFigures:
     true_initial_error_mm: float | None = None
     residual_after_servo_mm: float | None = None
     part_insertable: bool | None = None  # could the part, as grasped, go in at all
+    success_region: dict[str, float] | None = None  # its success region, seen from where the search started
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,7 @@ class CycleRecord:
     retrospective_error_mm: float | None
     true_initial_error_mm: float | None
     part_insertable: bool | None  # simulator only: the part as grasped could go in somewhere
+    truth_success_region: dict[str, float] | None  # simulator only: that region's width and length, and where the search started from it
     rejected_after_s: float | None  # cell clock, TCP above the hole to the search giving up
     approach_offset_mm: list[float]
     grasp_attempts: int
@@ -92,6 +94,7 @@ def cycle_record(
         retrospective_error_mm=_round(retrospective),
         true_initial_error_mm=_round(truth.true_initial_error_mm),
         part_insertable=truth.part_insertable,
+        truth_success_region=truth.success_region,
         rejected_after_s=(round(get(keys.SEARCH_ENDED_S) - started_s, 4)
                           if not success and started_s is not None and get(keys.SEARCH_ENDED_S) is not None else None),
         approach_offset_mm=[round(float(v) / MM, 5) for v in offset_m],
