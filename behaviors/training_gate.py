@@ -80,6 +80,8 @@ class TrainingGate(LearningLeaf):
                 else:
                     self._judge(outcome)
             self._extending = False
+        if context.final and context.trainer.running and not self._extending:
+            self._stop_superseded()
         if context.final and context.trainer.running and self._extending:
             self.feedback_message = f"servoing on (validation RMSE {state.val_rmse_mm:.4f} mm); training the ensemble's other networks"
         elif context.final and wants_extension(state, context.recipe) and context.trainer.unavailable() is None:
@@ -189,6 +191,18 @@ class TrainingGate(LearningLeaf):
             context.event("later_check", model=state.model, estimate=estimate.as_dict(),
                           why=f"{estimate.describe()}: not within {context.recipe.training.rmse_threshold_mm} mm")
             logger.info("%s: the model in use on the insertions collected since it trained: %s; retraining", name, estimate.describe())
+
+    def _stop_superseded(self) -> None:
+        """The model in use went final while a training on more insertions ran (the monitor confirmed it by
+        its servoed insertions): that training is no longer wanted, and the ensemble's other networks train
+        on the final model instead."""
+        context, name = self.context, self.context.recipe.name
+        insertions = context.trainer.started_on_insertions
+        context.trainer.stop()
+        context.training_queue.finished(name)
+        context.event("training_stopped", insertions=insertions, reason="the model in use went final while it trained")
+        logger.info("%s: the model in use went final while a training on %d insertions ran: that training is stopped",
+                    name, insertions)
 
     def _extend_when_admitted(self) -> None:
         context, name, state = self.context, self.context.recipe.name, self.context.state

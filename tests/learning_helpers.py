@@ -27,6 +27,8 @@ class ScriptedSupervisor:
         self.outcome: TrainingOutcome | None = None
 
     def start(self, config: TrainConfig, insertions: int) -> Path:
+        if self.running:
+            raise RuntimeError("training is already running")  # as the real supervisor refuses
         self.running, self.started_on_insertions = True, insertions
         self.started.append(insertions)
         self.configs.append(config)

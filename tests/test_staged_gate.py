@@ -333,3 +333,17 @@ def test_later_insertions_on_which_the_model_errs_as_on_its_held_out_ones_leave_
     assert context.servoing and context.state.stage == PROVISIONAL
     assert all(entry["event"] != "servo_confirmed" for entry in context.state.history)
     assert gate.feedback_message == "training on 15 insertions"
+
+
+def test_a_model_made_final_by_its_servoed_insertions_while_a_retraining_runs_stops_it_and_extends_the_final_one(tmp_path: Path) -> None:
+    gate, context, supervisor = provisional_then_collected(tmp_path, [(0.04, -0.035), (-0.04, 0.03), (0.035, 0.04), (-0.03, -0.04), (0.04, 0.035)])
+    tick_until(gate, lambda: supervisor.started[-1] == 15)
+    in_use = context.state.model
+    context.state.model_networks = 1  # one network, as the C2's model on 10 insertions that this happened to
+    context.confirm_final({"why": "21 of 21 servoed insertions at the first point"}, "confirmed by its servoed insertions")
+    gate.tick_once()  # the monitor's confirmation came between two ticks of the gate
+    assert context.final and context.state.model == in_use and not supervisor.running, "the retraining on 15 is stopped"
+    tick_until(gate, lambda: len(supervisor.started) == 3)
+    assert supervisor.started[-1] == 15 and supervisor.configs[-1].extend_from == str(tmp_path / in_use), \
+        "the retraining on 15 was stopped and the ensemble's other networks started on the final model"
+    assert "ensemble's other networks" in gate.feedback_message
