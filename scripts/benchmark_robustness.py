@@ -133,11 +133,13 @@ def _fmt(value: Any, digits: int = 2) -> str:
 
 
 def write_report(results: dict[str, Any], out: Path, command: str) -> None:
+    swept = sorted({c for rows in results["profiles"].values() for row in rows for m in METHODS for c in row[f"{m}_components"]},
+                   key=COMPONENTS.index)
     lines = [
         "# Robustness: where each method breaks",
         "",
         f"Produced by `{command}` at commit `{results['commit']}` ({results['trials']} trials per component, "
-        f"5 components, approach errors uniform in a disc of 1.0 mm, seed {results['seed']}; models configured "
+        f"{len(swept)} components ({', '.join(c.upper() for c in swept)}), approach errors uniform in a disc of 1.0 mm, seed {results['seed']}; models configured "
         "under the published tolerance set). Each factor is alone at the given multiple of its published figure "
         "(configs/cells/tolerances/published.yaml) with every other factor as in the ideal world but the optics, "
         "which stay as published (the models learnt that picture; `optics x0` is the flat one), as in the baseline row; `all` scales "
@@ -282,7 +284,8 @@ def main() -> None:
     command = ("python scripts/benchmark_robustness.py --workspace W --profiles " + " ".join(args.profiles)
                + f" --trials {args.trials} --levels " + " ".join(f"{v:g}" for v in args.levels)
                + " --all-levels " + " ".join(f"{v:g}" for v in args.all_levels)
-               + ("" if args.factors == list(FACTORS) else " --factors " + " ".join(args.factors)))
+               + ("" if args.factors == list(FACTORS) else " --factors " + " ".join(args.factors))
+               + ("" if args.components == list(COMPONENTS) else " --components " + " ".join(args.components)))
     write_report(results, args.out, command)
     plot(results, args.out)
 
