@@ -133,8 +133,8 @@ def _fmt(value: Any, digits: int = 2) -> str:
 
 
 def write_report(results: dict[str, Any], out: Path, command: str) -> None:
-    swept = sorted({c for rows in results["profiles"].values() for row in rows for m in METHODS for c in row[f"{m}_components"]},
-                   key=COMPONENTS.index)
+    swept = sorted({c for rows in results["profiles"].values() for row in rows for m in METHODS for c in row.get(f"{m}_components", [])},
+                   key=COMPONENTS.index) or list(COMPONENTS)
     lines = [
         "# Robustness: where each method breaks",
         "",
@@ -182,8 +182,9 @@ def plot(results: dict[str, Any], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    factors = [*FACTORS, "all"]
-    columns = 5
+    swept = {row["factor"] for rows in results["profiles"].values() for row in rows}
+    factors = [factor for factor in (*FACTORS, "all") if factor in swept]  # a factor not swept has its baseline only
+    columns = min(5, len(factors))
     rows_n = math.ceil(len(factors) / columns)
     figure, axes = plt.subplots(2 * rows_n, columns, figsize=(3.6 * columns, 2.7 * 2 * rows_n), squeeze=False)
     styles = {"paper": "-", "modern": "--"}
