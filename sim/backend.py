@@ -641,7 +641,8 @@ class SimBackend:
 
     def truth_recorder(self, plan: CyclePlan) -> SimTruthRecorder:
         return SimTruthRecorder(self.true_centered_tcp, plan.direction, lambda: self._last_grasp_insertable,
-                                lambda: self._grasp_centered_tcp, self.true_tcp_at_exposure, lambda: self._grasp_region)
+                                lambda: self._grasp_centered_tcp, self.true_tcp_at_exposure, lambda: self._grasp_region,
+                                SUCCESS_REGION_STEP_M)
 
     def restart_world(self, rng: np.random.Generator) -> None:
         if self._scene is None:

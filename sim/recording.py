@@ -21,13 +21,14 @@ class SimTruthRecorder:
     def __init__(self, true_centre: Callable[[], Vector | None], direction: Vector,
                  insertable: Callable[[], bool | None] | None = None, grasped_centre: Callable[[], Vector | None] | None = None,
                  exposed_at: Callable[[str, float], Vector | None] | None = None,
-                 grasped_region: Callable[[], Vector | None] | None = None) -> None:
+                 grasped_region: Callable[[], Vector | None] | None = None, region_step_m: float = 0.0) -> None:
         self._true_centre = true_centre  # now: the part may have slipped in the fingers since the grasp
         self._grasped_centre = grasped_centre or true_centre  # as grasped: what the approach and servoing met
         self._direction = np.asarray(direction, dtype=float)
         self._insertable = insertable
         self._exposed_at = exposed_at  # where the tool really was while a frame was exposed, by camera and stamp
         self._grasped_region = grasped_region  # the TCP positions (K, 3) at which the part as grasped inserts
+        self._region_step_m = region_step_m  # the grid those positions lie on
 
     def part_insertable(self) -> bool | None:
         return None if self._insertable is None else self._insertable()
@@ -42,7 +43,7 @@ class SimTruthRecorder:
         region = None if self._grasped_region is None else self._grasped_region()
         if region is None or len(region) == 0:
             return None
-        return region_figures(region, np.asarray(tcp_position, dtype=float), self._direction)
+        return region_figures(region, np.asarray(tcp_position, dtype=float), self._direction, self._region_step_m)
 
     def write_label_truth(self, insertion_dir: Path, labels: Mapping[str, Any], crops: Mapping[str, CropGeometry]) -> None:
         centre = self._true_centre()
@@ -69,7 +70,7 @@ class SimTruthRecorder:
         return None if stamp is None else self._exposed_at(str(entry["camera"]), float(stamp))
 
 
-def region_figures(region: Vector, tcp_position: Vector, direction: Vector, step_m: float = 0.005 * MM) -> dict[str, float]:
+def region_figures(region: Vector, tcp_position: Vector, direction: Vector, step_m: float) -> dict[str, float]:
     """A success region (TCP positions on a grid of `step_m`, K x 3) seen from `tcp_position`: its extent
     across its thinnest direction and along the one square to it (the principal axes of its points, each
     extent plus one grid step), how far the position lies from its centre, how much of that is across the

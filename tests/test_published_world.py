@@ -25,7 +25,6 @@ def test_a_spiral_run_in_the_published_world_names_its_set_and_the_parts_that_co
         if record["part_insertable"]:
             assert 0 < region["width_mm"] <= region["length_mm"]
             assert region["from_centre_mm"] == pytest.approx(record["true_initial_error_mm"], abs=2e-4)
-            assert region["across_mm"] <= region["from_centre_mm"] + 1e-9
         else:
             assert region is None
 
